@@ -1,0 +1,147 @@
+"""The one configuration loader of the product.
+
+Typed defaults live in the dataclasses below. ``capture.toml`` overrides them
+(one TOML table per section), and the CLI overrides both with
+``--set section.key=value``. Unknown sections or keys, and values of the wrong
+type, are input errors that name where they came from.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+from hps_core.errors import InputError
+
+
+@dataclass
+class CaptureSection:
+    """What was recorded."""
+
+    fps: float = 30.0  # video frame rate: the master clock
+    subject: str = ""
+
+
+@dataclass
+class InputsSection:
+    """Where the inputs are, relative to the capture folder. Empty means: look for
+    the conventional names (see ``hps_core.capture.INPUT_PATTERNS``)."""
+
+    scan: str = ""
+    mesh: str = ""
+    database: str = ""
+    imu: str = ""
+    headcam: str = ""
+    calibration: str = ""
+
+
+@dataclass
+class BodySection:
+    """Which body model, and its shape."""
+
+    model: str = "anny"  # anny | smpl | capsule (the procedural test body)
+    smpl_file: str = ""  # the user's own SMPL .pkl/.npz (never shipped)
+    vertex_sets: str = ""  # a vertex-set JSON that replaces the shipped defaults
+    # Anny phenotype, each in [0, 1].
+    gender: float = 0.5
+    age: float = 0.5
+    muscle: float = 0.5
+    weight: float = 0.5
+    height: float = 0.5
+    proportions: float = 0.5
+    # SMPL shape coefficients.
+    betas: list[float] = field(default_factory=list)
+
+
+@dataclass
+class Config:
+    capture: CaptureSection = field(default_factory=CaptureSection)
+    inputs: InputsSection = field(default_factory=InputsSection)
+    body: BodySection = field(default_factory=BodySection)
+
+    def section(self, name: str) -> Any:
+        return getattr(self, name)
+
+    def digest(self, *sections: str) -> str:
+        """A stable hash of the named sections (all when none are named), used to
+        decide whether a stage's output is still up to date."""
+        names = sections or [f.name for f in dataclasses.fields(self)]
+        payload = {n: dataclasses.asdict(getattr(self, n)) for n in names}
+        blob = json.dumps(payload, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    origin = typing.get_origin(annotation)
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(where, f"expected a number, got {value!r}")
+        return float(value)
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(where, f"expected an integer, got {value!r}")
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise InputError(where, f"expected true or false, got {value!r}")
+        return value
+    if annotation is str:
+        if not isinstance(value, str):
+            raise InputError(where, f"expected a string, got {value!r}")
+        return value
+    if origin is list:
+        (item,) = typing.get_args(annotation)
+        if not isinstance(value, list):
+            raise InputError(where, f"expected a list, got {value!r}")
+        return [_coerce(v, item, where) for v in value]
+    raise TypeError(f"unsupported config type {annotation!r}")  # a bug in this module
+
+
+def _apply(config: Config, section: str, key: str, value: Any, where: str) -> None:
+    sections = {f.name: f for f in dataclasses.fields(config)}
+    if section not in sections:
+        raise InputError(where, f"unknown config section [{section}] (known: {', '.join(sections)})")
+    target = getattr(config, section)
+    hints = typing.get_type_hints(type(target))
+    if key not in hints:
+        raise InputError(where, f"unknown key {section}.{key} (known: {', '.join(hints)})")
+    setattr(target, key, _coerce(value, hints[key], where))
+
+
+def _parse_override(text: str) -> tuple[str, str, Any]:
+    where = f"--set {text}"
+    if "=" not in text:
+        raise InputError(where, "expected section.key=value")
+    dotted, raw = text.split("=", 1)
+    if dotted.count(".") != 1:
+        raise InputError(where, "expected section.key=value")
+    section, key = (s.strip() for s in dotted.split("."))
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word: read it as a string
+    return section, key, value
+
+
+def load_config(capture_toml: Path | None = None, overrides: Iterable[str] = ()) -> Config:
+    """Defaults, then ``capture_toml`` (if given and present), then ``overrides``."""
+    config = Config()
+    if capture_toml is not None and Path(capture_toml).exists():
+        try:
+            data = tomllib.loads(Path(capture_toml).read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(capture_toml, f"not valid TOML: {exc}") from None
+        for section, table in data.items():
+            if not isinstance(table, dict):
+                raise InputError(capture_toml, f"{section!r} must be a [table]")
+            for key, value in table.items():
+                _apply(config, section, key, value, f"{capture_toml}: {section}.{key}")
+    for text in overrides:
+        section, key, value = _parse_override(text)
+        _apply(config, section, key, value, f"--set {text}")
+    return config
