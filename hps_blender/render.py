@@ -1,0 +1,103 @@
+"""Rendering with Blender (the bpy module or a Blender binary).
+
+The core describes what to render as plain arrays; this module builds the
+Blender scene in bulk (``foreach_set``, never one vertex at a time) and renders
+it with Workbench, which needs no GPU (about 0.1 s per frame at 320x240).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class MeshSpec:
+    """A triangle mesh with per-vertex colours.
+
+    vertices: (V, 3) world coordinates (Z up, metres); faces: (F, 3);
+    colors: (V, 3) or (V, 4) in [0, 1].
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray
+
+
+def _reset_scene():
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+def _add_mesh(spec: MeshSpec):
+    import bpy
+
+    mesh = bpy.data.meshes.new(f"HPS_{spec.name}")
+    verts = np.ascontiguousarray(spec.vertices, dtype=np.float32)
+    faces = np.ascontiguousarray(spec.faces, dtype=np.int32)
+    mesh.vertices.add(len(verts))
+    mesh.vertices.foreach_set("co", verts.ravel())
+    mesh.loops.add(faces.size)
+    mesh.loops.foreach_set("vertex_index", faces.ravel())
+    mesh.polygons.add(len(faces))
+    mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
+    mesh.polygons.foreach_set("loop_total", np.full(len(faces), 3, dtype=np.int32))
+    mesh.update()
+    mesh.validate()
+    colors = np.asarray(spec.colors, dtype=np.float32)
+    if colors.shape[1] == 3:
+        colors = np.concatenate([colors, np.ones((len(colors), 1), np.float32)], axis=1)
+    attr = mesh.color_attributes.new(name="Col", type="FLOAT_COLOR", domain="POINT")
+    attr.data.foreach_set("color", colors.ravel())
+    mesh.color_attributes.active_color = attr
+    obj = bpy.data.objects.new(f"HPS_{spec.name}", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def _look_at(obj, eye: np.ndarray, target: np.ndarray) -> None:
+    from mathutils import Vector
+
+    obj.location = Vector(eye.tolist())
+    direction = Vector((target - eye).tolist())
+    obj.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
+
+
+def render_still(meshes: list[MeshSpec], eye, target, out_path: str | Path,
+                 width: int = 960, height: int = 640, lens_mm: float = 30.0) -> Path:
+    """Render ``meshes`` seen from ``eye`` looking at ``target`` to a PNG (Workbench)."""
+    import bpy
+
+    scene = _reset_scene()
+    for spec in meshes:
+        _add_mesh(spec)
+    cam_data = bpy.data.cameras.new("HPS_camera")
+    cam_data.lens = lens_mm
+    cam = bpy.data.objects.new("HPS_camera", cam_data)
+    scene.collection.objects.link(cam)
+    _look_at(cam, np.asarray(eye, float), np.asarray(target, float))
+    scene.camera = cam
+
+    scene.render.engine = "BLENDER_WORKBENCH"
+    shading = scene.display.shading
+    shading.light = "STUDIO"
+    shading.color_type = "VERTEX"
+    shading.show_shadows = True
+    shading.show_cavity = True
+    scene.display.shadow_focus = 0.2
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = False
+    scene.view_settings.view_transform = "Standard"  # keep the vertex colours as given
+    scene.render.image_settings.file_format = "PNG"
+    out_path = Path(out_path).resolve()
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path.with_name(f".{out_path.stem}.tmp.png")
+    scene.render.filepath = str(tmp)
+    bpy.ops.render.render(write_still=True)
+    tmp.replace(out_path)
+    return out_path

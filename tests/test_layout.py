@@ -1,0 +1,74 @@
+"""The package layout the design fixes: a bpy-free core, a valid Blender extension."""
+import importlib.util
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import ROOT
+
+BPY_IMPORT = re.compile(r"^\s*(import\s+bpy\b|from\s+bpy\b|import\s+mathutils\b|from\s+mathutils\b)", re.M)
+
+
+def test_core_source_never_imports_bpy():
+    offenders = [str(p.relative_to(ROOT)) for p in (ROOT / "hps_core").rglob("*.py")
+                 if BPY_IMPORT.search(p.read_text(encoding="utf-8"))]
+    assert offenders == []
+
+
+def test_core_imports_with_bpy_unavailable():
+    # bpy set to None in sys.modules makes any `import bpy` raise ImportError.
+    code = ("import sys, pkgutil, importlib; sys.modules['bpy'] = None; import hps_core; "
+            "[importlib.import_module(m.name) for m in pkgutil.walk_packages(hps_core.__path__, 'hps_core.')]; "
+            "print('ok')")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "ok"
+
+
+def _blender_ext_cli() -> Path:
+    spec = importlib.util.find_spec("bpy")
+    base = Path(next(iter(spec.submodule_search_locations)))
+    matches = sorted(base.glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
+    assert matches, f"no blender_ext.py inside the bpy wheel at {base}"
+    return matches[0]
+
+
+def test_manifest_passes_blenders_validator():
+    result = subprocess.run([sys.executable, str(_blender_ext_cli()), "validate", str(ROOT / "hps_blender")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "Success" in result.stdout
+
+
+def test_validator_rejects_a_broken_manifest(tmp_path):
+    # The check above must be able to fail.
+    broken = tmp_path / "ext"
+    broken.mkdir()
+    (broken / "__init__.py").write_text("")
+    text = (ROOT / "hps_blender" / "blender_manifest.toml").read_text()
+    (broken / "blender_manifest.toml").write_text(text.replace('blender_version_min = "4.2.0"', ""))
+    result = subprocess.run([sys.executable, str(_blender_ext_cli()), "validate", str(broken)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+
+
+def test_extension_registers_and_unregisters_cleanly():
+    code = (
+        "import bpy, hps_blender\n"
+        "hps_blender.register()\n"
+        "assert hasattr(bpy.types, 'HPS_PT_main')\n"
+        "hps_blender.unregister()\n"
+        "assert not hasattr(bpy.types, 'HPS_PT_main')\n"
+        "hps_blender.register(); hps_blender.unregister()\n"
+        "print('ok')\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().endswith("ok")
+
+
+def test_every_registered_blender_class_has_the_prefix():
+    source = (ROOT / "hps_blender" / "__init__.py").read_text()
+    names = re.findall(r"^class\s+(\w+)\(bpy\.types\.", source, re.M)
+    assert names and all(n.startswith("HPS_") for n in names)
