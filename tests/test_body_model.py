@@ -132,3 +132,34 @@ def test_load_body_model_dispatch_and_errors(tmp_path):
         load_body_model(load_config(None, ["body.model=smpl"]).body)
     with pytest.raises(InputError, match=r"\[0, 1\]"):
         load_body_model(load_config(None, ["body.height=1.5"]).body)
+
+
+def test_vertex_set_json_round_trip_and_errors(capsule_body, tmp_path):
+    import json
+
+    from hps_core.body.vertex_sets import load_vertex_sets, save_vertex_sets
+
+    path = tmp_path / "sets.json"
+    save_vertex_sets(path, capsule_body.vertex_sets, "capsule", capsule_body.num_vertices)
+    back = load_vertex_sets(path, "capsule", capsule_body.num_vertices)
+    for name in VERTEX_SET_NAMES:
+        np.testing.assert_array_equal(back[name], capsule_body.vertex_sets[name])
+    # A user's file replaces the defaults through the config.
+    config = load_config(None, ["body.model=capsule", f"body.vertex_sets={json.dumps(str(path))}"])
+    assert load_body_model(config.body).vertex_sets.keys() == back.keys()
+
+    good = json.loads(path.read_text())
+    cases = [
+        ("{not json", "not valid JSON"),
+        (json.dumps(dict(good, body_model="anny")), "for body model 'anny'"),
+        (json.dumps(dict(good, vertex_count=5)), "mesh of 5 vertices"),
+        (json.dumps(dict(good, sets=dict(good["sets"], hips=[]))), "'hips' must be a non-empty list"),
+        (json.dumps(dict(good, sets=dict(good["sets"], hips=[10 ** 7]))), "outside 0.."),
+        (json.dumps(dict(good, sets=dict(good["sets"], elbow=[1]))), "unknown vertex sets"),
+    ]
+    for text, problem in cases:
+        path.write_text(text)
+        with pytest.raises(InputError, match=problem):
+            load_vertex_sets(path, "capsule", capsule_body.num_vertices)
+    with pytest.raises(InputError, match="does not exist"):
+        load_vertex_sets(tmp_path / "none.json", "capsule", capsule_body.num_vertices)

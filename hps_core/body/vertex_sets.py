@@ -65,9 +65,10 @@ def load_vertex_sets(path: Path, body_model: str, vertex_count: int) -> dict[str
 
 
 def vertex_sets_json(sets: dict[str, np.ndarray], body_model: str, vertex_count: int) -> str:
-    payload = {"body_model": body_model, "vertex_count": int(vertex_count),
-               "sets": {n: [int(i) for i in np.sort(sets[n])] for n in VERTEX_SET_NAMES}}
-    return json.dumps(payload, indent=1) + "\n"
+    # One line per set keeps the file short and its diffs readable.
+    lines = [f'    "{n}": {json.dumps([int(i) for i in np.sort(sets[n])])}' for n in VERTEX_SET_NAMES]
+    return (f'{{\n  "body_model": {json.dumps(body_model)},\n  "vertex_count": {int(vertex_count)},\n'
+            f'  "sets": {{\n' + ",\n".join(lines) + "\n  }\n}\n")
 
 
 def save_vertex_sets(path: Path, sets: dict[str, np.ndarray], body_model: str, vertex_count: int) -> None:
