@@ -69,7 +69,11 @@ def _look_at(obj, eye: np.ndarray, target: np.ndarray) -> None:
 
 def render_still(meshes: list[MeshSpec], eye, target, out_path: str | Path,
                  width: int = 960, height: int = 640, lens_mm: float = 30.0) -> Path:
-    """Render ``meshes`` seen from ``eye`` looking at ``target`` to a PNG (Workbench)."""
+    """Render ``meshes`` seen from ``eye`` looking at ``target`` to a PNG (Workbench).
+
+    For headless use: it starts from an empty factory scene, replacing whatever the
+    Blender session held.
+    """
     import bpy
 
     scene = _reset_scene()

@@ -162,3 +162,15 @@ def test_phenotype_changes_the_body(anny_reference):
     assert stature(tall) > stature(short) + 0.1
     with pytest.raises(ValueError, match="unknown Anny phenotype"):
         phenotype_dict({"shoe_size": 0.5})
+
+
+def test_damaged_cache_is_rebuilt(anny_body, monkeypatch, tmp_path):
+    from hps_core.body.anny_model import load_anny
+
+    monkeypatch.setenv("HPS_CACHE_DIR", str(tmp_path))
+    first = load_anny()
+    (entry,) = (tmp_path / "body").glob("anny-*.npz")
+    entry.write_bytes(b"truncated")
+    again = load_anny()
+    np.testing.assert_array_equal(again.rest_vertices, first.rest_vertices)
+    np.testing.assert_array_equal(first.rest_vertices, anny_body.rest_vertices)

@@ -112,7 +112,7 @@ def test_tpose_straightens_the_limbs(capsule_body):
     bend[0, J["left_hip"]], bend[0, J["right_hip"]] = [0.2, 0.3, 0], [0.1, -0.25, 0]
     bend[0, J["left_knee"]] = [0.5, 0, 0]
     bent = forward(m, bend, m.rest_joints[None, 0]).joints[0].numpy()
-    bent_model = dataclasses.replace(m, rest_joints=bent, _tensors={})
+    bent_model = dataclasses.replace(m, rest_joints=bent)
     out = forward(bent_model, tpose_pose(bent)[None], bent[None, 0])
     j = out.joints[0].numpy()
     for side, sign in (("left", 1), ("right", -1)):

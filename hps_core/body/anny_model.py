@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 from importlib import metadata
 
 import numpy as np
@@ -136,9 +137,13 @@ def load_anny(phenotype: dict | None = None, vertex_sets: dict | None = None) ->
     phen = phenotype_dict(phenotype)
     key = hashlib.sha256(json.dumps([phen, FOLD_VERSION], sort_keys=True).encode()).hexdigest()[:12]
     path = cache_dir("body") / f"anny-{metadata.version('anny')}-{key}.npz"
+    model = None
     if path.exists():
-        model = BodyModel.load_npz(path)
-    else:
+        try:
+            model = BodyModel.load_npz(path)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+            model = None  # a damaged or outdated cache entry: rebuild it
+    if model is None:
         model = fold_anny(make_anny(), phen)
         model.save_npz(path)
     model.vertex_sets = vertex_sets if vertex_sets is not None else load_vertex_sets(

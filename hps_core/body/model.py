@@ -105,7 +105,7 @@ class BodyModel:
     pose_blendshapes: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
     parents: np.ndarray = field(default_factory=lambda: PARENTS.copy())
-    _tensors: dict = field(default_factory=dict, repr=False, compare=False)
+    _tensors: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         v = len(self.rest_vertices)

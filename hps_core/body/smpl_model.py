@@ -69,9 +69,9 @@ def read_smpl_file(path: Path) -> dict[str, np.ndarray]:
         raise InputError(path, "SMPL model file does not exist")
     try:
         if path.suffix == ".npz":
-            with np.load(path, allow_pickle=True) as z:
-                raw = {k: z[k] for k in z.files}
-                raw = {k: (v.item() if v.dtype == object and v.shape == () else v) for k, v in raw.items()}
+            # No pickles inside .npz files: plain arrays only.
+            with np.load(path, allow_pickle=False) as z:
+                raw = {k: z[k] for k in z.files if k in REQUIRED + ("shapedirs", "posedirs")}
         elif path.suffix == ".pkl":
             with open(path, "rb") as fh:
                 raw = _SmplUnpickler(fh, encoding="latin1").load()
