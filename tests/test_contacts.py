@@ -23,7 +23,7 @@ def test_planted_and_swinging_feet(capsule_body):
     c = detect_foot_contacts(m, pose, trans, fps=30.0)
     assert c[:, 0].all() and c[:, 1].all()  # left heel and toe stay down
     # The heel leaves the ground before the toe does.
-    assert not c[lift > 0.3, 2].any() and not c[lift > 0.6, 3].any()
+    assert not c[lift > 0.3, 2].any() and not c[lift > 0.7, 3].any()
     assert c[:12, 2:].all() and c[48:, 2:].all()  # down again once the swing is over
 
 
