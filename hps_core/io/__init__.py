@@ -1,0 +1,1 @@
+"""Readers and writers of the IMU recording formats (BVH, HPS txt, MVNX)."""
