@@ -13,14 +13,79 @@ from typing import Callable, Sequence
 from hps_core.errors import InputError
 
 
-def _cmd_inspect(args: argparse.Namespace) -> int:
-    from hps_core.scene_summary import format_summary, summarize_scene
+def _inspectors() -> dict[str, tuple[Callable, Callable]]:
+    """File suffix -> (summarize, format) for ``hps inspect``."""
+    from hps_core import scene_summary
+    from hps_core.io import bvh, mvnx
 
-    summary = summarize_scene(args.file)
-    if args.json:
-        print(json.dumps(summary, indent=2))
+    scene = (scene_summary.summarize_scene, scene_summary.format_summary)
+    return {".ply": scene, ".obj": scene, ".glb": scene, ".gltf": scene,
+            ".mvnx": (mvnx.summarize_mvnx, mvnx.format_mvnx_summary),
+            ".bvh": (bvh.summarize_bvh, bvh.format_bvh_summary)}
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    inspectors = _inspectors()
+    path = Path(args.file)
+    if path.suffix.lower() not in inspectors:
+        raise InputError(path, f"unsupported file type {path.suffix!r} (expected {', '.join(inspectors)})")
+    summarize, fmt = inspectors[path.suffix.lower()]
+    summary = summarize(path)
+    print(json.dumps(summary, indent=2) if args.json else fmt(summary))
+    return 0
+
+
+def _stage_config(args: argparse.Namespace):
+    """The capture (capture form) or None, and the config, for a stage command."""
+    from hps_core.capture import Capture
+    from hps_core.config import load_config
+
+    overrides = list(args.overrides)
+    if getattr(args, "imu_frame", None) is not None:
+        overrides.append(f"sync.imu_frame={args.imu_frame}")
+    if getattr(args, "video_time", None) is not None:
+        overrides.append(f"sync.video_time={args.video_time}")
+    if args.capture is not None:
+        capture = Capture.open(args.capture, overrides)
+        return capture, capture.config
+    return None, load_config(None, overrides)
+
+
+def _require(args: argparse.Namespace, *names: str) -> None:
+    missing = [f"--{n.replace('_', '-')}" for n in names if getattr(args, n) is None]
+    if missing:
+        raise InputError(args.command, f"give a CAPTURE folder, or {' and '.join(missing)}")
+
+
+def _cmd_imu(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hps_core.stages import imu
+
+    capture, config = _stage_config(args)
+    if capture is not None:
+        imu.run_capture(capture)
     else:
-        print(format_summary(summary))
+        _require(args, "input", "out")
+        imu.run_imu(Path(args.input), Path(args.out), config,
+                    sync_path=Path(args.sync) if args.sync else None,
+                    video_path=Path(args.video) if args.video else None)
+    return 0
+
+
+def _cmd_sync(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hps_core.stages import sync
+
+    capture, config = _stage_config(args)
+    if capture is not None:
+        sync.run_capture(capture)
+    else:
+        _require(args, "video", "imu", "out")
+        sync.run_sync(Path(args.video), Path(args.imu), Path(args.out), config)
     return 0
 
 
@@ -36,11 +101,35 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("inspect", help="summarise a scene file (PLY, OBJ, GLB): points, bounds, colours",
-                       description="Summarise a scene file (PLY, OBJ, GLB/GLTF).")
+    p = sub.add_parser("inspect", help="summarise a scene (PLY, OBJ, GLB) or motion file (MVNX, BVH)",
+                       description="Summarise a scene file (PLY, OBJ, GLB/GLTF): points, bounds, colours; "
+                                   "or a motion file (MVNX, BVH): format, version, rate, frames, segments or "
+                                   "joints, and the data channels present.")
     p.add_argument("file", help="the file to summarise")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_inspect)
+
+    p = sub.add_parser("sync", help="clock offset and drift between the head-camera video and the IMU, from claps",
+                       description="Find the claps in the video's audio and in the IMU hand accelerations, and "
+                                   "fit imu_time = offset + scale * video_time. Writes CAPTURE/work/sync.json.")
+    p.add_argument("capture", nargs="?", help="capture folder (inputs and output from it)")
+    p.add_argument("--video", help="head-camera video with audio (instead of a capture)")
+    p.add_argument("--imu", help="IMU recording: .mvnx, .bvh or *_pose.txt (instead of a capture)")
+    p.add_argument("--out", help="output sync.json (instead of a capture)")
+    p.add_argument("--imu-frame", type=int, help="the IMU frame of the clap, overriding detection")
+    p.add_argument("--video-time", type=float, help="the video time (s) of the clap, overriding detection")
+    p.set_defaults(func=_cmd_sync)
+
+    p = sub.add_parser("imu", help="IMU recording to body-model poses on the video clock, with contacts and sitting",
+                       description="Read an IMU recording, retarget it onto the body model, resample it to the "
+                                   "video frames through sync.json, and label foot contacts and sitting. Writes "
+                                   "CAPTURE/work/imu.npz.")
+    p.add_argument("capture", nargs="?", help="capture folder (inputs and output from it)")
+    p.add_argument("--input", help="IMU recording: .mvnx, .bvh or *_pose.txt (instead of a capture)")
+    p.add_argument("--out", help="output imu.npz (instead of a capture)")
+    p.add_argument("--sync", help="sync.json from `hps sync` (default: the clocks start together)")
+    p.add_argument("--video", help="head-camera video whose frame times are the clock (default: capture.fps)")
+    p.set_defaults(func=_cmd_imu)
     return parser
 
 

@@ -59,10 +59,33 @@ class BodySection:
 
 
 @dataclass
+class ImuSection:
+    """Reading, retargeting and labelling the IMU recording (``hps imu``)."""
+
+    bvh_skeleton: str = "auto"  # auto | cmu | xsens: the joint naming of a BVH
+    contact_height: float = 0.03  # m above the lowest sole point that still counts as contact
+    contact_speed: float = 0.25  # m/s a contact set may move and still count as contact
+    sit_delta1: float = 0.66  # sitting: heel-pelvis distance below this fraction of standing
+    sit_delta2: float = 0.001  # sitting: pelvis moves less than this (m per video frame)
+    smooth_frames: int = 5  # median filter over the labels
+
+
+@dataclass
+class SyncSection:
+    """Clap synchronization of the head-camera video and the IMU (``hps sync``)."""
+
+    min_separation_s: float = 1.0  # claps closer than this are one clap
+    imu_frame: int = -1  # the IMU frame of the clap, to override detection (-1: detect)
+    video_time: float = -1.0  # the video time of the clap in seconds, to override detection (-1: detect)
+
+
+@dataclass
 class Config:
     capture: CaptureSection = field(default_factory=CaptureSection)
     inputs: InputsSection = field(default_factory=InputsSection)
     body: BodySection = field(default_factory=BodySection)
+    imu: ImuSection = field(default_factory=ImuSection)
+    sync: SyncSection = field(default_factory=SyncSection)
 
     def section(self, name: str) -> Any:
         return getattr(self, name)
