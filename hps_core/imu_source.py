@@ -78,15 +78,19 @@ def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
         raise InputError(path, "has no calibration frame (tpose, npose, tpose-isb or identity); "
                                "re-export it from MVN with the calibration poses included")
     cal = rec.calibration[kind]
+    quats = rec.channels["orientation"]
+    norms = np.linalg.norm(quats, axis=-1)
+    if np.any(norms < 1e-6):
+        t, s = np.argwhere(norms < 1e-6)[0]
+        raise InputError(path, f"zero orientation quaternion in motion frame {t}, segment {rec.segment_names[s]}")
     try:
-        rotations = _quat_wxyz_to_matrix(rec.channels["orientation"])
         calib_rotations = _quat_wxyz_to_matrix(cal.orientation)
     except ValueError as exc:
-        raise InputError(path, str(exc)) from None
+        raise InputError(path, f"{kind} calibration frame: {exc}") from None
     names = list(rec.segment_names)
     if "Pelvis" not in names:
         raise InputError(path, "has no Pelvis segment")
-    source = SourceMotion(names=names, rotations=rotations,
+    source = SourceMotion(names=names, rotations=quats,
                           root_positions=rec.channels["position"][:, names.index("Pelvis")],
                           calib_rotations=calib_rotations, calib_positions=cal.position,
                           up=np.array([0.0, 0.0, 1.0]), root="Pelvis", units_to_m=1.0, floor="calibration")

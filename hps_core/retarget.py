@@ -61,13 +61,15 @@ XSENS_BVH_JOINTS: dict[str, str] = {
         ("hip", "Hip"), ("knee", "Knee"), ("ankle", "Ankle"), ("foot", "Toe"))},
 }
 BVH_JOINT_MAPS = {"cmu": CMU_BVH_JOINTS, "xsens": XSENS_BVH_JOINTS}
+CHUNK_FRAMES = 16384
 
 
 @dataclass
 class SourceMotion:
     """World orientations of a mocap source's segments, in the source's own frame.
 
-    names: (S,) segment names. rotations: (T, S, 3, 3). root_positions: (T, 3).
+    names: (S,) segment names. rotations: (T, S, 3, 3), or (T, S, 4) w, x, y, z
+    quaternions (converted chunk by chunk). root_positions: (T, 3).
     calib_rotations: (S, 3, 3) and calib_positions: (S, 3) at the calibration pose
     (positions are segment origins, i.e. joint centres). up: (3,) the source's up.
     units_to_m: metres per source unit, or None to scale the legs to the model's.
@@ -90,7 +92,7 @@ class SourceMotion:
 class Retargeted:
     pose: np.ndarray  # (T, 24, 3) axis-angle, local, SMPL semantics
     trans: np.ndarray  # (T, 3) world position of the pelvis joint, metres, Z up
-    global_rotations: np.ndarray  # (T, 24, 3, 3)
+    global_rotations: np.ndarray | None  # (T, 24, 3, 3), kept for short motions only
     axes: np.ndarray  # (3, 3) source world -> product world
     scale: float  # metres per source unit
     joint_sources: dict[str, str]  # joint -> segment actually used
@@ -146,17 +148,26 @@ def retarget(source: SourceMotion, joint_map: dict[str, str], model: BodyModel) 
     g_cal = limb_pose_globals(model.rest_joints, directions)  # (24, 3, 3)
 
     # 3. World rotations of the driven joints, then 4. the rest by their calibration offsets.
+    # In chunks of frames, so an hour-long recording needs no hour of 3x3 matrices at once.
     n_frames = source.rotations.shape[0]
-    glob = np.empty((n_frames, NUM_JOINTS, 3, 3))
-    for j, name in enumerate(JOINT_NAMES):
-        if name in joint_seg:
-            s = joint_seg[name]
-            offset = source.calib_rotations[s].T @ axes.T @ g_cal[j]
-            glob[:, j] = axes @ source.rotations[:, s] @ offset
-        else:
-            p = PARENTS[j]
-            glob[:, j] = glob[:, p] @ (g_cal[p].T @ g_cal[j])
-    pose = Rotation.from_matrix(local_from_global(glob).reshape(-1, 3, 3)).as_rotvec().reshape(n_frames, NUM_JOINTS, 3)
+    offsets = {j: source.calib_rotations[s].T @ axes.T @ g_cal[j] for j, s in
+               ((JOINT_NAMES.index(n), s) for n, s in joint_seg.items())}
+    pose = np.empty((n_frames, NUM_JOINTS, 3))
+    keep_globals = n_frames <= CHUNK_FRAMES
+    glob_all = None
+    for start in range(0, n_frames, CHUNK_FRAMES):
+        rot = segment_matrices(source.rotations[start:start + CHUNK_FRAMES])
+        glob = np.empty((len(rot), NUM_JOINTS, 3, 3))
+        for j in range(NUM_JOINTS):
+            if j in offsets:
+                glob[:, j] = axes @ rot[:, joint_seg[JOINT_NAMES[j]]] @ offsets[j]
+            else:
+                p = PARENTS[j]
+                glob[:, j] = glob[:, p] @ (g_cal[p].T @ g_cal[j])
+        pose[start:start + len(rot)] = Rotation.from_matrix(
+            local_from_global(glob).reshape(-1, 3, 3)).as_rotvec().reshape(len(rot), NUM_JOINTS, 3)
+        if keep_globals:
+            glob_all = glob
 
     # 5. Root translation.
     if source.units_to_m is None:
@@ -177,11 +188,20 @@ def retarget(source: SourceMotion, joint_map: dict[str, str], model: BodyModel) 
         cal_root = axes @ source.calib_positions[joint_seg["pelvis"]] * scale
         trans = root - cal_root + [cal_root[0], cal_root[1], pelvis_height]
     else:
+        from hps_core.contacts import posed_vertices
+
         trans = root.copy()
-        with torch.no_grad():
-            out = model.forward(torch.as_tensor(pose), torch.as_tensor(trans), sole_ids)
-        trans[:, 2] -= float(np.percentile(out.vertices[..., 2].min(dim=1).values.numpy(), 2))
-    return Retargeted(pose=pose, trans=trans, global_rotations=glob, axes=axes, scale=scale, joint_sources=used)
+        soles = posed_vertices(model, pose, trans, sole_ids)
+        trans[:, 2] -= float(np.percentile(soles[..., 2].min(axis=1), 2))
+    return Retargeted(pose=pose, trans=trans, global_rotations=glob_all, axes=axes, scale=scale, joint_sources=used)
+
+
+def segment_matrices(rotations: np.ndarray) -> np.ndarray:
+    """(T, S, 3, 3) from (T, S, 3, 3) matrices or (T, S, 4) w, x, y, z quaternions."""
+    if rotations.shape[-1] == 4:
+        flat = rotations.reshape(-1, 4)
+        return Rotation.from_quat(flat[:, [1, 2, 3, 0]]).as_matrix().reshape(rotations.shape[:-1] + (3, 3))
+    return rotations
 
 
 def global_joint_rotations(model: BodyModel, pose: np.ndarray) -> np.ndarray:
