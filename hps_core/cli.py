@@ -99,9 +99,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
         help="override a config value (after capture.toml), e.g. --set body.model=smpl",
     )
+    # The same options after the subcommand, so `hps imu CAPTURE --set imu.smooth_frames=9` works too.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", dest="sub_debug", action="store_true", help="show tracebacks on errors")
+    common.add_argument("--set", dest="sub_overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override a config value (after capture.toml)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("inspect", help="summarise a scene (PLY, OBJ, GLB) or motion file (MVNX, BVH)",
+    def add(name: str, **kwargs) -> argparse.ArgumentParser:
+        return sub.add_parser(name, parents=[common], **kwargs)
+
+    p = add("inspect", help="summarise a scene (PLY, OBJ, GLB) or motion file (MVNX, BVH)",
                        description="Summarise a scene file (PLY, OBJ, GLB/GLTF): points, bounds, colours; "
                                    "or a motion file (MVNX, BVH): format, version, rate, frames, segments or "
                                    "joints, and the data channels present.")
@@ -109,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_inspect)
 
-    p = sub.add_parser("sync", help="clock offset and drift between the head-camera video and the IMU, from claps",
+    p = add("sync", help="clock offset and drift between the head-camera video and the IMU, from claps",
                        description="Find the claps in the video's audio and in the IMU hand accelerations, and "
                                    "fit imu_time = offset + scale * video_time. Writes CAPTURE/work/sync.json.")
     p.add_argument("capture", nargs="?", help="capture folder (inputs and output from it)")
@@ -120,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video-time", type=float, help="the video time (s) of the clap, overriding detection")
     p.set_defaults(func=_cmd_sync)
 
-    p = sub.add_parser("imu", help="IMU recording to body-model poses on the video clock, with contacts and sitting",
+    p = add("imu", help="IMU recording to body-model poses on the video clock, with contacts and sitting",
                        description="Read an IMU recording, retarget it onto the body model, resample it to the "
                                    "video frames through sync.json, and label foot contacts and sitting. Writes "
                                    "CAPTURE/work/imu.npz.")
@@ -136,6 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.debug = args.debug or args.sub_debug
+    args.overrides = args.overrides + args.sub_overrides
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         return func(args)

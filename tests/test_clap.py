@@ -17,7 +17,7 @@ from hps_core.clap import (Clap, ClockFit, SyncError, detect_audio_claps, detect
                            manual_clap)
 from hps_core.errors import InputError
 
-av = pytest.importorskip("av")
+import av  # noqa: E402  (a dependency: CI must not skip these)
 
 
 # --------------------------------------------------------------------------- signals
