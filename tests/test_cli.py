@@ -102,3 +102,28 @@ def test_internal_failure_exits_1(monkeypatch, capsys):
     assert cli.main(["inspect", "whatever.ply"]) == 1
     err = capsys.readouterr().err
     assert "internal error" in err and "Traceback" not in err
+
+
+def test_inspect_real_mvnx_and_bvh():
+    from conftest import real_file
+
+    mvnx = json.loads(run_hps("inspect", str(real_file("xsens_mvnx_full_body/Meri-020.mvnx")), "--json").stdout)
+    assert (mvnx["format"], mvnx["version"], mvnx["configuration"]) == ("MVNX", "3", "FullBody")
+    assert (mvnx["frame_rate"], mvnx["frames"], mvnx["segments"], mvnx["sensors"]) == (240.0, 4, 23, 17)
+    assert "orientation" in mvnx["channels"] and "sensorMagneticField" in mvnx["channels"]
+    assert sorted(mvnx["calibration"]) == ["npose", "tpose"]
+    bvh = json.loads(run_hps("inspect", str(real_file("cmu_bvh/walk.bvh")), "--json").stdout)
+    assert (bvh["format"], bvh["joints"], bvh["frames"]) == ("BVH", 31, 344)
+    assert bvh["frame_rate"] == pytest.approx(120.0, rel=1e-4) and bvh["rotation_orders"] == ["ZYX"]
+    text = run_hps("inspect", str(real_file("cmu_bvh/walk.bvh")))
+    assert text.returncode == 0 and "344 at 120" in text.stdout
+
+
+def test_inspect_truncated_mvnx_names_the_line(tmp_path):
+    from conftest import real_file
+
+    bad = tmp_path / "cut.mvnx"
+    bad.write_text(real_file("xsens_mvnx_full_body/Meri-020.mvnx").read_text()[:30000])
+    result = run_hps("inspect", str(bad))
+    assert result.returncode == 2
+    assert result.stderr.startswith(f"hps: error: {bad}:") and len(result.stderr.strip().splitlines()) == 1
