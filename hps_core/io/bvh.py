@@ -43,7 +43,7 @@ import numpy as np
 
 from hps_core.capture import atomic_path
 from hps_core.errors import InputError
-from hps_core.io.text_table import format_rows, parse_rows
+from hps_core.io.text_table import format_rows, parse_rows, read_input_bytes
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
@@ -418,12 +418,7 @@ def _header_value(lines: list[bytes], start: int, pattern: re.Pattern, label: st
 def read_bvh(path: str | Path) -> BvhMotion:
     """Read a BVH file (see the module docstring for what is accepted)."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "is not a file" if path.exists() else "file does not exist")
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise InputError(path, f"cannot be read: {exc.strerror or exc}") from None
+    raw = read_input_bytes(path)
     if not raw.strip():
         raise InputError(path, "file is empty")
     lines = raw.split(b"\n")

@@ -49,7 +49,7 @@ from hps_core.body.skeleton import JOINT_NAMES, NUM_JOINTS
 from hps_core.body.smpl_model import Y_TO_Z
 from hps_core.capture import atomic_path
 from hps_core.errors import InputError
-from hps_core.io.text_table import format_rows, parse_rows
+from hps_core.io.text_table import format_rows, parse_rows, read_input_bytes
 
 # SMPL joint j is triplet ORDER[j] once the unused triplet 1 is dropped.
 ORDER = (0, 1, 5, 9, 2, 6, 10, 3, 7, 11, 4, 8, 17, 12, 19, 18, 13, 20, 14, 21, 15, 22, 16, 23)
@@ -66,12 +66,7 @@ _MIRROR_CONJ = np.outer(_MIRROR, _MIRROR)  # S @ M @ S == M * _MIRROR_CONJ
 
 def _read(path: str | Path, width: int, note: str) -> np.ndarray:
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "is not a file" if path.exists() else "file does not exist")
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise InputError(path, f"cannot be read: {exc.strerror or exc}") from None
+    raw = read_input_bytes(path)
     values, _ = parse_rows(raw, width, path, row_name="frame", width_note=note)
     if len(values) == 0:
         raise InputError(path, "file is empty")

@@ -20,6 +20,17 @@ _WHITESPACE = np.zeros(256, dtype=bool)
 _WHITESPACE[list(b" \t\n\r\x0b\x0c")] = True
 
 
+def read_input_bytes(path: str | Path) -> bytes:
+    """The bytes of an input file; an input error naming it when it is missing or unreadable."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "is not a file" if path.exists() else "file does not exist")
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise InputError(path, f"cannot be read: {exc.strerror or exc}") from None
+
+
 def parse_rows(block: bytes, width: int, path: Path, first_line: int = 1,
                row_name: str = "frame", width_note: str = "") -> tuple[np.ndarray, np.ndarray]:
     """Parse ``block`` into rows of ``width`` finite numbers.
