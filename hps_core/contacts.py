@@ -38,17 +38,24 @@ class ContactConfig:
     smooth: int = 5  # frames, odd
 
 
-def posed_vertices(model: BodyModel, pose: np.ndarray, trans: np.ndarray, ids: np.ndarray,
-                   chunk: int = 4096) -> np.ndarray:
-    """(T, N, 3) positions of vertices ``ids`` over a (T, 24, 3) motion, in chunks of frames."""
-    out = np.empty((len(pose), len(ids), 3), dtype=np.float32)
+def map_posed_vertices(model: BodyModel, pose: np.ndarray, trans: np.ndarray, ids: np.ndarray, fn,
+                       chunk: int = 4096) -> np.ndarray:
+    """``fn`` applied to the (t, N, 3) positions of vertices ``ids`` over a (T, 24, 3)
+    motion, chunk by chunk of frames, concatenated along frames. An hour of frames never
+    holds all its vertices at once."""
+    parts = []
     with torch.no_grad():
         for start in range(0, len(pose), chunk):
             sl = slice(start, start + chunk)
             res = model.forward(torch.as_tensor(pose[sl], dtype=torch.float32),
                                 torch.as_tensor(trans[sl], dtype=torch.float32), ids)
-            out[sl] = res.vertices.numpy()
-    return out
+            parts.append(fn(res.vertices.numpy()))
+    return np.concatenate(parts) if parts else np.zeros((0,))
+
+
+def posed_vertices(model: BodyModel, pose: np.ndarray, trans: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """(T, N, 3) positions of vertices ``ids`` over a (T, 24, 3) motion."""
+    return map_posed_vertices(model, pose, trans, ids, lambda v: v)
 
 
 def _smooth(labels: np.ndarray, frames: int) -> np.ndarray:
@@ -63,10 +70,15 @@ def detect_foot_contacts(model: BodyModel, pose: np.ndarray, trans: np.ndarray, 
                          config: ContactConfig = ContactConfig()) -> np.ndarray:
     """(T, 4) contact labels for FOOT_SETS."""
     ids = [model.vertex_sets[n] for n in FOOT_SETS]
-    verts = posed_vertices(model, pose, trans, np.concatenate(ids))
     bounds = np.cumsum([0] + [len(i) for i in ids])
-    heights = np.stack([verts[:, a:b, 2].min(axis=1) for a, b in zip(bounds[:-1], bounds[1:])], axis=1)
-    centres = np.stack([verts[:, a:b].mean(axis=1) for a, b in zip(bounds[:-1], bounds[1:])], axis=1)
+
+    def stats(v):  # (t, N, 3) -> (t, 4, 4): each set's lowest z, then its centre
+        low = np.stack([v[:, a:b, 2].min(axis=1) for a, b in zip(bounds[:-1], bounds[1:])], axis=1)
+        mid = np.stack([v[:, a:b].mean(axis=1) for a, b in zip(bounds[:-1], bounds[1:])], axis=1)
+        return np.concatenate([low[..., None], mid], axis=-1)
+
+    per_frame = map_posed_vertices(model, pose, trans, np.concatenate(ids), stats)
+    heights, centres = per_frame[..., 0], per_frame[..., 1:]
     speed = np.zeros(heights.shape)
     if len(pose) > 1:
         step = np.linalg.norm(np.diff(centres, axis=0), axis=-1) * fps

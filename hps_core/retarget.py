@@ -188,11 +188,11 @@ def retarget(source: SourceMotion, joint_map: dict[str, str], model: BodyModel) 
         cal_root = axes @ source.calib_positions[joint_seg["pelvis"]] * scale
         trans = root - cal_root + [cal_root[0], cal_root[1], pelvis_height]
     else:
-        from hps_core.contacts import posed_vertices
+        from hps_core.contacts import map_posed_vertices
 
         trans = root.copy()
-        soles = posed_vertices(model, pose, trans, sole_ids)
-        trans[:, 2] -= float(np.percentile(soles[..., 2].min(axis=1), 2))
+        lowest = map_posed_vertices(model, pose, trans, sole_ids, lambda v: v[..., 2].min(axis=1))
+        trans[:, 2] -= float(np.percentile(lowest, 2))
     return Retargeted(pose=pose, trans=trans, global_rotations=glob_all, axes=axes, scale=scale, joint_sources=used)
 
 
