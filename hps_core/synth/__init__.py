@@ -1,0 +1,1 @@
+"""The synthetic-capture generator (``hps synth``): scenes, motion, sensors and ground truth."""
