@@ -8,6 +8,7 @@ from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.clap import detect_imu_claps
 from hps_core.imu_source import load_mvnx
 from hps_core.io.mvnx import read_mvnx, write_mvnx
+from hps_core.io.mvnx_schema import validate_mvnx
 from hps_core.synth.xsens_export import ImuErrors, export_xsens
 
 
@@ -34,6 +35,7 @@ def test_exact_export_reads_back_to_the_motion(capsule_body, tmp_path):
     rec = export_xsens(m, pose, trans, 60.0, foot_contacts=contacts, errors=ImuErrors.none(), suit_yaw_deg=37.0)
     path = tmp_path / "imu.mvnx"
     write_mvnx(path, rec, version="4")
+    validate_mvnx(path)  # the product's MVNX schema
     back = read_mvnx(path)
     assert back.version == "4" and back.configuration == "FullBody" and len(back.segment_names) == 23
     assert set(back.calibration) == {"npose", "tpose"}
