@@ -15,13 +15,14 @@ from hps_core.errors import InputError
 
 def _inspectors() -> dict[str, tuple[Callable, Callable]]:
     """File suffix -> (summarize, format) for ``hps inspect``."""
-    from hps_core import scene_summary
+    from hps_core import scene_summary, video_summary
     from hps_core.io import bvh, mvnx
 
     scene = (scene_summary.summarize_scene, scene_summary.format_summary)
+    video = (video_summary.summarize_video, video_summary.format_video_summary)
     return {".ply": scene, ".obj": scene, ".glb": scene, ".gltf": scene,
             ".mvnx": (mvnx.summarize_mvnx, mvnx.format_mvnx_summary),
-            ".bvh": (bvh.summarize_bvh, bvh.format_bvh_summary)}
+            ".bvh": (bvh.summarize_bvh, bvh.format_bvh_summary), **dict.fromkeys(video_summary.VIDEO_SUFFIXES, video)}
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
@@ -109,10 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     def add(name: str, **kwargs) -> argparse.ArgumentParser:
         return sub.add_parser(name, parents=[common], **kwargs)
 
-    p = add("inspect", help="summarise a scene (PLY, OBJ, GLB) or motion file (MVNX, BVH)",
-                       description="Summarise a scene file (PLY, OBJ, GLB/GLTF): points, bounds, colours; "
-                                   "or a motion file (MVNX, BVH): format, version, rate, frames, segments or "
-                                   "joints, and the data channels present.")
+    p = add("inspect", help="summarise a scene (PLY, OBJ, GLB), motion (MVNX, BVH) or video file",
+            description="Summarise a scene file (PLY, OBJ, GLB/GLTF): points, bounds, colours; a motion file "
+                        "(MVNX, BVH): format, version, rate, frames, segments or joints, and the data channels "
+                        "present; or a video (MP4, MOV, MKV, AVI): resolution, fps, frame count, audio.")
     p.add_argument("file", help="the file to summarise")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_inspect)
