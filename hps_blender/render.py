@@ -105,3 +105,68 @@ def render_still(meshes: list[MeshSpec], eye, target, out_path: str | Path,
     bpy.ops.render.render(write_still=True)
     tmp.replace(out_path)
     return out_path
+
+
+def import_scene_file(path: str | Path) -> None:
+    """Import a scene mesh (GLB/GLTF with its textures, PLY or OBJ) into the current scene."""
+    import addon_utils
+    import bpy
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in (".glb", ".gltf"):
+        addon_utils.enable("io_scene_gltf2", default_set=False)
+        bpy.ops.import_scene.gltf(filepath=str(path))
+    elif suffix == ".ply":
+        bpy.ops.wm.ply_import(filepath=str(path))
+    elif suffix == ".obj":
+        bpy.ops.wm.obj_import(filepath=str(path))
+    else:
+        raise ValueError(f"cannot import {path.suffix} scenes")
+
+
+# OpenCV camera axes (x right, y down, z forward) to Blender's (x right, y up, -z forward).
+_CV_TO_BLENDER = np.diag([1.0, -1.0, -1.0])
+
+
+def render_pinhole_views(scene_file: str | Path, cam_to_world: np.ndarray, width: int, height: int, focal_px: float,
+                         shading: str = "TEXTURE", light: str = "STUDIO", clip=(0.02, 200.0)):
+    """Yield (H, W, 3) uint8 RGB Workbench renders of ``scene_file`` from each (4, 4)
+    camera-to-world pose in ``cam_to_world`` (N, 4, 4), OpenCV camera axes, through a
+    centred pinhole of ``focal_px`` pixels. ``light`` is Workbench's STUDIO (shaded) or
+    FLAT (the textures' own colours). Starts from an empty factory scene.
+
+    A GLB is Y up, as glTF requires; Blender's importer turns it into the Z-up world."""
+    import tempfile
+
+    import bpy
+    import cv2
+    from mathutils import Matrix
+
+    scene = _reset_scene()
+    import_scene_file(scene_file)
+    cam_data = bpy.data.cameras.new("HPS_headcam")
+    cam_data.sensor_fit = "HORIZONTAL"
+    cam_data.angle_x = 2.0 * np.arctan(width / 2.0 / focal_px)
+    cam_data.clip_start, cam_data.clip_end = clip
+    cam = bpy.data.objects.new("HPS_headcam", cam_data)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = light
+    scene.display.shading.color_type = shading
+    scene.display.shading.show_cavity = False
+    scene.view_settings.view_transform = "Standard"
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = "PNG"
+    with tempfile.TemporaryDirectory() as tmp:
+        scene.render.filepath = str(Path(tmp) / "view.png")
+        for pose in np.asarray(cam_to_world, dtype=np.float64):
+            m = np.eye(4)
+            m[:3, :3] = pose[:3, :3] @ _CV_TO_BLENDER
+            m[:3, 3] = pose[:3, 3]
+            cam.matrix_world = Matrix(m.tolist())
+            bpy.ops.render.render(write_still=True)
+            image = cv2.imread(scene.render.filepath, cv2.IMREAD_COLOR)
+            yield cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

@@ -41,8 +41,10 @@ def summarize_scene(path: str | Path) -> dict:
         raise InputError(path, f"unsupported file type {path.suffix!r} (expected {', '.join(SCENE_SUFFIXES)})")
     if path.stat().st_size == 0:
         raise InputError(path, "file is empty")
+    from hps_core.scene_io import load_scene
+
     try:
-        loaded = trimesh.load(path, file_type=fmt, process=False)
+        loaded = load_scene(path, file_type=fmt)
     except Exception as exc:  # the parser's own error, reported against the file
         raise InputError(path, f"cannot be read as {fmt.upper()}: {exc}") from None
 

@@ -21,7 +21,9 @@ def scenes(tmp_path_factory):
     box.export(d / "box.obj")
     coloured = trimesh.creation.icosphere(subdivisions=2)
     coloured.visual.vertex_colors = np.tile([200, 10, 10, 255], (len(coloured.vertices), 1))
-    trimesh.Scene([box, coloured]).export(d / "room.glb")
+    from hps_core.scene_io import export_glb
+
+    export_glb(trimesh.Scene([box, coloured]), d / "room.glb")
     return d, points
 
 
@@ -65,6 +67,8 @@ def test_inspect_glb_scene(scenes):
     assert summary["geometries"] == 2
     assert summary["points"] == 8 + 162
     assert "vertex" in summary["colours"]
+    # Stored Y up as glTF requires, reported in the world frame, Z up: the 4 m side is vertical.
+    assert summary["bounds_max"][2] == pytest.approx(2.0) and summary["bounds_max"][1] == pytest.approx(1.5)
 
 
 @pytest.mark.parametrize("name, content, problem", [

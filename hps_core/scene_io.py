@@ -1,0 +1,38 @@
+"""Scene meshes on disk, in the world frame.
+
+glTF (GLB/GLTF) is Y up by its specification, and Blender's importer turns it into
+Blender's (and this product's) Z up. So a GLB stores world point (x, y, z) as
+(x, z, -y): :func:`export_glb` converts on the way out and :func:`load_scene` on the
+way in. PLY and OBJ files are stored in the world frame as they are.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+WORLD_TO_GLTF = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+GLTF_SUFFIXES = (".glb", ".gltf")
+
+
+def load_scene(path: str | Path, file_type: str | None = None):
+    """A trimesh object (Trimesh, PointCloud or Scene) in the world frame, Z up."""
+    import trimesh
+
+    path = Path(path)
+    loaded = trimesh.load(path, file_type=file_type, process=False)
+    if (file_type or path.suffix.lower().lstrip(".")) in ("glb", "gltf"):
+        loaded.apply_transform(np.linalg.inv(WORLD_TO_GLTF))
+    return loaded
+
+
+def export_glb(geometry, path: str | Path) -> None:
+    """Write a trimesh Trimesh or Scene in the world frame as a Y-up GLB, atomically."""
+    import trimesh
+
+    from hps_core.capture import atomic_path
+
+    scene = geometry.copy() if isinstance(geometry, trimesh.Scene) else trimesh.Scene([geometry.copy()])
+    scene.apply_transform(WORLD_TO_GLTF)
+    with atomic_path(Path(path)) as tmp:
+        scene.export(tmp, file_type="glb")
