@@ -61,6 +61,9 @@ def validate_mvnx(path: str | os.PathLike) -> None:
     if path.stat().st_size == 0:
         raise InputError(path, "file is empty")
     schema = mvnx_schema()
+    # lxml keeps one error log per thread, and an iterparse exception's log holds the earlier
+    # parses' errors too: clear it, so the first error below is this file's.
+    etree.clear_error_log()
     try:
         try:
             _stream(path, schema)
@@ -93,6 +96,7 @@ def _stream(path: Path, schema: etree.XMLSchema) -> None:
 
 def _locate(path: Path, schema: etree.XMLSchema) -> None:
     """Raise the InputError for the first schema error, with its line, from the whole tree."""
+    etree.clear_error_log()
     try:
         tree = etree.parse(str(path), etree.XMLParser(**_PARSER_OPTIONS))
     except etree.XMLSyntaxError as exc:  # damage that the validator noticed before the parser
