@@ -160,6 +160,7 @@ def render_pinhole_views(scene_file: str | Path, cam_to_world: np.ndarray, width
     scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
+    scene.render.image_settings.compression = 0  # the file only carries the pixels back: no time on zlib
     with tempfile.TemporaryDirectory() as tmp:
         scene.render.filepath = str(Path(tmp) / "view.png")
         for pose in np.asarray(cam_to_world, dtype=np.float64):
