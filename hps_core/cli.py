@@ -90,6 +90,19 @@ def _cmd_sync(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hps_core.synth.generate import synthesize
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise InputError(out, "output folder is not empty (pass --force to write into it)")
+    timings = synthesize(out, preset=args.preset, seed=args.seed)
+    print("done: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hps",
@@ -139,6 +152,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sync", help="sync.json from `hps sync` (default: the clocks start together)")
     p.add_argument("--video", help="head-camera video whose frame times are the clock (default: capture.fps)")
     p.set_defaults(func=_cmd_imu)
+
+    p = add("synth", help="write a synthetic capture with ground truth (scene, photos, IMU, video)",
+            description="Write a complete synthetic capture: procedural scene and scan, database photos, "
+                        "ground-truth motion, an Xsens MVNX recording with realistic errors, the head-camera "
+                        "video with the clap, calibration photos, and gt/. Deterministic for a given seed.")
+    p.add_argument("--preset", choices=("tiny", "demo", "bench"), default="tiny")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="the capture folder to write")
+    p.add_argument("--force", action="store_true", help="write into a folder that is not empty")
+    p.set_defaults(func=_cmd_synth)
     return parser
 
 

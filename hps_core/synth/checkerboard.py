@@ -49,16 +49,18 @@ def render_checkerboard(camera: Camera, rvec: np.ndarray, tvec: np.ndarray, cols
 
 
 def random_board_poses(camera: Camera, cols: int, rows: int, square: float, count: int,
-                       rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``count`` board poses that keep the whole board in view, tilted up to ~40 degrees
-    and spread over the image (corners and edges too, where distortion is strongest)."""
+                       rng: np.random.Generator, distance=(1.4, 2.6),
+                       max_tilt_deg: float = 40.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``count`` board poses that keep the whole board in view, tilted up to
+    ``max_tilt_deg`` and spread over the image (corners and edges too, where distortion is
+    strongest), at ``distance`` times the board's size (in focal lengths of 0.42 width)."""
     corners = board_corners(cols, rows, square)
     centre = corners.mean(axis=0)
     poses = []
     while len(poses) < count:
-        tilt = Rotation.from_euler("xyz", rng.uniform([-40, -40, -20], [40, 40, 20]), degrees=True)
+        tilt = Rotation.from_euler("xyz", rng.uniform(-1, 1, 3) * [max_tilt_deg, max_tilt_deg, 20], degrees=True)
         rot = tilt * Rotation.from_euler("x", 180, degrees=True)  # board facing the camera
-        dist = rng.uniform(1.4, 2.6) * square * max(cols, rows)
+        dist = rng.uniform(*distance) * square * max(cols, rows) * (0.42 * camera.width / camera.params[0])
         target = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.35, 0.35), 1.0]) * dist
         t = target - rot.apply(centre)
         cam_pts = rot.apply(corners) + t

@@ -1,0 +1,223 @@
+"""``hps synth``: a complete synthetic capture with ground truth, deterministic per seed.
+
+Steps (each writes its files atomically; ``scripts/bench_synth.py`` times them):
+
+1. **scene**: the procedural scene (:mod:`hps_core.synth.scene`): ``scene/mesh.glb``,
+   ``scene/scan.ply`` and ``gt/scene.json``.
+2. **database**: the scanner's photos (:mod:`hps_core.synth.database`).
+3. **motion**: the subject's ground-truth motion at the video rate
+   (:mod:`hps_core.synth.motion`).
+4. **imu**: the Xsens export at 60 Hz on the suit's own clock, with its errors and a clap
+   (:mod:`hps_core.synth.xsens_export`): ``sensors/imu.mvnx``. The suit's clock runs
+   ``imu_time = offset_s + scale * video_time``, with ``scale = 1 + drift``.
+5. **headcam**: the forehead camera's video, rendered from the mesh through the lens
+   distortion, with the clap in its audio: ``sensors/headcam.mp4``.
+6. **calibration**: checkerboard photos taken with the same camera:
+   ``sensors/calibration/board_NN.png``.
+7. **gt**: ``gt/motion.npz`` (pose, trans, contacts, frame times, segments),
+   ``gt/headcam_poses.json`` (HPS format: frame -> camera-to-world pose), ``gt/camera.json``
+   (the true intrinsics), ``gt/sync.json`` (the true clock mapping), ``gt/seeds.json``
+   (the seed of every random draw); and ``capture.toml``.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hps_core.capture import atomic_path, write_atomic
+
+
+@dataclass(frozen=True)
+class SynthPreset:
+    seconds: float
+    video: tuple[int, int] | None  # (width, height), None for no video
+    fps: Fraction
+    scan_spacing: float
+    database_width: int
+    database_stations: int | None
+    calibration_photos: int
+    drift_ms_per_hour: float = 87.0
+
+
+PRESETS = {
+    "tiny": SynthPreset(10.0, (320, 180), Fraction(30000, 1001), 0.01, 320, 8, 12),
+    "demo": SynthPreset(60.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15),
+    "bench": SynthPreset(180.0, None, Fraction(30, 1), 0.01, 480, None, 15),
+}
+
+# Where the head camera sits on the head joint, in the head's rest frame (facing -Y, Z up):
+# 9 cm ahead and 10 cm above the joint, looking ahead and 12 degrees down.
+MOUNT_OFFSET = np.array([0.0, -0.09, 0.10])
+MOUNT_PITCH_DEG = 12.0
+
+
+def mount_rotation() -> np.ndarray:
+    """(3, 3) head rest frame <- OpenCV camera axes (x right, y down, z forward)."""
+    forward, right, down = np.array([0.0, -1, 0]), np.array([-1.0, 0, 0]), np.array([0.0, 0, -1])
+    base = np.stack([right, down, forward], axis=1)
+    return Rotation.from_rotvec(np.radians(-MOUNT_PITCH_DEG) * right).as_matrix() @ base
+
+
+def headcam_poses(model, pose: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) camera-to-world poses of the forehead camera over a motion."""
+    import torch
+
+    from hps_core.body.skeleton import JOINT_INDEX as J
+
+    with torch.no_grad():
+        out = model.forward(torch.as_tensor(pose, dtype=torch.float64), torch.as_tensor(trans, dtype=torch.float64))
+    head_rot = out.rotations[:, J["head"]].numpy()
+    head_pos = out.joints[:, J["head"]].numpy()
+    poses = np.tile(np.eye(4), (len(pose), 1, 1))
+    poses[:, :3, :3] = head_rot @ mount_rotation()
+    poses[:, :3, 3] = head_pos + head_rot @ MOUNT_OFFSET
+    return poses
+
+
+def clap_sound(rate: int, seconds: float, clap_s: float, rng: np.random.Generator) -> np.ndarray:
+    """(N,) room tone with a clap at ``clap_s``: a band-limited burst, 0.3 ms attack, 5 ms decay."""
+    from scipy import signal
+
+    n = int(round(seconds * rate))
+    t = np.arange(n) / rate - clap_s
+    attack, tau = 0.0003, 0.005
+    envelope = np.where(t < 0, 0.0, np.where(t < attack, t / attack, np.exp(-(t - attack) / tau)))
+    envelope[t > 0.05] = 0.0
+    band = signal.butter(2, [600.0, min(8000.0, 0.45 * rate)], btype="bandpass", fs=rate, output="sos")
+    burst = signal.sosfilt(band, rng.standard_normal(n)) * envelope
+    burst *= 0.5 / max(np.abs(burst).max(), 1e-9)
+    tone = signal.sosfilt(signal.butter(2, 400.0, fs=rate, output="sos"), rng.standard_normal(n)) * 0.01
+    return (burst + tone).astype(np.float32)
+
+
+def _pose_json(m: np.ndarray) -> dict:
+    q = Rotation.from_matrix(m[:3, :3]).as_quat()
+    return {"position": [round(float(v), 6) for v in m[:3, 3]],
+            "quaternion": [round(float(v), 8) for v in (q[3], q[0], q[1], q[2])]}
+
+
+def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = True, log=print) -> dict:
+    """Write a synthetic capture into ``out``; returns the seconds each step took.
+    ``render=False`` skips the Blender renders (database photos and head-camera video)."""
+    from hps_core.body import load_body_model
+    from hps_core.camera import gopro_like
+    from hps_core.config import load_config
+    from hps_core.io.mvnx import write_mvnx
+    from hps_core.io.mvnx_schema import validate_mvnx
+    from hps_core.resample import resample_motion
+    from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
+    from hps_core.synth.database import write_database
+    from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps, write_video
+    from hps_core.synth.motion import make_motion
+    from hps_core.synth.scene import write_scene
+    from hps_core.synth.scene import SceneLayout
+    from hps_core.synth.xsens_export import ImuErrors, export_xsens
+
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    p = PRESETS[preset]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = {name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+             for k, name in enumerate(("scene", "database", "motion", "imu", "clock", "audio", "calibration"))}
+    timings: dict[str, float] = {}
+
+    def step(name):
+        timings[name] = time.perf_counter()
+        log(f"[{len(timings)}/7] {name}")
+
+    def done(name):
+        timings[name] = time.perf_counter() - timings[name]
+
+    step("scene")
+    write_scene(out, seeds["scene"], preset, spacing=p.scan_spacing)
+    layout = SceneLayout.from_json((out / "gt" / "scene.json").read_text())
+    glb = out / "scene" / "mesh.glb"
+    done("scene")
+
+    step("database")
+    if render:
+        write_database(out, glb, layout, seed=seeds["database"], width=p.database_width,
+                       max_stations=p.database_stations, log=lambda *_: None)
+    done("database")
+
+    step("motion")
+    model = load_body_model(load_config().body)
+    fps = float(p.fps)
+    motion = make_motion(model, layout, p.seconds, seeds["motion"], fps=fps)
+    frame_times = np.arange(len(motion.pose)) / fps
+    done("motion")
+
+    step("imu")
+    rng = np.random.default_rng(seeds["clock"])
+    offset = float(rng.uniform(1.0, 3.0))  # the suit starts first
+    scale = 1.0 + p.drift_ms_per_hour / 3.6e6
+    clap_video = 0.6  # seconds into the video
+    imu_rate = 60.0
+    imu_times = np.arange(int((offset + scale * frame_times[-1]) * imu_rate) + 1) / imu_rate
+    video_at_imu = (imu_times - offset) / scale
+    res = resample_motion(frame_times, motion.pose, motion.trans, video_at_imu, motion.contacts[:, :4])
+    recording = export_xsens(model, res.pose, res.trans, imu_rate, foot_contacts=res.flags,
+                             clap_times=[offset + scale * clap_video], errors=ImuErrors(), seed=seeds["imu"])
+    mvnx = out / "sensors" / "imu.mvnx"
+    mvnx.parent.mkdir(parents=True, exist_ok=True)
+    write_mvnx(mvnx, recording, version="4")
+    validate_mvnx(mvnx)
+    done("imu")
+
+    camera = gopro_like(*(p.video or (640, 360)))
+    cam_poses = headcam_poses(model, motion.pose, motion.trans)
+    step("headcam")
+    if p.video is not None and render:
+        from hps_blender.render import render_pinhole_views
+
+        pinhole = covering_pinhole(camera)
+        maps = distortion_maps(camera, pinhole)
+        views = render_pinhole_views(glb, cam_poses, pinhole.width, pinhole.height, pinhole.f)
+        audio_rate = 48000
+        audio = clap_sound(audio_rate, len(cam_poses) / fps, clap_video, np.random.default_rng(seeds["audio"]))
+        write_video(out / "sensors" / "headcam.mp4", (distort(v, maps) for v in views), p.fps, audio, audio_rate)
+    done("headcam")
+
+    step("calibration")
+    crng = np.random.default_rng(seeds["calibration"])
+    calib = out / "sensors" / "calibration"
+    calib.mkdir(parents=True, exist_ok=True)
+    # Boards held close, as one does for a wide lens: they fill much of the frame.
+    boards = random_board_poses(camera, 9, 6, 0.04, p.calibration_photos, crng, distance=(0.8, 1.4), max_tilt_deg=30)
+    for k, (rvec, tvec) in enumerate(boards):
+        image = render_checkerboard(camera, rvec, tvec, 9, 6, 0.04, rng=crng)
+        ok, png = cv2.imencode(".png", image)
+        write_atomic(calib / f"board_{k:02d}.png", png.tobytes())
+    done("calibration")
+
+    step("gt")
+    from hps_core.body.skeleton import VERTEX_SET_NAMES
+
+    with atomic_path(out / "gt" / "motion.npz") as tmp:
+        np.savez_compressed(tmp, pose=motion.pose.astype(np.float32), trans=motion.trans.astype(np.float32),
+                            contacts=motion.contacts, frame_times=frame_times, fps=np.float64(fps),
+                            body_model=np.array(model.name), contact_sets=np.array(VERTEX_SET_NAMES),
+                            segments=np.array(json.dumps(motion.segments)))
+    write_atomic(out / "gt" / "headcam_poses.json",
+                 json.dumps({str(k): _pose_json(m) for k, m in enumerate(cam_poses)}) + "\n")
+    camera.save(out / "gt" / "camera.json")
+    write_atomic(out / "gt" / "sync.json", json.dumps({
+        "mapping": "imu_time = offset_s + scale * video_time", "offset_s": offset, "scale": scale,
+        "drift_ms_per_hour": p.drift_ms_per_hour, "clap_video_time_s": clap_video,
+        "clap_imu_time_s": offset + scale * clap_video}, indent=2) + "\n")
+    write_atomic(out / "gt" / "seeds.json", json.dumps({"seed": seed, "preset": preset, **seeds}, indent=2) + "\n")
+    write_atomic(out / "capture.toml", f'# hps synth --preset {preset} --seed {seed}\n[capture]\nfps = {fps!r}\n'
+                                       f'subject = "synthetic-{seed}"\n\n[body]\nmodel = "{model.name}"\n\n'
+                                       '[inputs]\nimu = "sensors/imu.mvnx"\n'
+                                       + ('headcam = "sensors/headcam.mp4"\n' if p.video and render else "")
+                                       + 'calibration = "sensors/calibration"\n')
+    done("gt")
+    return timings
