@@ -98,7 +98,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and any(out.iterdir()) and not args.force:
         raise InputError(out, "output folder is not empty (pass --force to write into it)")
-    timings = synthesize(out, preset=args.preset, seed=args.seed)
+    timings = synthesize(out, preset=args.preset, seed=args.seed, scan_spacing=args.scan_spacing,
+                         drift_ms_per_hour=args.drift_ms_per_hour)
     print("done: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     return 0
 
@@ -161,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="the capture folder to write")
     p.add_argument("--force", action="store_true", help="write into a folder that is not empty")
+    p.add_argument("--scan-spacing", type=float, help="point spacing of scene/scan.ply in metres, 0.005 to 0.02")
+    p.add_argument("--drift-ms-per-hour", type=float, help="clock drift of the IMU against the video (default 87)")
     p.set_defaults(func=_cmd_synth)
     return parser
 

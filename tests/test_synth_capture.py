@@ -83,3 +83,13 @@ def test_same_seed_same_capture_other_seed_other_capture(tmp_path, anny_body):
     for key in a.files:
         np.testing.assert_array_equal(a[key], b[key])
     assert (tmp_path / "a" / "gt" / "scene.json").read_text() != (tmp_path / "c" / "gt" / "scene.json").read_text()
+
+
+def test_bad_synth_arguments(tmp_path):
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("keep me")
+    result = run_hps("synth", "--out", str(tmp_path / "full"))
+    assert result.returncode == 2 and "not empty" in result.stderr
+    assert (tmp_path / "full" / "x").read_text() == "keep me"
+    result = run_hps("synth", "--out", str(tmp_path / "new"), "--scan-spacing", "0.5")
+    assert result.returncode == 2 and "--scan-spacing" in result.stderr

@@ -21,6 +21,7 @@ Steps (each writes its files atomically; ``scripts/bench_synth.py`` times them):
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hps_core.capture import atomic_path, write_atomic
+from hps_core.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -103,7 +105,8 @@ def _pose_json(m: np.ndarray) -> dict:
             "quaternion": [round(float(v), 8) for v in (q[3], q[0], q[1], q[2])]}
 
 
-def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = True, log=print) -> dict:
+def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = True, scan_spacing: float | None = None,
+               drift_ms_per_hour: float | None = None, log=print) -> dict:
     """Write a synthetic capture into ``out``; returns the seconds each step took.
     ``render=False`` skips the Blender renders (database photos and head-camera video)."""
     from hps_core.body import load_body_model
@@ -121,8 +124,16 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     from hps_core.synth.xsens_export import ImuErrors, export_xsens
 
     if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+        raise InputError("--preset", f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     p = PRESETS[preset]
+    if scan_spacing is not None:
+        if not 0.005 <= scan_spacing <= 0.02:
+            raise InputError("--scan-spacing", f"{scan_spacing} m is outside 0.005 to 0.02")
+        p = dataclasses.replace(p, scan_spacing=scan_spacing)
+    if drift_ms_per_hour is not None:
+        if abs(drift_ms_per_hour) > 3600.0:
+            raise InputError("--drift-ms-per-hour", f"{drift_ms_per_hour} is not a plausible clock drift")
+        p = dataclasses.replace(p, drift_ms_per_hour=drift_ms_per_hour)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = {name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
