@@ -93,3 +93,20 @@ def test_bad_synth_arguments(tmp_path):
     assert (tmp_path / "full" / "x").read_text() == "keep me"
     result = run_hps("synth", "--out", str(tmp_path / "new"), "--scan-spacing", "0.5")
     assert result.returncode == 2 and "--scan-spacing" in result.stderr
+
+
+def test_ground_truth_contacts_touch_the_scene(tiny, anny_body):
+    """On the Anny subject of the capture: labelled feet on the floor without gliding,
+    hips on the seat."""
+    from hps_core.synth.motion import GtMotion, contact_report
+    from hps_core.synth.scene import SceneLayout
+
+    z = np.load(tiny / "gt" / "motion.npz")
+    layout = SceneLayout.from_json((tiny / "gt" / "scene.json").read_text())
+    motion = GtMotion(pose=z["pose"].astype(np.float64), trans=z["trans"].astype(np.float64),
+                      contacts=z["contacts"], fps=float(z["fps"]), segments=json.loads(str(z["segments"])))
+    report = contact_report(anny_body, layout, motion)
+    assert report["floor_gap_abs_mean_m"] < 0.005 and report["floor_gap_abs_max_m"] < 0.015
+    assert report["foot_slide_mean_m_s"] < 0.05
+    assert report["seat_gap_abs_max_m"] < 0.01
+    assert z["contacts"][:, 4].any()  # the subject sits at some point
