@@ -32,7 +32,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "capture"
         t0 = time.perf_counter()
-        timings = synthesize(out, args.preset, args.seed, log=lambda *_: None)
+        timings = synthesize(out, args.preset, args.seed,
+                             log=lambda msg: print(f"{time.perf_counter() - t0:7.1f} s  {msg}", flush=True))
         total = time.perf_counter() - t0
     print(f"hps synth --preset {args.preset} --seed {args.seed}")
     print(f"{'step':<14} {'seconds':>8}")

@@ -46,11 +46,14 @@ class SynthPreset:
     database_stations: int | None
     calibration_photos: int
     drift_ms_per_hour: float = 87.0
+    # Pinhole render density relative to the lens centre's: below 1 the video is a little
+    # softer (like a compressed action-camera video) and renders faster.
+    render_oversample: float = 1.0
 
 
 PRESETS = {
     "tiny": SynthPreset(10.0, (320, 180), Fraction(30000, 1001), 0.01, 320, 8, 12),
-    "demo": SynthPreset(60.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15),
+    "demo": SynthPreset(60.0, (640, 360), Fraction(30000, 1001), 0.01, 480, 20, 15, render_oversample=0.75),
     "bench": SynthPreset(180.0, None, Fraction(30, 1), 0.01, 480, None, 15),
 }
 
@@ -189,7 +192,7 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     if p.video is not None and render:
         from hps_blender.render import render_pinhole_views
 
-        pinhole = covering_pinhole(camera)
+        pinhole = covering_pinhole(camera, oversample=p.render_oversample)
         maps = distortion_maps(camera, pinhole)
         views = render_pinhole_views(glb, cam_poses, pinhole.width, pinhole.height, pinhole.f)
         audio_rate = 48000
