@@ -15,3 +15,16 @@ class InputError(Exception):
         self.source = str(source)
         self.problem = problem
         super().__init__(f"{self.source}: {problem}")
+
+
+def require_file(path: str | os.PathLike) -> None:
+    """An input error unless ``path`` is an existing, non-empty regular file."""
+    import pathlib
+
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise InputError(path, "file does not exist")
+    if not path.is_file():
+        raise InputError(path, "is not a file")
+    if path.stat().st_size == 0:
+        raise InputError(path, "file is empty")

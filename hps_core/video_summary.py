@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from hps_core.errors import InputError
+from hps_core.errors import InputError, require_file
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".avi")
 
@@ -56,12 +56,7 @@ def summarize_video(path: str | os.PathLike) -> dict:
     import av
 
     path = Path(path)
-    if not path.exists():
-        raise InputError(path, "file does not exist")
-    if not path.is_file():
-        raise InputError(path, "is not a file")
-    if path.stat().st_size == 0:
-        raise InputError(path, "file is empty")
+    require_file(path)
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError, UnicodeDecodeError) as exc:

@@ -74,7 +74,7 @@ import numpy as np
 from lxml import etree
 
 from hps_core.capture import atomic_path
-from hps_core.errors import InputError
+from hps_core.errors import InputError, require_file
 
 NAMESPACE = "http://www.xsens.com/mvn/mvnx"
 _Q = "{" + NAMESPACE + "}"
@@ -717,14 +717,6 @@ def _xml_errors(path: Path) -> Iterator[None]:
         raise InputError(path, f"cannot be read: {exc.strerror or exc}") from None
 
 
-def _check_file(path: Path) -> None:
-    if not path.exists():
-        raise InputError(path, "file does not exist")
-    if not path.is_file():
-        raise InputError(path, "is not a file")
-    if path.stat().st_size == 0:
-        raise InputError(path, "file is empty")
-
 
 def _root(path: Path, stream: IO[bytes]) -> tuple[str, dict[str, str], int]:
     """The root element's tag, attributes and line, from the first event of its own pass:
@@ -745,7 +737,7 @@ def read_mvnx(path: str | os.PathLike, channels: Iterable[str] | None = None) ->
     if isinstance(channels, str):
         raise TypeError("channels must be a collection of channel names, not one string")
     path = Path(path)
-    _check_file(path)
+    require_file(path)
     wanted = None if channels is None else frozenset(channels)
     reader = _Reader(path, wanted)
     handlers = {

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from lxml import etree
 
-from hps_core.errors import InputError
+from hps_core.errors import InputError, require_file
 
 SCHEMA_PATH = Path(__file__).parent / "schema" / "mvnx.xsd"
 # With a schema attached, lxml words a parse error as "line 437: b'Premature end of data ...'".
@@ -54,12 +54,7 @@ def validate_mvnx(path: str | os.PathLike) -> None:
     unreadable.
     """
     path = Path(path)
-    if not path.exists():
-        raise InputError(path, "file does not exist")
-    if not path.is_file():
-        raise InputError(path, "is not a file")
-    if path.stat().st_size == 0:
-        raise InputError(path, "file is empty")
+    require_file(path)
     schema = mvnx_schema()
     # lxml keeps one error log per thread, and an iterparse exception's log holds the earlier
     # parses' errors too: clear it, so the first error below is this file's.
