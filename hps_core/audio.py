@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.errors import InputError
+from hps_core.errors import InputError, require_file
 
 # Forward jumps in the audio timestamps larger than this are gaps (a dropped packet), and
 # are filled with silence so that later samples keep their time. Smaller ones are the
@@ -31,15 +31,15 @@ _SAMPLE_DTYPES = {"u8": (np.uint8, 128), "s16": (np.int16, 0), "s32": (np.int32,
                   "flt": (np.float32, 0.0), "dbl": (np.float64, 0.0)}
 
 
-def _open(path: str | os.PathLike):
+def open_media(path: str | os.PathLike):
+    """The PyAV container of a video or audio file; an input error naming it otherwise."""
     import av
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file does not exist")
+    require_file(path)
     try:
         return av.open(str(path))
-    except (av.FFmpegError, OSError) as exc:
+    except (av.FFmpegError, OSError, UnicodeDecodeError) as exc:
         raise InputError(path, f"cannot be opened as a video: {exc}") from None
 
 
@@ -79,7 +79,7 @@ def read_audio(path: str | os.PathLike, target_rate: int | None = None) -> tuple
     import av
 
     path = Path(path)
-    container = _open(path)
+    container = open_media(path)
     try:
         if not container.streams.audio:
             raise InputError(path, "has no audio stream (the clap sync needs the head camera's sound)")
@@ -156,7 +156,7 @@ def video_frame_times(path: str | os.PathLike) -> tuple[np.ndarray, float]:
     import av
 
     path = Path(path)
-    container = _open(path)
+    container = open_media(path)
     try:
         if not container.streams.video:
             raise InputError(path, "has no video stream")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from hps_core.errors import InputError, require_file
+from hps_core.errors import InputError
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".avi")
 
@@ -55,12 +55,10 @@ def summarize_video(path: str | os.PathLike) -> dict:
     """
     import av
 
+    from hps_core.audio import open_media
+
     path = Path(path)
-    require_file(path)
-    try:
-        container = av.open(str(path))
-    except (av.FFmpegError, OSError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"cannot be opened as a video: {exc}") from None
+    container = open_media(path)
     try:
         if not container.streams.video:
             raise InputError(path, "has no video stream")
