@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.errors import InputError
+from hps_core.errors import InputError, read_json
 
 PARAM_COUNT = {"PINHOLE": 4, "OPENCV": 8, "OPENCV_FISHEYE": 8}
 
@@ -83,18 +83,32 @@ class Camera:
     @classmethod
     def load(cls, path: Path) -> "Camera":
         path = Path(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise InputError(path, "camera file does not exist") from None
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise InputError(path, f"not valid JSON: {exc}") from None
+        data = read_json(path, "camera")
         try:
             extra = {k: v for k, v in data.items() if k not in ("model", "width", "height", "params")}
             return cls(str(data["model"]), int(data["width"]), int(data["height"]), np.asarray(data["params"], float),
                        extra)
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(path, f"not a camera.json (model, width, height, params): {exc}") from None
+
+
+def pose_to_json(cam_to_world: np.ndarray, digits: int | None = None) -> dict:
+    """A (4, 4) camera-to-world pose as ``{"position": [x, y, z], "quaternion": [w, x, y, z]}``,
+    the pose format of DESIGN.md, numbers rounded to ``digits`` decimals when given."""
+    from hps_core.rotations import matrix_to_wxyz
+
+    values = {"position": cam_to_world[:3, 3], "quaternion": matrix_to_wxyz(cam_to_world[:3, :3])}
+    return {k: [float(v) if digits is None else round(float(v), digits) for v in vec] for k, vec in values.items()}
+
+
+def pose_from_json(pose: dict) -> np.ndarray:
+    """The (4, 4) camera-to-world matrix of a :func:`pose_to_json` pose."""
+    from hps_core.rotations import wxyz_to_matrix
+
+    m = np.eye(4)
+    m[:3, :3] = wxyz_to_matrix(np.asarray(pose["quaternion"], dtype=np.float64))
+    m[:3, 3] = pose["position"]
+    return m
 
 
 def distort_normalized(xy: np.ndarray, k1: float, k2: float, p1: float, p2: float) -> np.ndarray:

@@ -17,6 +17,21 @@ class InputError(Exception):
         super().__init__(f"{self.source}: {problem}")
 
 
+def read_json(path: str | os.PathLike, what: str):
+    """The parsed JSON of input ``path``; an input error saying the ``what`` file does not
+    exist, or the JSON is not valid."""
+    import json
+    import pathlib
+
+    path = pathlib.Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, f"{what} file does not exist") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not valid JSON: {exc}") from None
+
+
 def require_file(path: str | os.PathLike) -> None:
     """An input error unless ``path`` is an existing, non-empty regular file."""
     import pathlib

@@ -22,12 +22,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.errors import InputError
 from hps_core.retarget import BVH_JOINT_MAPS, XSENS_SEGMENTS, SourceMotion, retarget
+from hps_core.rotations import wxyz_to_matrix
 
 CALIBRATION_PREFERENCE = ("tpose", "npose", "tpose-isb", "identity")
 
@@ -56,14 +56,6 @@ class ImuMotion:
         return float((len(self.times_s) - 1) / (self.times_s[-1] - self.times_s[0])) if len(self.times_s) > 1 else 0.0
 
 
-def _quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    flat = q.reshape(-1, 4)
-    norms = np.linalg.norm(flat, axis=1)
-    if not np.all(np.isfinite(norms)) or np.any(norms < 1e-6):
-        raise ValueError("zero or non-finite orientation quaternion")
-    return Rotation.from_quat(flat[:, [1, 2, 3, 0]]).as_matrix().reshape(q.shape[:-1] + (3, 3))
-
-
 def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
     from hps_core.io.mvnx import read_mvnx
 
@@ -79,14 +71,13 @@ def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
                                "re-export it from MVN with the calibration poses included")
     cal = rec.calibration[kind]
     quats = rec.channels["orientation"]
-    norms = np.linalg.norm(quats, axis=-1)
-    if np.any(norms < 1e-6):
-        t, s = np.argwhere(norms < 1e-6)[0]
-        raise InputError(path, f"zero orientation quaternion in motion frame {t}, segment {rec.segment_names[s]}")
-    try:
-        calib_rotations = _quat_wxyz_to_matrix(cal.orientation)
-    except ValueError as exc:
-        raise InputError(path, f"{kind} calibration frame: {exc}") from None
+    for where, q in (("motion frame", quats), (f"{kind} calibration frame", cal.orientation[None])):
+        bad = ~(np.linalg.norm(q, axis=-1) >= 1e-6)  # zero or non-finite
+        if bad.any():
+            t, s = np.argwhere(bad)[0]
+            frame = f" {t}" if where == "motion frame" else ""
+            raise InputError(path, f"zero orientation quaternion in {where}{frame}, segment {rec.segment_names[s]}")
+    calib_rotations = wxyz_to_matrix(cal.orientation)
     names = list(rec.segment_names)
     if "Pelvis" not in names:
         raise InputError(path, "has no Pelvis segment")

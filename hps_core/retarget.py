@@ -38,6 +38,7 @@ from scipy.spatial.transform import Rotation
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J, JOINT_NAMES, NUM_JOINTS, PARENTS
 from hps_core.body.tpose import LIMB_LINKS, limb_pose_globals, local_from_global, tpose_directions
+from hps_core.rotations import wxyz_to_matrix
 
 # SMPL joint -> Xsens MVN segment (MVNX files; 23 segments, or fewer for upper-body).
 XSENS_SEGMENTS: dict[str, str] = {
@@ -198,10 +199,7 @@ def retarget(source: SourceMotion, joint_map: dict[str, str], model: BodyModel) 
 
 def segment_matrices(rotations: np.ndarray) -> np.ndarray:
     """(T, S, 3, 3) from (T, S, 3, 3) matrices or (T, S, 4) w, x, y, z quaternions."""
-    if rotations.shape[-1] == 4:
-        flat = rotations.reshape(-1, 4)
-        return Rotation.from_quat(flat[:, [1, 2, 3, 0]]).as_matrix().reshape(rotations.shape[:-1] + (3, 3))
-    return rotations
+    return wxyz_to_matrix(rotations) if rotations.shape[-1] == 4 else rotations
 
 
 def global_joint_rotations(model: BodyModel, pose: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ from test_retarget import XSENS_NAMES, export_xsens
 
 from hps_core.body.capsule import make_capsule_body
 from hps_core.io.mvnx import MvnxPose, MvnxRecording, write_mvnx
+from hps_core.rotations import matrix_to_wxyz
 
 IMU_RATE = 60.0
 IMU_SECONDS = 20.0
@@ -21,11 +22,6 @@ OFFSET = 2.5  # imu_time = OFFSET + video_time: the suit started 2.5 s before th
 IMU_CLAPS = (3.2, 14.7)
 VIDEO_FPS = Fraction(30000, 1001)
 VIDEO_SECONDS = 24.0
-
-
-def quat_wxyz(matrices):
-    q = Rotation.from_matrix(matrices.reshape(-1, 3, 3)).as_quat()[:, [3, 0, 1, 2]]
-    return q.reshape(matrices.shape[:-2] + (4,))
 
 
 @pytest.fixture(scope="module")
@@ -50,9 +46,9 @@ def capture(tmp_path_factory):
         path=root / "sensors" / "walk.mvnx", version="4", mvn_version="2022.0.0", configuration="FullBody",
         frame_rate=IMU_RATE, segment_names=XSENS_NAMES, sensor_names=["Pelvis", "LeftHand", "RightHand"],
         joint_names=[], points={n: {} for n in XSENS_NAMES},
-        calibration={"tpose": MvnxPose("tpose", quat_wxyz(src.calib_rotations), src.calib_positions)},
+        calibration={"tpose": MvnxPose("tpose", matrix_to_wxyz(src.calib_rotations), src.calib_positions)},
         time_ms=t * 1000.0, timecode=[""] * frames, index=np.arange(frames),
-        channels={"orientation": quat_wxyz(src.rotations), "position": positions, "acceleration": acc},
+        channels={"orientation": matrix_to_wxyz(src.rotations), "position": positions, "acceleration": acc},
     )
     write_mvnx(rec.path, rec, version="4")
 

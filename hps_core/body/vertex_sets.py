@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hps_core.body.skeleton import JOINT_INDEX as J, VERTEX_SET_NAMES
-from hps_core.errors import InputError
+from hps_core.errors import InputError, read_json
 
 if TYPE_CHECKING:
     from hps_core.body.model import BodyModel
@@ -36,12 +36,7 @@ SHIPPED_DIR = Path(__file__).parent / "vertex_sets"
 
 def load_vertex_sets(path: Path, body_model: str, vertex_count: int) -> dict[str, np.ndarray]:
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "vertex-set file does not exist") from None
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not valid JSON: {exc}") from None
+    data = read_json(path, "vertex-set")
     if not isinstance(data, dict) or not isinstance(data.get("sets"), dict):
         raise InputError(path, 'expected an object with a "sets" table')
     if data.get("body_model") != body_model:

@@ -14,7 +14,6 @@ The output holds:
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from hps_core.body import load_body_model
 from hps_core.capture import atomic_path
 from hps_core.config import Config
 from hps_core.contacts import ContactConfig, contact_labels, detect_foot_contacts, detect_sitting
-from hps_core.errors import InputError
+from hps_core.errors import InputError, read_json
 from hps_core.imu_source import load_imu
 from hps_core.resample import resample_motion
 
@@ -32,11 +31,9 @@ def read_sync(path: Path | None) -> tuple[float, float]:
     """(offset_s, scale) of ``imu_time = offset_s + scale * video_time``; (0, 1) without a file."""
     if path is None:
         return 0.0, 1.0
+    data = read_json(path, "sync")
     try:
-        data = json.loads(Path(path).read_text())
         offset, scale = float(data["offset_s"]), float(data["scale"])
-    except FileNotFoundError:
-        raise InputError(path, "sync file does not exist") from None
     except (ValueError, KeyError, TypeError) as exc:
         raise InputError(path, f"not a sync file (needs offset_s and scale): {exc}") from None
     if not (np.isfinite(offset) and np.isfinite(scale) and 0.9 < scale < 1.1):

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.camera import Camera
+from hps_core.camera import Camera, pose_from_json, pose_to_json
 from hps_core.capture import atomic_path, write_atomic
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
 
@@ -112,9 +112,7 @@ def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int
             ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(photo, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
             assert ok
             write_atomic(db / "images" / image_name, jpg.tobytes())
-            q = Rotation.from_matrix(m[:3, :3]).as_quat()
-            poses[image_name] = {"camera": name, "position": [float(v) for v in m[:3, 3]],
-                                 "quaternion": [float(q[3]), float(q[0]), float(q[1]), float(q[2])]}
+            poses[image_name] = {"camera": name, **pose_to_json(m)}
     write_atomic(db / "cameras.json", json.dumps(cameras, indent=2) + "\n")
     write_atomic(db / "poses.json", json.dumps(poses, indent=1, sort_keys=True) + "\n")
     return {"stations": len(stations), "images": len(poses), "cameras": list(cameras)}
@@ -127,9 +125,5 @@ def load_database_poses(db: Path) -> tuple[dict[str, Camera], dict[str, tuple[st
             for k, v in json.loads((db / "cameras.json").read_text()).items()}
     poses = {}
     for name, p in json.loads((db / "poses.json").read_text()).items():
-        m = np.eye(4)
-        w, x, y, z = p["quaternion"]
-        m[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
-        m[:3, 3] = p["position"]
-        poses[name] = (p["camera"], m)
+        poses[name] = (p["camera"], pose_from_json(p))
     return cams, poses

@@ -102,18 +102,12 @@ def clap_sound(rate: int, seconds: float, clap_s: float, rng: np.random.Generato
     return (burst + tone).astype(np.float32)
 
 
-def _pose_json(m: np.ndarray) -> dict:
-    q = Rotation.from_matrix(m[:3, :3]).as_quat()
-    return {"position": [round(float(v), 6) for v in m[:3, 3]],
-            "quaternion": [round(float(v), 8) for v in (q[3], q[0], q[1], q[2])]}
-
-
 def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = True, scan_spacing: float | None = None,
                drift_ms_per_hour: float | None = None, log=print) -> dict:
     """Write a synthetic capture into ``out``; returns the seconds each step took.
     ``render=False`` skips the Blender renders (database photos and head-camera video)."""
     from hps_core.body import load_body_model
-    from hps_core.camera import gopro_like
+    from hps_core.camera import gopro_like, pose_to_json
     from hps_core.config import load_config
     from hps_core.io.mvnx import write_mvnx
     from hps_core.io.mvnx_schema import validate_mvnx
@@ -221,7 +215,7 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
                             body_model=np.array(model.name), contact_sets=np.array(VERTEX_SET_NAMES),
                             segments=np.array(json.dumps(motion.segments)))
     write_atomic(out / "gt" / "headcam_poses.json",
-                 json.dumps({str(k): _pose_json(m) for k, m in enumerate(cam_poses)}) + "\n")
+                 json.dumps({str(k): pose_to_json(m, digits=8) for k, m in enumerate(cam_poses)}) + "\n")
     camera.save(out / "gt" / "camera.json")
     write_atomic(out / "gt" / "sync.json", json.dumps({
         "mapping": "imu_time = offset_s + scale * video_time", "offset_s": offset, "scale": scale,

@@ -41,6 +41,7 @@ from scipy.spatial.transform import Rotation
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J, NUM_JOINTS, VERTEX_SET_NAMES
 from hps_core.body.tpose import limb_pose
+from hps_core.contacts import posed_vertices
 from hps_core.errors import InputError
 from hps_core.resample import slerp
 
@@ -118,10 +119,8 @@ def _smoothstep(u):
 
 
 def _fk(model: BodyModel, pose: np.ndarray, trans: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    with torch.no_grad():
-        out = model.forward(torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(trans, dtype=torch.float32),
-                            ids)
-    return out.vertices.numpy().astype(np.float64)
+    """(T, N, 3) float64 positions of vertices ``ids`` (skinned in float32, chunk by chunk)."""
+    return posed_vertices(model, pose, trans, ids).astype(np.float64)
 
 
 # --------------------------------------------------------------------------- gait

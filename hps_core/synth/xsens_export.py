@@ -33,6 +33,7 @@ from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.body.tpose import limb_pose, tpose_directions, tpose_pose
 from hps_core.io.mvnx import STANDARD_JOINTS, MvnxPose, MvnxRecording
 from hps_core.retarget import XSENS_SEGMENTS, global_joint_rotations
+from hps_core.rotations import matrix_to_wxyz
 
 SEGMENTS = ("Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head",
             "RightShoulder", "RightUpperArm", "RightForeArm", "RightHand",
@@ -163,7 +164,7 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
     acceleration += rng.normal(0, errors.acceleration_noise, acceleration.shape)
 
     channels = {
-        "orientation": _wxyz(orientation), "position": positions, "acceleration": acceleration,
+        "orientation": matrix_to_wxyz(orientation), "position": positions, "acceleration": acceleration,
     }
     if foot_contacts is not None:
         channels["footContacts"] = _flip_runs(np.asarray(foot_contacts, bool), errors.contact_flip_rate, rng)
@@ -177,7 +178,7 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
         cal_joints[:, :2] -= cal_joints[J["pelvis"], :2]
         rot = np.stack([WORLD_TO_SUIT @ g_c[J[SEGMENT_ROTATION_JOINT[s]]] @ g_t[J[SEGMENT_ROTATION_JOINT[s]]].T
                         @ WORLD_TO_SUIT.T for s in SEGMENTS])
-        calibration[kind] = MvnxPose(kind, _wxyz(rot), segment_positions(cal_joints) @ WORLD_TO_SUIT.T)
+        calibration[kind] = MvnxPose(kind, matrix_to_wxyz(rot), segment_positions(cal_joints) @ WORLD_TO_SUIT.T)
 
     tpose_pos = calibration["tpose"].position
     points = {seg: {} for seg in SEGMENTS}
@@ -193,12 +194,6 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
         index=np.arange(n), channels={k: np.round(v, 6) if v.dtype != bool else v for k, v in channels.items()},
         comment="synthetic recording (hps synth)",
     )
-
-
-def _wxyz(matrices: np.ndarray) -> np.ndarray:
-    q = Rotation.from_matrix(matrices.reshape(-1, 3, 3)).as_quat()[:, [3, 0, 1, 2]]
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)  # w >= 0, as MVN writes them
-    return q.reshape(matrices.shape[:-2] + (4,))
 
 
 def _npose(model: BodyModel) -> np.ndarray:
