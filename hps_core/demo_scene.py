@@ -8,11 +8,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.body.tpose import minimal_rotation, tpose_pose
+from hps_core.contacts import posed_vertices
 
 SKIN = (0.86, 0.68, 0.58)
 
@@ -65,11 +65,9 @@ def seated_pose(rest_joints: np.ndarray) -> np.ndarray:
     return pose
 
 
-def posed_vertices(model: BodyModel, pose: np.ndarray) -> np.ndarray:
-    with torch.no_grad():
-        out = model.forward(torch.as_tensor(pose[None]), torch.zeros(1, 3, dtype=torch.float64),
-                            np.arange(model.num_vertices))
-    return out.vertices[0].numpy()
+def full_mesh(model: BodyModel, pose: np.ndarray) -> np.ndarray:
+    """(V, 3) float64 vertices of the whole mesh in a (24, 3) pose, pelvis at the origin."""
+    return posed_vertices(model, pose[None], np.zeros((1, 3)), np.arange(model.num_vertices))[0].astype(np.float64)
 
 
 def build_demo_scene(model: BodyModel) -> tuple[list[ColouredMesh], dict]:
@@ -79,7 +77,7 @@ def build_demo_scene(model: BodyModel) -> tuple[list[ColouredMesh], dict]:
     meshes = [checker_floor()]
 
     # Seated on a bench whose height is the seated body's sole-to-hips drop.
-    seated = posed_vertices(model, seated_pose(model.rest_joints))
+    seated = full_mesh(model, seated_pose(model.rest_joints))
     seated -= [0.0, 0.0, seated[sole_ids, 2].min()]
     bench_top = float(seated[hips_ids, 2].min())
     hips_xy = seated[hips_ids, :2]
@@ -89,7 +87,7 @@ def build_demo_scene(model: BodyModel) -> tuple[list[ColouredMesh], dict]:
 
     # Standing in a T-pose on a 20 cm step beside the bench.
     step_h = 0.2
-    standing = posed_vertices(model, tpose_pose(model.rest_joints))
+    standing = full_mesh(model, tpose_pose(model.rest_joints))
     standing += [1.6, 0.2, step_h - standing[sole_ids, 2].min()]
     meshes += [box("step", [1.1, -0.2, 0.0], [2.1, 0.6, step_h], (0.45, 0.55, 0.65)),
                ColouredMesh("body_tpose", standing, model.faces, np.tile(SKIN, (len(standing), 1)))]
