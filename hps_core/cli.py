@@ -90,6 +90,55 @@ def _cmd_sync(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_map(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hps_core.stages import map as map_stage
+
+    capture, config = _stage_config(args)
+    modes = [m for m, given in (("scan", args.scan), ("colmap", args.colmap), ("sfm", args.sfm)) if given]
+    if capture is not None:
+        if modes:
+            raise InputError("map", "give a CAPTURE folder or one of --scan, --colmap, --sfm, not both")
+        map_stage.run_capture(capture)
+        return 0
+    if len(modes) != 1:
+        raise InputError("map", "give a CAPTURE folder, or exactly one of --scan, --colmap and --sfm")
+    _require(args, "images", "out")
+    images, out = Path(args.images), Path(args.out)
+    if args.scan:
+        _require(args, "cameras", "poses")
+        map_stage.map_scan(Path(args.scan), images, Path(args.cameras), Path(args.poses), out, config.map,
+                           figure_dir=Path(args.figures) if args.figures else None)
+    elif args.colmap:
+        map_stage.map_colmap(Path(args.colmap), images, out, config.map)
+    else:
+        from hps_core.camera import Camera
+
+        camera = Camera.load(Path(args.camera)) if args.camera else None
+        map_stage.map_sfm(images, out, config.map, camera=camera)
+    return 0
+
+
+def _cmd_localize(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hps_core.stages import localize
+
+    for name in ("every", "first", "last", "workers", "top_k", "max_side", "min_inliers"):
+        if getattr(args, name) is not None:
+            args.overrides.append(f"localize.{name}={getattr(args, name)}")
+    capture, config = _stage_config(args)
+    if capture is not None:
+        localize.run_capture(capture)
+        return 0
+    _require(args, "db", "camera", "out")
+    localize.run_localize(Path(args.db), Path(args.camera), Path(args.out), config.localize,
+                          video=Path(args.video) if args.video else None,
+                          images=Path(args.images) if args.images else None)
+    return 0
+
+
 def _cmd_synth(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -101,6 +150,18 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     timings = synthesize(out, preset=args.preset, seed=args.seed, scan_spacing=args.scan_spacing,
                          drift_ms_per_hour=args.drift_ms_per_hour)
     print("done: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hps_core.calibrate import options, run_calibrate
+
+    conf = options(model=args.model, fix_aspect_ratio=args.fix_aspect_ratio, zero_tangent=args.zero_tangent,
+                   max_views=args.max_views, stride=args.stride, subpix_window=args.subpix_window)
+    run_calibrate(Path(args.out), images=Path(args.images) if args.images else None,
+                  video=Path(args.video) if args.video else None, board=args.board, square=args.square, conf=conf)
     return 0
 
 
@@ -154,6 +215,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", help="head-camera video whose frame times are the clock (default: capture.fps)")
     p.set_defaults(func=_cmd_imu)
 
+    p = add("map", help="the localization database of a scene (scan, COLMAP model or SfM)",
+            description="Build the localization database (one HDF5 file): keypoints of the database photos "
+                        "with their 3D points, and a retrieval index. Scan mode lifts keypoints through point-index "
+                        "maps splatted from the scan; COLMAP mode triangulates them with an existing model's "
+                        "poses; SfM mode runs incremental SfM (pycolmap) when there is no scan. A capture folder "
+                        "uses scene/scan.ply and scene/database/ and writes CAPTURE/work/database.h5.")
+    p.add_argument("capture", nargs="?", help="capture folder (inputs and output from it)")
+    p.add_argument("--scan", metavar="PLY", help="scan mode: the scene's coloured point cloud")
+    p.add_argument("--colmap", metavar="MODEL_DIR", help="COLMAP mode: a sparse model of the photos")
+    p.add_argument("--sfm", action="store_true", help="SfM mode: reconstruct the photos with pycolmap")
+    p.add_argument("--images", metavar="DIR", help="the database photos")
+    p.add_argument("--cameras", help="scan mode: cameras.json ({name: camera.json entry})")
+    p.add_argument("--poses", help="scan mode: poses.json ({image: {camera, position, quaternion}})")
+    p.add_argument("--camera", help="SfM mode: known intrinsics shared by all photos (camera.json)")
+    p.add_argument("--figures", metavar="DIR", help="scan mode: write each photo beside its scan rendering here")
+    p.add_argument("--out", help="output database (.h5)")
+    p.set_defaults(func=_cmd_map)
+
+    p = add("localize", help="camera pose of every head-camera frame against the database",
+            description="Localize video frames or images against a database from `hps map`: undistort, "
+                        "extract features, retrieve the top-K database images, match, and solve the absolute "
+                        "pose with LO-RANSAC (pycolmap). Writes localization.json ({frame: pose or null}, "
+                        "camera-to-world) and localization_stats.json; a rerun skips frames already done.")
+    p.add_argument("capture", nargs="?", help="capture folder (work/database.h5, work/camera.json, the video)")
+    p.add_argument("--db", help="database from `hps map` (instead of a capture)")
+    p.add_argument("--camera", help="calibrated head camera, camera.json (instead of a capture)")
+    p.add_argument("--video", help="head-camera video")
+    p.add_argument("--images", metavar="DIR", help="query images (keys are the file stems)")
+    p.add_argument("--out", help="output localization.json")
+    p.add_argument("--every", type=int, help="localize every Nth frame")
+    p.add_argument("--first", type=int, help="first frame")
+    p.add_argument("--last", type=int, help="last frame (inclusive)")
+    p.add_argument("--workers", type=int, help="parallel processes (default 1)")
+    p.add_argument("--top-k", dest="top_k", type=int, help="database images retrieved per frame (default 40)")
+    p.add_argument("--max-side", dest="max_side", type=int, help="longer side frames are shrunk to (default 1024)")
+    p.add_argument("--min-inliers", dest="min_inliers", type=int, help="PnP inliers needed to accept a pose")
+    p.set_defaults(func=_cmd_localize)
+
     p = add("synth", help="write a synthetic capture with ground truth (scene, photos, IMU, video)",
             description="Write a complete synthetic capture: procedural scene and scan, database photos, "
                         "ground-truth motion, an Xsens MVNX recording with realistic errors, the head-camera "
@@ -165,6 +264,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scan-spacing", type=float, help="point spacing of scene/scan.ply in metres, 0.005 to 0.02")
     p.add_argument("--drift-ms-per-hour", type=float, help="clock drift of the IMU against the video (default 87)")
     p.set_defaults(func=_cmd_synth)
+
+    p = add("calibrate", help="camera intrinsics (camera.json) from checkerboard photos or a video of a board",
+            description="Find a checkerboard's inner corners (sub-pixel) in a folder of photos, or in frames "
+                        "sampled from a video (sharp, non-repeating views that cover the image, board sizes "
+                        "and tilts), and solve for the intrinsics with OpenCV. Views whose reprojection error "
+                        "stands out are dropped and the camera solved again; every view left out is listed "
+                        "in camera.json with its reason.")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--images", metavar="DIR", help="folder of checkerboard photos (.jpg, .png, ...)")
+    source.add_argument("--video", metavar="FILE", help="video of the checkerboard")
+    p.add_argument("--board", required=True, metavar="COLSxROWS", help="inner corners of the board, e.g. 9x6")
+    p.add_argument("--square", required=True, type=float, metavar="METERS", help="side of one square in metres")
+    p.add_argument("--out", required=True, help="output camera.json")
+    p.add_argument("--model", choices=("OPENCV", "FULL_OPENCV", "PINHOLE"), default="OPENCV",
+                   help="OPENCV: fx, fy, cx, cy, k1, k2, p1, p2 (k3 = 0, the default); FULL_OPENCV: k3 free too "
+                        "(OpenCV's 5 coefficients; k4..k6 written as 0); PINHOLE: no distortion")
+    p.add_argument("--fix-aspect-ratio", action="store_true", help="solve with fx = fy")
+    p.add_argument("--zero-tangent", action="store_true", help="solve with p1 = p2 = 0")
+    p.add_argument("--max-views", type=int, default=30, help="video: views kept for the solve (default 30)")
+    p.add_argument("--stride", type=int, default=0, help="video: look at every Nth frame (default: about 300 in all)")
+    p.add_argument("--subpix-window", type=int, default=0, metavar="PX",
+                   help="half-size of the sub-pixel corner window (default: 0.3 of the corner spacing, 3 to 11)")
+    p.set_defaults(func=_cmd_calibrate)
     return parser
 
 

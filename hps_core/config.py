@@ -80,12 +80,48 @@ class SyncSection:
 
 
 @dataclass
+class MapSection:
+    """The localization database (``hps map``)."""
+
+    extractor: str = "sift"  # local features (hps_core.features.EXTRACTORS)
+    max_keypoints: int = 4096  # per database image
+    sift_contrast: float = 0.02  # SIFT contrast threshold (OpenCV's default is 0.04)
+    codebook_size: int = 64  # VLAD words for retrieval
+    fisheye_fov_deg: float = 110.0  # field of view of the perspective camera fisheye photos are undistorted onto
+    point_size_m: float = 0.015  # splat width of a scan point: about 1.5x the scan spacing closes the lattice gaps
+    depth_tolerance: float = 0.03  # a keypoint whose 3x3 depths spread more than this fraction is on an edge
+    ratio: float = 0.8  # Lowe's ratio test (colmap and sfm modes)
+    exhaustive_below: int = 60  # colmap/sfm: match every pair below this many images, else by retrieval
+    sfm_pairs: int = 20  # colmap/sfm: retrieval neighbours matched per image
+    threads: int = 2  # pycolmap threads
+
+
+@dataclass
+class LocalizeSection:
+    """Head-camera self-localization against the database (``hps localize``)."""
+
+    max_side: int = 1024  # frames are shrunk to this longer side before feature extraction
+    max_keypoints: int = 4096
+    top_k: int = 40  # database images retrieved per frame (as in the paper)
+    ratio: float = 0.8  # Lowe's ratio test
+    max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)
+    min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)
+    every: int = 1  # localize every Nth frame
+    first: int = 0  # first frame
+    last: int = -1  # last frame (-1: to the end)
+    workers: int = 1  # parallel processes
+    fov_deg: float = 0.0  # perspective camera the frames are undistorted onto (0: same focal length, same size)
+
+
+@dataclass
 class Config:
     capture: CaptureSection = field(default_factory=CaptureSection)
     inputs: InputsSection = field(default_factory=InputsSection)
     body: BodySection = field(default_factory=BodySection)
     imu: ImuSection = field(default_factory=ImuSection)
     sync: SyncSection = field(default_factory=SyncSection)
+    map: MapSection = field(default_factory=MapSection)
+    localize: LocalizeSection = field(default_factory=LocalizeSection)
 
     def section(self, name: str) -> Any:
         return getattr(self, name)

@@ -45,3 +45,13 @@ def capsule_body():
     from hps_core.body.capsule import make_capsule_body
 
     return make_capsule_body()
+
+
+@pytest.fixture(scope="session")
+def tiny_capture(tmp_path_factory, anny_body):
+    """A `hps synth --preset tiny --seed 1` capture, made once per session (about a minute).
+    Tests may add files under its work/ folder, never change its inputs."""
+    out = tmp_path_factory.mktemp("synth") / "capture"
+    result = run_hps("synth", "--preset", "tiny", "--seed", "1", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    return out

@@ -14,11 +14,8 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory, anny_body):
-    out = tmp_path_factory.mktemp("synth") / "capture"
-    result = run_hps("synth", "--preset", "tiny", "--seed", "1", "--out", str(out))
-    assert result.returncode == 0, result.stderr
-    return out
+def tiny(tiny_capture):
+    return tiny_capture
 
 
 def test_the_capture_has_every_part(tiny):

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.camera import Camera
+from hps_core.camera import Camera, remap_maps
 
 
 @dataclass
@@ -28,7 +28,11 @@ class Pinhole:
 
     @property
     def K(self) -> np.ndarray:
-        return np.array([[self.f, 0, (self.width - 1) / 2], [0, self.f, (self.height - 1) / 2], [0, 0, 1.0]])
+        return self.camera.K
+
+    @property
+    def camera(self) -> Camera:
+        return Camera("PINHOLE", self.width, self.height, [self.f, self.f, (self.width - 1) / 2, (self.height - 1) / 2])
 
 
 def covering_pinhole(camera: Camera, oversample: float = 1.0, max_side: int = 4096) -> Pinhole:
@@ -41,7 +45,7 @@ def covering_pinhole(camera: Camera, oversample: float = 1.0, max_side: int = 40
     if (rays[:, 2] <= np.cos(np.radians(85))).any():
         raise ValueError("the camera sees beyond 170 degrees; a pinhole render cannot cover it")
     xy = np.abs(rays[:, :2] / rays[:, 2:3]).max(axis=0) * 1.01
-    f = float(camera.params[0]) * oversample  # the distorted camera's central density
+    f = camera.focal * oversample  # the distorted camera's central density
     width = int(np.ceil(2 * xy[0] * f)) | 1
     height = int(np.ceil(2 * xy[1] * f)) | 1
     scale = min(1.0, max_side / max(width, height))
@@ -49,11 +53,9 @@ def covering_pinhole(camera: Camera, oversample: float = 1.0, max_side: int = 40
 
 
 def distortion_maps(camera: Camera, pinhole: Pinhole) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) float32 maps for ``cv2.remap``: the pinhole pixel each camera pixel sees."""
-    u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
-    rays = camera.pixel_rays(np.stack([u.ravel(), v.ravel()], axis=1))
-    px = rays[:, :2] / rays[:, 2:3] * pinhole.f + [(pinhole.width - 1) / 2, (pinhole.height - 1) / 2]
-    return (px[:, 0].reshape(u.shape).astype(np.float32), px[:, 1].reshape(u.shape).astype(np.float32))
+    """(H, W) float32 maps for ``cv2.remap``: the pinhole pixel each camera pixel sees
+    (the inverse direction is :func:`hps_core.splat.undistortion_maps`)."""
+    return remap_maps(camera, pinhole.camera)
 
 
 def distort(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

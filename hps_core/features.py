@@ -1,0 +1,106 @@
+"""Local features: keypoints and descriptors of one image.
+
+The default extractor is OpenCV's SIFT with RootSIFT descriptors (Arandjelovic and
+Zisserman 2012: L1-normalize, then square root; the dot product of two RootSIFT
+descriptors is the Hellinger kernel of the SIFT histograms, which matches better than
+SIFT's Euclidean distance). It needs no learned weights.
+
+A learned extractor (SuperPoint, DISK, ...) plugs in as any callable with a ``name``,
+a ``conf`` dict, and ``__call__(gray) -> Features``, registered in :data:`EXTRACTORS`.
+
+Keypoints use OpenCV pixel coordinates (pixel centres at integers). COLMAP puts pixel
+centres at +0.5; :func:`to_colmap_pixels` converts at that boundary.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class Features:
+    keypoints: np.ndarray  # (N, 2) float32 pixels
+    descriptors: np.ndarray  # (N, D) float32, unit L2 norm
+    scores: np.ndarray  # (N,) float32 detector response, higher is stronger
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+    def subset(self, keep: np.ndarray) -> "Features":
+        return Features(self.keypoints[keep], self.descriptors[keep], self.scores[keep])
+
+    def scaled(self, factor: float) -> "Features":
+        """The same features with keypoints in an image ``factor`` times larger."""
+        # Pixel centres sit at integers, so scaling is about the centre of pixel 0, shifted by half a pixel.
+        kp = (self.keypoints + 0.5) * factor - 0.5
+        return Features(kp.astype(np.float32), self.descriptors, self.scores)
+
+
+class Extractor(Protocol):
+    name: str
+    conf: dict
+
+    def __call__(self, gray: np.ndarray) -> Features: ...
+
+
+class SiftExtractor:
+    """OpenCV SIFT, RootSIFT descriptors, the ``max_keypoints`` strongest kept."""
+
+    name = "sift"
+
+    def __init__(self, max_keypoints: int = 4096, contrast_threshold: float = 0.02, edge_threshold: float = 10.0):
+        self.conf = {"max_keypoints": int(max_keypoints), "contrast_threshold": float(contrast_threshold),
+                     "edge_threshold": float(edge_threshold)}
+        # A lower contrast threshold than OpenCV's 0.04: indoor scenes have large weakly textured
+        # walls, and the max_keypoints cap keeps the strongest anyway.
+        self._sift = cv2.SIFT_create(nfeatures=self.conf["max_keypoints"], contrastThreshold=contrast_threshold,
+                                     edgeThreshold=edge_threshold)
+
+    def __call__(self, gray: np.ndarray) -> Features:
+        """Features of a (H, W) uint8 image."""
+        if gray.ndim != 2 or gray.dtype != np.uint8:
+            raise ValueError(f"expected a (H, W) uint8 image, got {gray.shape} {gray.dtype}")
+        kps, desc = self._sift.detectAndCompute(gray, None)
+        if not kps:
+            return Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), np.zeros(0, np.float32))
+        xy = np.array([k.pt for k in kps], dtype=np.float32)
+        scores = np.array([k.response for k in kps], dtype=np.float32)
+        # OpenCV may return a few more than nfeatures (ties), and duplicates for several orientations.
+        order = np.argsort(-scores, kind="stable")[: self.conf["max_keypoints"]]
+        desc = desc[order].astype(np.float32)
+        desc /= np.maximum(desc.sum(axis=1, keepdims=True), 1e-12)
+        return Features(xy[order], np.sqrt(desc), scores[order])
+
+
+EXTRACTORS: dict[str, Callable[..., Extractor]] = {"sift": SiftExtractor}
+
+
+def make_extractor(name: str, **conf) -> Extractor:
+    if name not in EXTRACTORS:
+        raise ValueError(f"unknown feature extractor {name!r} (known: {', '.join(EXTRACTORS)})")
+    return EXTRACTORS[name](**conf)
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 of an RGB (H, W, 3) or gray image."""
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+
+def resize_max_side(image: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
+    """The image shrunk so that its longer side is at most ``max_side`` (never enlarged),
+    and the factor from the returned image's pixels to the original's."""
+    h, w = image.shape[:2]
+    scale = max(h, w) / max_side
+    if scale <= 1.0:
+        return image, 1.0
+    size = (int(round(w / scale)), int(round(h / scale)))
+    small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    return small, w / size[0]
+
+
+def to_colmap_pixels(xy: np.ndarray) -> np.ndarray:
+    """OpenCV pixel coordinates (centres at integers) to COLMAP's (centres at +0.5)."""
+    return np.asarray(xy, dtype=np.float64) + 0.5

@@ -1,0 +1,42 @@
+"""Descriptor matching: nearest neighbours with Lowe's ratio test and a mutual check.
+
+Exact matching with one matrix product per image pair (torch, float32): for unit
+descriptors the squared distance is ``2 - 2 * dot``. A learned matcher (SuperGlue,
+LightGlue) plugs in as any callable ``(query Features, database Features) -> (K, 2)``
+registered in :data:`MATCHERS`.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import torch
+
+
+def mutual_ratio_matches(query: np.ndarray | torch.Tensor, database: np.ndarray | torch.Tensor,
+                         ratio: float = 0.8) -> np.ndarray:
+    """(K, 2) int64 index pairs [query row, database row] of (N, D) and (M, D) unit
+    descriptors that are each other's nearest neighbours and pass the ratio test
+    (nearest distance below ``ratio`` times the second nearest)."""
+    q = torch.as_tensor(query, dtype=torch.float32)
+    d = torch.as_tensor(database, dtype=torch.float32)
+    if len(q) == 0 or len(d) == 0:
+        return np.zeros((0, 2), np.int64)
+    sim = q @ d.T  # (N, M)
+    if d.shape[0] >= 2:
+        top, idx = sim.topk(2, dim=1)
+        dist = (2 - 2 * top).clamp_min(0).sqrt()
+        passes = dist[:, 0] < ratio * dist[:, 1]
+    else:
+        top, idx = sim.max(dim=1, keepdim=True)
+        passes = torch.ones(len(q), dtype=torch.bool)
+    nearest = idx[:, 0]
+    back = sim.argmax(dim=0)  # (M,) the nearest query row of each database row
+    mutual = back[nearest] == torch.arange(len(q))
+    keep = torch.nonzero(passes & mutual).squeeze(1)
+    return torch.stack([keep, nearest[keep]], dim=1).numpy().astype(np.int64)
+
+
+MATCHERS: dict[str, Callable[..., Callable]] = {
+    "mutual_ratio": lambda ratio=0.8: (lambda q, d: mutual_ratio_matches(q.descriptors, d.descriptors, ratio)),
+}

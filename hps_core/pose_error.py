@@ -1,0 +1,41 @@
+"""Camera-pose accuracy: position and rotation errors against reference poses, and the
+similarity transform that brings a model-frame reconstruction (SfM) onto them."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(scale s, rotation R (3, 3), translation t (3,)) minimizing |dst - (s R src + t)|^2
+    over (N, 3) point pairs (Umeyama 1991)."""
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    if len(src) < 3:
+        raise ValueError("a similarity transform needs at least 3 point pairs")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    a, b = src - mu_s, dst - mu_d
+    cov = b.T @ a / len(src)
+    u, d, vt = np.linalg.svd(cov)
+    sign = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[2, 2] = -1
+    rot = u @ sign @ vt
+    scale = float(np.trace(np.diag(d) @ sign) / (a * a).sum(1).mean())
+    return scale, rot, mu_d - scale * rot @ mu_s
+
+
+def apply_similarity(poses: np.ndarray, scale: float, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) camera-to-world poses moved by x -> s R x + t (the camera axes turn by R)."""
+    out = np.array(poses, dtype=float, copy=True)
+    out[:, :3, :3] = rot @ out[:, :3, :3]
+    out[:, :3, 3] = (scale * (rot @ out[:, :3, 3].T)).T + trans
+    return out
+
+
+def pose_errors(estimated: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) position errors (same unit as the poses) and (N,) rotation errors in degrees of
+    (N, 4, 4) camera-to-world poses."""
+    estimated, reference = np.asarray(estimated, float), np.asarray(reference, float)
+    dpos = np.linalg.norm(estimated[:, :3, 3] - reference[:, :3, 3], axis=1)
+    rel = np.einsum("nji,njk->nik", estimated[:, :3, :3], reference[:, :3, :3])
+    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
+    return dpos, np.degrees(np.arccos(cos))

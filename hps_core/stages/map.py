@@ -1,0 +1,464 @@
+"""``hps map``: the localization database (:mod:`hps_core.feature_db`) of a scene.
+
+Three ways to get the 3D point of each database keypoint:
+
+- **scan** (the paper's way): the database photos have known intrinsics
+  (``cameras.json``) and poses (``poses.json``) in the scan's frame. Each photo and the
+  scan's splat rendering from the same camera (:mod:`hps_core.splat`, a point-index
+  map) are undistorted onto one perspective camera (images bilinearly, index maps by
+  nearest neighbour); keypoints are detected on the undistorted photo, and each is
+  lifted onto its keypoint ray at the depth of the scan point seen at that pixel.
+  Keypoints whose 3x3 neighbourhood spans a depth edge, or sees no scan point, are
+  dropped: their depth is ambiguous.
+- **colmap**: an existing COLMAP sparse model of the photos. Our keypoints are matched
+  between co-visible images, verified, and triangulated with the model's fixed poses
+  (``pycolmap.triangulate_points``); the 3D point of a keypoint is its track's point.
+- **sfm**: no scan and no model: incremental SfM with pycolmap on our keypoints and
+  matches. The database is then in the SfM model's own frame and scale. The model is
+  kept beside the database (``<out>.sfm/``) to open in COLMAP.
+
+Rebuilds are incremental in scan mode: an image whose photo, camera, pose, scan and
+settings are unchanged is copied from the previous database instead of recomputed.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hps_core.camera import Camera, pose_from_json
+from hps_core.config import MapSection
+from hps_core.errors import InputError, read_json, require_file
+from hps_core.feature_db import DbImage, FeatureDatabase
+from hps_core.features import Features, make_extractor, to_gray
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+
+
+def extractor_for(conf: MapSection):
+    return make_extractor(conf.extractor, max_keypoints=conf.max_keypoints, contrast_threshold=conf.sift_contrast)
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an image file; an input error when it cannot be read."""
+    require_file(path)
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise InputError(path, "not a readable image")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def list_images(folder: Path) -> list[str]:
+    """Image names (relative paths, sorted) under ``folder``."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(folder, "image folder does not exist")
+    names = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not names:
+        raise InputError(folder, f"no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+    return names
+
+
+def _file_stamp(path: Path) -> list:
+    st = Path(path).stat()
+    return [st.st_size, st.st_mtime_ns]
+
+
+def _stamp(*parts) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="img", leave=False, dynamic_ncols=True)
+
+
+# ---------------------------------------------------------------- scan mode
+
+def lift_keypoints(keypoints: np.ndarray, index: np.ndarray, points: np.ndarray, camera: Camera,
+                   cam_to_world: np.ndarray, depth_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) keep mask and (N, 3) world points of (N, 2) keypoints of a perspective
+    ``camera`` (PINHOLE) through its (H, W) point-index map of the (P, 3) scan."""
+    h, w = index.shape
+    u = np.clip(np.rint(keypoints[:, 0]).astype(np.int64), 0, w - 1)
+    v = np.clip(np.rint(keypoints[:, 1]).astype(np.int64), 0, h - 1)
+    d = np.array([-1, 0, 1])
+    nv = np.clip(v[:, None, None] + d[None, :, None], 0, h - 1)
+    nu = np.clip(u[:, None, None] + d[None, None, :], 0, w - 1)
+    neigh = index[nv, nu].reshape(len(keypoints), 9)  # (N, 9), centre at 4
+    valid = (neigh >= 0).all(axis=1)
+    rot, centre = cam_to_world[:3, :3], cam_to_world[:3, 3]
+    local = (points[np.maximum(neigh, 0)] - centre) @ rot  # (N, 9, 3) camera frame
+    z = local[..., 2]
+    zc = z[:, 4]
+    keep = valid & (zc > 0) & ((z.max(axis=1) - z.min(axis=1)) <= depth_tolerance * np.maximum(zc, 1e-9))
+    # The keypoint's ray meets the surface through its 3x3 scan points (a least-squares plane),
+    # not the visible point itself, which may sit up to half a splat to the side.
+    mean = local.mean(axis=1)
+    normal = np.linalg.svd(local - mean[:, None], full_matrices=False)[2][:, 2]  # (N, 3)
+    fx, fy, cx, cy = camera.params[:4]
+    rays = np.stack([(keypoints[:, 0] - cx) / fx, (keypoints[:, 1] - cy) / fy, np.ones(len(keypoints))], axis=1)
+    facing = np.einsum("ij,ij->i", normal, rays)
+    grazing = np.abs(facing) < 0.1 * np.linalg.norm(rays, axis=1)
+    depth = np.where(grazing, zc, np.einsum("ij,ij->i", normal, mean) / np.where(grazing, 1.0, facing))
+    keep &= ~grazing & (np.abs(depth - zc) <= depth_tolerance * np.maximum(zc, 1e-9))
+    world = (rays * depth[:, None]) @ rot.T + centre
+    return keep, world
+
+
+def perspective_target(camera: Camera, fov_deg: float) -> Camera:
+    """The fixed perspective camera an image of ``camera`` is undistorted onto: for a
+    fisheye (or OCam) camera, a pinhole of ``fov_deg`` at its central focal length; for
+    the others, the same intrinsics without the distortion (``fov_deg`` 0), or that field
+    of view when ``fov_deg`` is given."""
+    from hps_core.splat import perspective_camera
+
+    if camera.model in ("OPENCV_FISHEYE", "OCAM") or fov_deg > 0:
+        return perspective_camera(camera, fov_deg or 110.0)
+    return Camera("PINHOLE", camera.width, camera.height, camera.params[:4])
+
+
+def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: Path, out: Path,
+             conf: MapSection, figure_dir: Path | None = None, log=print) -> dict:
+    from hps_core.splat import render_splats, undistort_image, undistort_index_map, undistortion_maps
+
+    started = time.perf_counter()
+    require_file(scan_path)
+    cameras_json = read_json(cameras_path, "cameras")
+    poses_json = read_json(poses_path, "poses")
+    try:
+        cameras = {k: Camera(v["model"], v["width"], v["height"], v["params"]) for k, v in cameras_json.items()}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(cameras_path, f"not a cameras.json ({{name: camera.json entry}}): {exc}") from None
+    poses: dict[str, tuple[str, np.ndarray]] = {}
+    for name, p in poses_json.items():
+        try:
+            if p["camera"] not in cameras:
+                raise InputError(poses_path, f"{name}: camera {p['camera']!r} is not in {cameras_path}")
+            poses[name] = (p["camera"], pose_from_json(p))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(poses_path, f"{name}: not a pose ({{camera, position, quaternion}}): {exc}") from None
+    if not poses:
+        raise InputError(poses_path, "no posed images")
+    for name in poses:
+        require_file(Path(images_dir) / name)
+
+    points, colors = load_scan(scan_path)
+    log(f"scan {scan_path}: {len(points):,} points; {len(poses)} photos from {len(cameras)} camera(s)")
+    extractor = extractor_for(conf)
+    settings = {"extractor": extractor.name, **extractor.conf, "depth_tolerance": conf.depth_tolerance,
+                "fisheye_fov_deg": conf.fisheye_fov_deg, "point_size": conf.point_size_m}
+    scan_stamp = _file_stamp(scan_path)
+    previous = _previous(out, "scan")
+    targets = {k: perspective_target(c, conf.fisheye_fov_deg if c.model in ("OPENCV_FISHEYE", "OCAM") else 0.0)
+               for k, c in cameras.items()}
+    maps = {k: undistortion_maps(c, targets[k]) for k, c in cameras.items()}
+    images, reused = [], 0
+    bar = _progress(len(poses), "map (scan)")
+    for name in sorted(poses):
+        cam_name, cam_to_world = poses[name]
+        stamp = _stamp(_file_stamp(Path(images_dir) / name), cameras_json[cam_name], cam_to_world.tolist(),
+                       scan_stamp, settings)
+        old = previous.reusable(name, stamp) if previous else None
+        if old is not None:
+            images.append(old)
+            reused += 1
+            bar.update()
+            continue
+        camera, target = cameras[cam_name], targets[cam_name]
+        photo = read_rgb(Path(images_dir) / name)
+        if photo.shape[:2] != (camera.height, camera.width):
+            raise InputError(Path(images_dir) / name, f"is {photo.shape[1]}x{photo.shape[0]}, but camera "
+                                                      f"{cam_name!r} is {camera.width}x{camera.height}")
+        rendered, index, _ = render_splats(points, colors, camera, cam_to_world, point_size=conf.point_size_m)
+        flat = undistort_image(photo, maps[cam_name])
+        flat_index = undistort_index_map(index, maps[cam_name])
+        feats = extractor(to_gray(flat))
+        keep, world = lift_keypoints(feats.keypoints, flat_index, points, target, cam_to_world, conf.depth_tolerance)
+        f = feats.subset(keep)
+        images.append(DbImage(name, f.keypoints, f.descriptors.astype(np.float16), world[keep].astype(np.float32),
+                              target.to_json(), cam_to_world, stamp))
+        if figure_dir is not None:
+            _write_side_by_side(Path(figure_dir) / f"{Path(name).stem}.jpg", photo, rendered)
+        bar.update()
+    bar.close()
+    db = FeatureDatabase("scan", "scene", {"name": extractor.name, **extractor.conf}, images,
+                         meta={"source": str(scan_path), "images": str(images_dir), "settings": settings})
+    db.finalize(conf.codebook_size)
+    db.save(out)
+    kept = [len(im.keypoints) for im in images]
+    summary = {"mode": "scan", "images": len(images), "reused": reused, "keypoints_3d": int(sum(kept)),
+               "median_keypoints_3d": float(np.median(kept)), "seconds": round(time.perf_counter() - started, 2)}
+    log(f"wrote {out}: {summary['images']} images ({reused} unchanged), {summary['keypoints_3d']:,} keypoints "
+        f"with 3D points (median {summary['median_keypoints_3d']:.0f} per image)")
+    return summary
+
+
+def load_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 3) float32 points and (P, 3) uint8 colours of a coloured point cloud (PLY)."""
+    from hps_core.scene_io import load_scene
+
+    try:
+        cloud = load_scene(path)
+    except Exception as exc:  # trimesh raises many types on a damaged file
+        raise InputError(path, f"cannot read the scan: {exc}") from None
+    vertices = np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))), dtype=np.float32)
+    if len(vertices) == 0:
+        raise InputError(path, "the scan has no points")
+    colors = getattr(cloud, "colors", None)
+    if colors is None or len(colors) != len(vertices):
+        visual = getattr(cloud, "visual", None)
+        colors = getattr(visual, "vertex_colors", None)
+    colors = np.full((len(vertices), 3), 200, np.uint8) if colors is None or len(colors) != len(vertices) \
+        else np.asarray(colors)[:, :3].astype(np.uint8)
+    return vertices, colors
+
+
+def _write_side_by_side(path: Path, photo: np.ndarray, rendered: np.ndarray) -> None:
+    from hps_core.capture import write_atomic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    both = np.concatenate([photo, rendered], axis=1)
+    ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(both, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    write_atomic(path, jpg.tobytes())
+
+
+def _previous(out: Path, mode: str) -> FeatureDatabase | None:
+    """The database being rebuilt, when it exists, is readable and was built the same way."""
+    if not Path(out).exists():
+        return None
+    try:
+        db = FeatureDatabase.load(out)
+    except InputError:
+        return None
+    return db if db.mode == mode else None
+
+
+# ---------------------------------------------------------------- COLMAP modes
+
+def _extract_all(images_dir: Path, names: list[str], extractor, log) -> dict[str, Features]:
+    feats = {}
+    bar = _progress(len(names), "features")
+    for name in names:
+        feats[name] = extractor(to_gray(read_rgb(Path(images_dir) / name)))
+        bar.update()
+    bar.close()
+    return feats
+
+
+def _retrieval_pairs(names: list[str], feats: dict[str, Features], per_image: int, codebook_size: int) -> set:
+    from hps_core.retrieval import top_k, train_codebook, vlad
+
+    desc = np.concatenate([feats[n].descriptors for n in names])
+    codebook = train_codebook(desc, min(codebook_size, max(2, len(desc) // 20)))
+    g = np.stack([vlad(feats[n].descriptors, codebook) for n in names])
+    pairs = set()
+    for i in range(len(names)):
+        for j in top_k(g[i], g, per_image + 1):
+            if j != i:
+                pairs.add((min(i, j), max(i, j)))
+    return pairs
+
+
+def _match_into(db_path: Path, pairs_path: Path, names: list[str], feats: dict[str, Features],
+                pairs: set, ratio: float) -> int:
+    """Write the keypoints and the matches of ``pairs`` (index pairs into ``names``) into the
+    COLMAP database whose images already exist; returns the number of matches."""
+    import pycolmap
+
+    from hps_core.features import to_colmap_pixels
+    from hps_core.matching import mutual_ratio_matches
+
+    total = 0
+    with pycolmap.Database.open(str(db_path)) as db:
+        ids = {im.name: im.image_id for im in db.read_all_images()}
+        for name in names:
+            db.write_keypoints(ids[name], to_colmap_pixels(feats[name].keypoints).astype(np.float32))
+        lines = []
+        for i, j in sorted(pairs):
+            a, b = names[i], names[j]
+            m = mutual_ratio_matches(feats[a].descriptors, feats[b].descriptors, ratio)
+            if len(m) >= 15:
+                db.write_matches(ids[a], ids[b], m.astype(np.uint32))
+                lines.append(f"{a} {b}")
+                total += len(m)
+    Path(pairs_path).write_text("\n".join(lines) + "\n")
+    return total
+
+
+def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> list[DbImage]:
+    images = []
+    for image in rec.images.values():
+        if image.name not in feats or not image.has_pose:
+            continue
+        f = feats[image.name]
+        ids = np.array([p.point3D_id if p.has_point3D() else -1 for p in image.points2D], dtype=np.int64)
+        keep = np.nonzero(ids >= 0)[0]
+        xyz = np.array([rec.points3D[int(k)].xyz for k in ids[keep]], dtype=np.float32).reshape(-1, 3)
+        world_from_cam = image.cam_from_world().inverse()
+        cam_to_world = np.eye(4)
+        cam_to_world[:3, :4] = world_from_cam.matrix()
+        cam = rec.cameras[image.camera_id]
+        images.append(DbImage(image.name, f.keypoints[keep], f.descriptors[keep].astype(np.float16), xyz,
+                              {"model": cam.model.name, "width": cam.width, "height": cam.height,
+                               "params": [float(p) for p in cam.params]}, cam_to_world))
+    images.sort(key=lambda im: names.index(im.name))
+    return images
+
+
+def map_sfm(images_dir: Path, out: Path, conf: MapSection, camera: Camera | None = None, log=print) -> dict:
+    """Incremental SfM (pycolmap) on our features; ``camera`` fixes shared intrinsics when known."""
+    import pycolmap
+
+    started = time.perf_counter()
+    names = list_images(images_dir)
+    if len(names) < 3:
+        raise InputError(images_dir, f"SfM needs at least 3 images, found {len(names)}")
+    extractor = extractor_for(conf)
+    feats = _extract_all(images_dir, names, extractor, log)
+    pairs = ({(i, j) for i in range(len(names)) for j in range(i + 1, len(names))}
+             if len(names) <= conf.exhaustive_below else _retrieval_pairs(names, feats, conf.sfm_pairs,
+                                                                           conf.codebook_size))
+    with tempfile.TemporaryDirectory(prefix="hps_sfm_") as tmp:
+        tmp = Path(tmp)
+        reader = pycolmap.ImageReaderOptions()
+        if camera is not None:
+            reader.camera_model = camera.model
+            reader.camera_params = ",".join(str(float(p)) for p in _colmap_params(camera))
+        pycolmap.Database.open(str(tmp / "database.db")).close()  # import_images wants an existing file
+        pycolmap.import_images(str(tmp / "database.db"), str(images_dir), pycolmap.CameraMode.SINGLE, names, reader)
+        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf.ratio)
+        log(f"{len(pairs)} image pairs, {n:,} matches; verifying")
+        pycolmap.verify_matches(str(tmp / "database.db"), str(tmp / "pairs.txt"))
+        options = pycolmap.IncrementalPipelineOptions()
+        options.random_seed = 0
+        options.num_threads = conf.threads
+        if camera is not None:
+            options.ba_refine_focal_length = options.ba_refine_principal_point = False
+            options.ba_refine_extra_params = False
+        log("incremental SfM")
+        models = pycolmap.incremental_mapping(str(tmp / "database.db"), str(images_dir), str(tmp / "sparse"), options)
+        if not models:
+            raise InputError(images_dir, "SfM registered no images: do the photos overlap enough?")
+        rec = max(models.values(), key=lambda r: r.num_reg_images())
+        sfm_dir = Path(str(out) + ".sfm")
+        if sfm_dir.exists():
+            shutil.rmtree(sfm_dir)
+        sfm_dir.mkdir(parents=True)
+        rec.write(str(sfm_dir))
+    images = _db_images_from_model(rec, feats, names)
+    db = FeatureDatabase("sfm", "model", {"name": extractor.name, **extractor.conf}, images,
+                         meta={"source": str(images_dir), "model": str(sfm_dir),
+                               "unregistered": sorted(set(names) - {im.name for im in images})})
+    db.finalize(conf.codebook_size)
+    db.save(out)
+    summary = {"mode": "sfm", "images": len(names), "registered": len(images), "points3d": rec.num_points3D(),
+               "seconds": round(time.perf_counter() - started, 2)}
+    log(f"wrote {out}: {len(images)}/{len(names)} images registered, {rec.num_points3D():,} 3D points; "
+        f"model in {sfm_dir}")
+    return summary
+
+
+def _colmap_params(camera: Camera) -> np.ndarray:
+    """COLMAP's parameters of a camera: the same order, pixel centres at +0.5."""
+    params = camera.params.copy()
+    params[2:4] += 0.5
+    return params
+
+
+def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
+    """Our features triangulated with the fixed poses of an existing COLMAP model."""
+    import pycolmap
+
+    started = time.perf_counter()
+    model_dir = Path(model_dir)
+    if not model_dir.is_dir():
+        raise InputError(model_dir, "COLMAP model folder does not exist")
+    try:
+        reference = pycolmap.Reconstruction(str(model_dir))
+    except Exception as exc:  # pycolmap raises RuntimeError/ValueError on a bad model
+        raise InputError(model_dir, f"not a COLMAP sparse model (cameras, images, points3D): {exc}") from None
+    names = sorted(im.name for im in reference.images.values() if im.has_pose)
+    if not names:
+        raise InputError(model_dir, "the model has no posed images")
+    for name in names:
+        require_file(Path(images_dir) / name)
+    extractor = extractor_for(conf)
+    feats = _extract_all(images_dir, names, extractor, log)
+    index = {n: i for i, n in enumerate(names)}
+    covisible: dict[tuple, int] = {}
+    for point in reference.points3D.values():
+        imgs = sorted({index[reference.images[e.image_id].name] for e in point.track.elements
+                       if reference.images[e.image_id].name in index})
+        for a in range(len(imgs)):
+            for b in range(a + 1, len(imgs)):
+                covisible[(imgs[a], imgs[b])] = covisible.get((imgs[a], imgs[b]), 0) + 1
+    pairs = {p for p, n in covisible.items() if n >= 15}
+    if not pairs:
+        pairs = ({(i, j) for i in range(len(names)) for j in range(i + 1, len(names))}
+                 if len(names) <= conf.exhaustive_below else _retrieval_pairs(names, feats, conf.sfm_pairs,
+                                                                               conf.codebook_size))
+    with tempfile.TemporaryDirectory(prefix="hps_colmap_") as tmp:
+        tmp = Path(tmp)
+        with pycolmap.Database.open(str(tmp / "database.db")) as db:
+            for camera in reference.cameras.values():
+                db.write_camera(camera, use_camera_id=True)
+            for rig in reference.rigs.values():
+                db.write_rig(rig, use_rig_id=True)
+            for frame in reference.frames.values():
+                db.write_frame(frame, use_frame_id=True)
+            for image in reference.images.values():
+                db.write_image(image, use_image_id=True)
+        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf.ratio)
+        log(f"{len(pairs)} co-visible pairs, {n:,} matches; verifying and triangulating with the model's poses")
+        pycolmap.verify_matches(str(tmp / "database.db"), str(tmp / "pairs.txt"))
+        (tmp / "tri").mkdir()
+        options = pycolmap.IncrementalPipelineOptions()
+        options.num_threads = conf.threads
+        rec = pycolmap.triangulate_points(reference, str(tmp / "database.db"), str(images_dir), str(tmp / "tri"),
+                                          clear_points=True, options=options, refine_intrinsics=False)
+    images = _db_images_from_model(rec, feats, names)
+    db = FeatureDatabase("colmap", "model", {"name": extractor.name, **extractor.conf}, images,
+                         meta={"source": str(images_dir), "model": str(model_dir)})
+    db.finalize(conf.codebook_size)
+    db.save(out)
+    summary = {"mode": "colmap", "images": len(images), "points3d": rec.num_points3D(),
+               "seconds": round(time.perf_counter() - started, 2)}
+    log(f"wrote {out}: {len(images)} images, {rec.num_points3D():,} triangulated 3D points")
+    return summary
+
+
+def run_capture(capture, log=print) -> Path:
+    """Scan mode from the capture's scan and ``scene/database`` (cameras.json + poses.json),
+    or COLMAP mode when ``scene/database`` holds a sparse model (``sparse/0`` or ``sparse``)."""
+    out = capture.output("map")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    db_dir = capture.input("database")
+    images = db_dir / "images"
+    digest = capture.config.digest("map")
+    if (db_dir / "poses.json").exists():
+        scan = capture.input("scan")
+        inputs = [scan, db_dir / "cameras.json", db_dir / "poses.json", *sorted(images.rglob("*.*"))]
+        if capture.is_up_to_date(out, inputs, digest):
+            log(f"{out} is up to date")
+            return out
+        map_scan(scan, images, db_dir / "cameras.json", db_dir / "poses.json", out, capture.config.map, log=log)
+    else:
+        model = next((p for p in (db_dir / "sparse" / "0", db_dir / "sparse") if (p / "images.bin").exists()
+                      or (p / "images.txt").exists()), None)
+        if model is None:
+            raise InputError(db_dir, "needs cameras.json + poses.json (scan mode) or a COLMAP model in sparse/0")
+        inputs = sorted(model.iterdir()) + sorted(images.rglob("*.*"))
+        if capture.is_up_to_date(out, inputs, digest):
+            log(f"{out} is up to date")
+            return out
+        map_colmap(model, images, out, capture.config.map, log=log)
+    capture.mark_done(out, digest)
+    return out

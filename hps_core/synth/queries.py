@@ -1,0 +1,79 @@
+"""Query images with known poses for testing and benchmarking localization: frames along
+a capture's ground-truth head-camera path, or photos near its database stations, each
+rendered from the scene mesh through a GoPro-like lens (:func:`hps_core.camera.gopro_like`).
+
+Files: ``<out>/images/<key>.png``, ``<out>/query_poses.json`` (HPS format: key ->
+camera-to-world pose) and ``<out>/query_camera.json``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hps_core.camera import Camera, gopro_like, pose_from_json, pose_to_json
+
+
+def write_queries(capture: Path, out: Path, keys: list[str], poses: np.ndarray, camera: Camera) -> None:
+    """Render (N, 4, 4) camera-to-world ``poses`` of ``camera`` into ``out``."""
+    from hps_blender.render import render_pinhole_views
+    from hps_core.capture import write_atomic
+    from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
+
+    pinhole = covering_pinhole(camera)
+    maps = distortion_maps(camera, pinhole)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    views = render_pinhole_views(Path(capture) / "scene" / "mesh.glb", poses, pinhole.width, pinhole.height, pinhole.f)
+    for key, view in zip(keys, views):
+        ok, png = cv2.imencode(".png", cv2.cvtColor(distort(view, maps), cv2.COLOR_RGB2BGR))
+        write_atomic(out / "images" / f"{key}.png", png.tobytes())
+    write_atomic(out / "query_poses.json", json.dumps({k: pose_to_json(m) for k, m in zip(keys, poses)}) + "\n")
+    camera.save(out / "query_camera.json")
+
+
+def headcam_queries(capture: Path, out: Path, every: int, width: int) -> list[str]:
+    """Every ``every``-th frame of the capture's true head-camera path, at ``width`` x 9/16 width."""
+    gt = json.loads((Path(capture) / "gt" / "headcam_poses.json").read_text())
+    keys = [k for k in gt if int(k) % every == 0]
+    write_queries(capture, Path(out), [f"{int(k):06d}" for k in keys], np.stack([pose_from_json(gt[k]) for k in keys]),
+                  gopro_like(width, width * 9 // 16 // 2 * 2))
+    return keys
+
+
+def near_database_queries(capture: Path, out: Path, count: int, width: int = 320, seed: int = 0) -> list[str]:
+    """``count`` photos near the database stations: a database pose moved by 0.1 to 0.3 m and
+    turned by up to 15 degrees (yaw) and 5 degrees (tilt), at ``width`` x 3/4 width."""
+    rng = np.random.default_rng(seed)
+    db = json.loads((Path(capture) / "scene" / "database" / "poses.json").read_text())
+    names = sorted(db)
+    poses = []
+    for _ in range(count):
+        m = pose_from_json(db[names[rng.integers(len(names))]])
+        step = rng.normal(size=3) * [1.0, 1.0, 0.2]
+        step *= rng.uniform(0.1, 0.3) / np.linalg.norm(step)
+        yaw = Rotation.from_rotvec(np.radians(rng.uniform(-15, 15)) * np.array([0, 0, 1.0])).as_matrix()
+        tilt = Rotation.from_rotvec(np.radians(rng.uniform(-5, 5, 3))).as_matrix()
+        m[:3, :3] = yaw @ m[:3, :3] @ tilt
+        m[:3, 3] += step
+        poses.append(m)
+    keys = [f"q{k:03d}" for k in range(count)]
+    write_queries(capture, Path(out), keys, np.stack(poses), gopro_like(width, width * 3 // 4))
+    return keys
+
+
+def localization_errors(localization: dict, reference: dict) -> dict:
+    """Accuracy of an HPS localization dict against reference poses (same keys)."""
+    from hps_core.pose_error import pose_errors
+
+    keys = [k for k in reference if k in localization]
+    found = [k for k in keys if localization[k] is not None]
+    out = {"frames": len(keys), "localized": len(found), "localized_fraction": len(found) / max(len(keys), 1)}
+    if found:
+        dp, dr = pose_errors(np.stack([pose_from_json(localization[k]) for k in found]),
+                             np.stack([pose_from_json(reference[k]) for k in found]))
+        out.update(position_median_m=float(np.median(dp)), position_p90_m=float(np.percentile(dp, 90)),
+                   rotation_median_deg=float(np.median(dr)), rotation_p90_deg=float(np.percentile(dr, 90)))
+    return out

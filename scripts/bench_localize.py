@@ -1,0 +1,100 @@
+"""Localization accuracy and speed on a synthetic ``bench`` capture.
+
+    python scripts/bench_localize.py [--seed 0] [--out DIR] [--every 10] [--width 640]
+
+1. ``hps synth --preset bench`` (scene, scan and every database station; reused when
+   ``--out`` already holds it), then ``hps map`` in scan mode.
+2. **Accuracy**: every ``--every``-th frame of the true head-camera path, rendered at
+   ``--width`` through the GoPro-like lens, localized; the share localized and the
+   median position and rotation errors against the truth.
+   Targets: >= 95 % localized, median <= 3 cm and <= 0.5 degrees.
+3. **Speed**: ``--speed-frames`` frames rendered at 1024 x 576 (the default maximum side),
+   localized with one process; frames per second and the split per stage.
+   Target: >= 3 frames per second on 2 cores.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path)
+    parser.add_argument("--every", type=int, default=10)
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--speed-frames", type=int, default=30)
+    args = parser.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(2)
+    from hps_core.config import LocalizeSection, MapSection
+    from hps_core.stages.localize import run_localize
+    from hps_core.stages.map import map_scan
+    from hps_core.synth.generate import synthesize
+    from hps_core.synth.queries import headcam_queries, localization_errors
+
+    out = args.out or Path(tempfile.mkdtemp(prefix="hps_bench_localize_"))
+    capture = out / "capture"
+    quiet = lambda *_: None  # noqa: E731
+    if not (capture / "gt" / "headcam_poses.json").exists():
+        t = time.perf_counter()
+        synthesize(capture, "bench", args.seed, log=quiet)
+        print(f"synth bench (seed {args.seed}): {time.perf_counter() - t:.0f} s")
+    db_dir = capture / "scene" / "database"
+    db = out / "database.h5"
+    t = time.perf_counter()
+    summary = map_scan(capture / "scene" / "scan.ply", db_dir / "images", db_dir / "cameras.json",
+                       db_dir / "poses.json", db, MapSection(), log=quiet)
+    print(f"map (scan): {summary['images']} photos, {summary['keypoints_3d']:,} 3D keypoints, "
+          f"{time.perf_counter() - t:.1f} s")
+
+    rows = []
+    for name, width, every in (("accuracy", args.width, args.every), ("speed", 1024, None)):
+        queries = out / f"queries_{name}_{width}"
+        if not (queries / "query_poses.json").exists():
+            if every is None:  # spread the speed frames over the whole path
+                n = len(json.loads((capture / "gt" / "headcam_poses.json").read_text()))
+                every = max(1, n // args.speed_frames)
+            headcam_queries(capture, queries, every, width)
+        loc = queries / "localization.json"
+        for stale in (loc, queries / "localization_stats.json"):
+            stale.unlink(missing_ok=True)
+        result = run_localize(db, queries / "query_camera.json", loc, LocalizeSection(), images=queries / "images",
+                              log=quiet)
+        errors = localization_errors(json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text()))
+        stats = json.loads((queries / "localization_stats.json").read_text())["frames"]
+        split = {k: float(np.mean([s["seconds"][k] for s in stats.values()])) for k in next(iter(stats.values()))["seconds"]}
+        rows.append((name, width, result, errors, split))
+
+    print()
+    print("| run | frame width | frames | localized | median position | median rotation | p90 position | frames/s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, width, result, e, _ in rows:
+        print(f"| {name} | {width} | {e['frames']} | {100 * e['localized_fraction']:.1f} % | "
+              f"{100 * e.get('position_median_m', np.nan):.2f} cm | {e.get('rotation_median_deg', np.nan):.3f} deg | "
+              f"{100 * e.get('position_p90_m', np.nan):.1f} cm | {result['fps']:.2f} |")
+    print()
+    print("per-stage seconds per frame: " + "; ".join(
+        f"{name} {width}px: " + ", ".join(f"{k} {v:.3f}" for k, v in split.items()) for name, width, _, _, split in rows))
+    acc, speed = rows[0][3], rows[1][2]
+    print(f"accuracy: {100 * acc['localized_fraction']:.1f} % localized (target >= 95 %), median "
+          f"{100 * acc.get('position_median_m', np.nan):.2f} cm (<= 3 cm), {acc.get('rotation_median_deg', np.nan):.3f} deg "
+          f"(<= 0.5 deg)")
+    print(f"speed: {speed['fps']:.2f} frames/s at 1024 px (target >= 3; ratio {speed['fps'] / 3.0:.2f})")
+    print(f"files in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""Local features, matching, VLAD retrieval, lifting keypoints and pose errors: known answers."""
+import numpy as np
+import pytest
+
+from hps_core.features import SiftExtractor, resize_max_side
+from hps_core.matching import mutual_ratio_matches
+from hps_core.pose_error import apply_similarity, pose_errors, umeyama
+from hps_core.retrieval import top_k, train_codebook, vlad
+
+
+def _unit(x):
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def test_mutual_ratio_matches_known_answer():
+    rng = np.random.default_rng(0)
+    d = _unit(rng.normal(size=(50, 128)))
+    q = _unit(d[[3, 7, 11]] + 0.01 * rng.normal(size=(3, 128)))
+    np.testing.assert_array_equal(mutual_ratio_matches(q, d), [[0, 3], [1, 7], [2, 11]])
+    # Two near-identical database rows: the ratio test rejects the ambiguous query.
+    d2 = np.concatenate([d, _unit(d[[7]] + 0.001)])
+    assert [1, 7] not in mutual_ratio_matches(q, d2).tolist()
+    # Mutual check: two queries near one database row keep only the nearer one.
+    q2 = _unit(np.stack([d[5] + 0.01 * rng.normal(size=128), d[5] + 0.05 * rng.normal(size=128)]))
+    np.testing.assert_array_equal(mutual_ratio_matches(q2, d), [[0, 5]])
+    assert mutual_ratio_matches(q[:0], d).shape == (0, 2)
+
+
+def test_vlad_retrieves_the_image_with_the_same_content():
+    """Images share visual words; each sees its own variant of each word (as a place sees its
+    own instance of a door or a poster), and a new photo of image 5 retrieves image 5."""
+    rng = np.random.default_rng(1)
+    words = rng.normal(size=(24, 32)) * 2
+    variants = [(rng.choice(24, 10, replace=False), rng.normal(size=(10, 32)) * 0.4) for _ in range(8)]
+
+    def photo(k, n=300):
+        chosen, offsets = variants[k]
+        pick = rng.integers(10, size=n)
+        return _unit(words[chosen[pick]] + offsets[pick] + 0.1 * rng.normal(size=(n, 32)))
+
+    images = [photo(k) for k in range(8)]
+    codebook = train_codebook(np.concatenate(images), 16)
+    g = np.stack([vlad(im, codebook) for im in images])
+    np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0, rtol=1e-5)
+    assert top_k(vlad(photo(5, 200), codebook), g, 3)[0] == 5
+    assert not vlad(np.zeros((0, 32), np.float32), codebook).any()
+
+
+def test_sift_keeps_the_strongest_and_rootsift_is_unit():
+    rng = np.random.default_rng(2)
+    image = (rng.random((240, 320)) * 255).astype(np.uint8)
+    f = SiftExtractor(max_keypoints=100)(image)
+    assert len(f) == 100 and np.all(np.diff(f.scores) <= 0)
+    np.testing.assert_allclose(np.linalg.norm(f.descriptors, axis=1), 1.0, rtol=1e-4)
+    with pytest.raises(ValueError):
+        SiftExtractor()(image.astype(np.float32))
+
+
+def test_resize_never_enlarges():
+    small, factor = resize_max_side(np.zeros((100, 200), np.uint8), 1024)
+    assert small.shape == (100, 200) and factor == 1.0
+    small, factor = resize_max_side(np.zeros((1080, 1920), np.uint8), 1024)
+    assert small.shape == (576, 1024) and factor == pytest.approx(1.875)
+
+
+def test_lift_keypoints_on_a_plane_and_at_an_edge():
+    from hps_core.camera import Camera
+    from hps_core.splat import render_splats
+    from hps_core.stages.map import lift_keypoints
+
+    # A wall 2 m ahead, and a box 1 m ahead covering the left half of the view.
+    g = np.arange(-2, 2, 0.005)
+    wall = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    box = wall[(wall[:, 0] < 0) & (np.abs(wall[:, 1]) < 1)] / 2
+    points = np.concatenate([np.c_[wall, np.full(len(wall), 2.0)], np.c_[box, np.full(len(box), 1.0)]]).astype(np.float32)
+    camera = Camera("PINHOLE", 160, 120, [100, 100, 79.5, 59.5])
+    index = render_splats(points, None, camera, np.eye(4), point_size=0.005).index
+    kp = np.array([[120.3, 40.7], [30.2, 60.1], [79.5, 59.5], [100.0, 30.0]], np.float32)
+    keep, world = lift_keypoints(kp, index, points, camera, np.eye(4), 0.03)
+    np.testing.assert_array_equal(keep, [True, True, False, True])  # the third straddles the box's edge
+    np.testing.assert_allclose(world[0], [(120.3 - 79.5) / 100 * 2, (40.7 - 59.5) / 100 * 2, 2.0], atol=1e-5)
+    np.testing.assert_allclose(world[1, 2], 1.0, atol=1e-6)
+
+
+def test_umeyama_recovers_a_similarity():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    poses = np.tile(np.eye(4), (10, 1, 1))
+    poses[:, :3, :3] = Rotation.random(10, random_state=4).as_matrix()
+    poses[:, :3, 3] = rng.normal(size=(10, 3))
+    rot = Rotation.random(random_state=5).as_matrix()
+    moved = apply_similarity(poses, 2.5, rot, np.array([1.0, 2, 3]))
+    s, r, t = umeyama(poses[:, :3, 3], moved[:, :3, 3])
+    assert s == pytest.approx(2.5) and np.allclose(r, rot) and np.allclose(t, [1, 2, 3])
+    dp, dr = pose_errors(apply_similarity(poses, s, r, t), moved)
+    assert dp.max() < 1e-9 and dr.max() < 1e-4

@@ -1,0 +1,217 @@
+"""`hps map` and `hps localize`: the database of a synthetic capture in scan, COLMAP and
+SfM modes, and localization of rendered frames against their true poses."""
+import json
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import run_hps
+from hps_core.camera import Camera, pose_from_json
+from hps_core.feature_db import FeatureDatabase
+from hps_core.rotations import matrix_to_wxyz
+from hps_core.synth.queries import localization_errors, near_database_queries
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def mapped(tiny_capture):
+    result = run_hps("map", str(tiny_capture))
+    assert result.returncode == 0, result.stderr
+    return tiny_capture
+
+
+@pytest.fixture(scope="module")
+def queries(tmp_path_factory, tiny_capture):
+    out = tmp_path_factory.mktemp("queries")
+    near_database_queries(tiny_capture, out, 16, seed=2)
+    return out
+
+
+def _localize_images(db, queries, out, *extra):
+    return run_hps("localize", "--db", str(db), "--camera", str(queries / "query_camera.json"),
+                   "--images", str(queries / "images"), "--out", str(out), *extra)
+
+
+def test_scan_database_points_lie_on_the_scan(mapped):
+    from scipy.spatial import cKDTree
+
+    from hps_core.stages.map import load_scan
+
+    db = FeatureDatabase.load(mapped / "work" / "database.h5")
+    photos = json.loads((mapped / "scene" / "database" / "poses.json").read_text())
+    assert (db.mode, db.frame, len(db.images)) == ("scan", "scene", len(photos))
+    assert db.codebook.shape == (64, 128) and db.global_descriptors.shape == (len(photos), 64 * 128)
+    points, _ = load_scan(mapped / "scene" / "scan.ply")
+    lifted = np.concatenate([im.points3d for im in db.images])
+    assert len(lifted) > 50 * len(photos)
+    gap, _ = cKDTree(points).query(lifted)
+    assert np.percentile(gap, 95) < 0.01  # on the scan surface, within its 1 cm spacing
+    for im in db.images:  # each keypoint's 3D point lies on that keypoint's ray
+        cam = Camera(**{k: im.camera[k] for k in ("model", "width", "height", "params")})
+        local = (im.points3d - im.cam_to_world[:3, 3]) @ im.cam_to_world[:3, :3]
+        np.testing.assert_allclose(cam.project(local), im.keypoints, atol=1e-2)
+        assert len(im.keypoints) <= 4096
+
+
+def test_map_reruns_are_incremental(mapped, tmp_path):
+    from hps_core.config import MapSection
+    from hps_core.stages.map import map_scan
+
+    result = run_hps("map", str(mapped))
+    assert result.returncode == 0 and "up to date" in result.stdout
+    db_dir = mapped / "scene" / "database"
+    shutil.copytree(db_dir, tmp_path / "database")
+    shutil.copy(mapped / "work" / "database.h5", tmp_path / "db.h5")
+    photo = sorted((tmp_path / "database" / "images").iterdir())[3]
+    photo.write_bytes(photo.read_bytes())  # a newer photo: recomputed; the others are reused
+    summary = map_scan(mapped / "scene" / "scan.ply", tmp_path / "database" / "images",
+                       tmp_path / "database" / "cameras.json", tmp_path / "database" / "poses.json",
+                       tmp_path / "db.h5", MapSection(), log=lambda *_: None)
+    assert summary["reused"] == summary["images"] - 1
+    again = FeatureDatabase.load(tmp_path / "db.h5")
+    first = FeatureDatabase.load(mapped / "work" / "database.h5")
+    for a, b in zip(first.images, again.images):
+        np.testing.assert_array_equal(a.points3d, b.points3d)
+
+
+def test_localize_near_database_photos(mapped, queries, tmp_path):
+    out = tmp_path / "localization.json"
+    result = _localize_images(mapped / "work" / "database.h5", queries, out)
+    assert result.returncode == 0, result.stderr
+    found = json.loads(out.read_text())
+    errors = localization_errors(found, json.loads((queries / "query_poses.json").read_text()))
+    assert errors["localized_fraction"] >= 0.8, errors
+    assert errors["position_median_m"] < 0.01 and errors["rotation_median_deg"] < 0.2, errors
+    stats = json.loads((tmp_path / "localization_stats.json").read_text())["frames"]
+    assert set(stats) == set(found)
+    for key, s in stats.items():
+        assert set(s["seconds"]) == {"undistort", "features", "retrieval", "matching", "pose"}
+        if found[key] is not None:
+            assert s["inliers"] >= 30 and s["reprojection_error_px"] < 2.0
+
+    # A rerun skips every frame already localized, and changes nothing.
+    before = out.read_text()
+    result = _localize_images(mapped / "work" / "database.h5", queries, out)
+    assert result.returncode == 0 and "0 new, 16 from the last run" in result.stdout
+    assert out.read_text() == before
+
+
+def test_localize_every_and_range(mapped, queries, tmp_path):
+    out = tmp_path / "loc.json"
+    result = _localize_images(mapped / "work" / "database.h5", queries, out, "--every", "3", "--first", "2",
+                              "--last", "11", "--workers", "2")
+    assert result.returncode == 0, result.stderr
+    assert sorted(json.loads(out.read_text())) == ["q002", "q005", "q008", "q011"]
+
+
+def test_localize_capture_video(mapped):
+    """The capture form: the head-camera video against work/database.h5 with work/camera.json."""
+    shutil.copy(mapped / "gt" / "camera.json", mapped / "work" / "camera.json")
+    result = run_hps("localize", str(mapped), "--every", "60")
+    assert result.returncode == 0, result.stderr
+    found = json.loads((mapped / "work" / "localization.json").read_text())
+    assert list(found) == ["0", "60", "120", "180", "240"]
+    for pose in found.values():
+        assert pose is None or (set(pose) == {"position", "quaternion"} and len(pose["quaternion"]) == 4)
+    stats = json.loads((mapped / "work" / "localization_stats.json").read_text())
+    assert set(stats["frames"]) == set(found)
+
+
+def write_colmap_text_model(db_dir, out):
+    """A COLMAP text model of a scan-mode database's cameras.json and poses.json (no points)."""
+    cams = json.loads((db_dir / "cameras.json").read_text())
+    poses = json.loads((db_dir / "poses.json").read_text())
+    ids = {name: i + 1 for i, name in enumerate(sorted(cams))}
+    out.mkdir(parents=True)
+    lines = []
+    for name, c in cams.items():
+        p = list(c["params"])
+        p[2] += 0.5  # COLMAP's pixel centres are at +0.5
+        p[3] += 0.5
+        lines.append(f"{ids[name]} {c['model']} {c['width']} {c['height']} " + " ".join(map(repr, map(float, p))))
+    (out / "cameras.txt").write_text("\n".join(lines) + "\n")
+    lines = []
+    for k, name in enumerate(sorted(poses)):
+        m = pose_from_json(poses[name])
+        rot = m[:3, :3].T
+        values = [*matrix_to_wxyz(rot), *(-rot @ m[:3, 3])]
+        lines += [f"{k + 1} " + " ".join(map(repr, map(float, values))) + f" {ids[poses[name]['camera']]} {name}", ""]
+    (out / "images.txt").write_text("\n".join(lines) + "\n")
+    (out / "points3D.txt").write_text("")
+
+
+def test_colmap_mode_triangulates_with_the_model_poses(tiny_capture, queries, tmp_path):
+    db_dir = tiny_capture / "scene" / "database"
+    write_colmap_text_model(db_dir, tmp_path / "model")
+    db = tmp_path / "db.h5"
+    result = run_hps("map", "--colmap", str(tmp_path / "model"), "--images", str(db_dir / "images"), "--out", str(db))
+    assert result.returncode == 0, result.stderr
+    database = FeatureDatabase.load(db)
+    assert database.mode == "colmap" and sum(len(im.points3d) for im in database.images) > 500
+    result = _localize_images(db, queries, tmp_path / "loc.json")
+    assert result.returncode == 0, result.stderr
+    errors = localization_errors(json.loads((tmp_path / "loc.json").read_text()),
+                                 json.loads((queries / "query_poses.json").read_text()))
+    # The model's frame is the scene's, so the poses compare directly.
+    assert errors["localized_fraction"] >= 0.5 and errors["position_median_m"] < 0.05, errors
+
+
+def test_sfm_mode_localizes_its_own_photos(tiny_capture, tmp_path):
+    """SfM on the front camera's photos; each photo, localized against the SfM database,
+    lands on its own SfM pose (the database is in the model's frame and scale)."""
+    images = tmp_path / "images"
+    images.mkdir()
+    for photo in sorted((tiny_capture / "scene" / "database" / "images").glob("front_*.jpg")):
+        shutil.copy(photo, images / photo.name)
+    cams = json.loads((tiny_capture / "scene" / "database" / "cameras.json").read_text())
+    Camera(**cams["front"]).save(tmp_path / "front.json")
+    db = tmp_path / "db.h5"
+    result = run_hps("map", "--sfm", "--images", str(images), "--camera", str(tmp_path / "front.json"),
+                     "--out", str(db))
+    assert result.returncode == 0, result.stderr
+    database = FeatureDatabase.load(db)
+    assert database.mode == "sfm" and database.frame == "model" and len(database.images) >= 3
+    assert (tmp_path / "db.h5.sfm" / "images.bin").exists()
+    result = run_hps("localize", "--db", str(db), "--camera", str(tmp_path / "front.json"), "--images", str(images),
+                     "--out", str(tmp_path / "loc.json"), "--min-inliers", "15")
+    assert result.returncode == 0, result.stderr
+    found = json.loads((tmp_path / "loc.json").read_text())
+    reference = {im.name.rsplit(".", 1)[0]: im.cam_to_world for im in database.images}
+    extent = np.ptp(np.concatenate([im.points3d for im in database.images]), axis=0).max()
+    checked = 0
+    for key, pose in reference.items():
+        if found.get(key) is not None:
+            est = pose_from_json(found[key])
+            assert np.linalg.norm(est[:3, 3] - pose[:3, 3]) < 0.02 * extent
+            checked += 1
+    assert checked >= 0.8 * len(reference)
+
+
+def test_bad_inputs_exit_2_and_write_nothing(mapped, queries, tmp_path):
+    out = tmp_path / "loc.json"
+    result = _localize_images(tmp_path / "missing.h5", queries, out)
+    assert result.returncode == 2 and "missing.h5" in result.stderr and not out.exists()
+    damaged = tmp_path / "damaged.h5"
+    damaged.write_bytes(b"not hdf5")
+    result = _localize_images(damaged, queries, out)
+    assert result.returncode == 2 and "damaged.h5" in result.stderr and not out.exists()
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f.attrs["format"] = "something else"
+    result = _localize_images(tmp_path / "other.h5", queries, out)
+    assert result.returncode == 2 and "not an HPS localization database" in result.stderr
+    db_dir = mapped / "scene" / "database"
+    poses = json.loads((db_dir / "poses.json").read_text())
+    first = sorted(poses)[0]
+    poses[first]["camera"] = "nonexistent"
+    (tmp_path / "poses.json").write_text(json.dumps(poses))
+    result = run_hps("map", "--scan", str(mapped / "scene" / "scan.ply"), "--images", str(db_dir / "images"),
+                     "--cameras", str(db_dir / "cameras.json"), "--poses", str(tmp_path / "poses.json"),
+                     "--out", str(tmp_path / "db.h5"))
+    assert result.returncode == 2 and "nonexistent" in result.stderr and not (tmp_path / "db.h5").exists()
+    result = run_hps("map", "--sfm", "--images", str(tmp_path / "no_such_dir"), "--out", str(tmp_path / "db.h5"))
+    assert result.returncode == 2 and "no_such_dir" in result.stderr
+    result = run_hps("map", "--images", str(db_dir / "images"), "--out", str(tmp_path / "db.h5"))
+    assert result.returncode == 2 and "exactly one of" in result.stderr
