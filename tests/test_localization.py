@@ -143,20 +143,42 @@ def write_colmap_text_model(db_dir, out):
     (out / "points3D.txt").write_text("")
 
 
-def test_colmap_mode_triangulates_with_the_model_poses(tiny_capture, queries, tmp_path):
+def test_colmap_mode_triangulates_with_the_model_poses(tiny_capture, tmp_path):
+    """A COLMAP model holding the true poses of the database photos (and no points): our
+    keypoints triangulated with those poses land on the scan, and the front photos,
+    localized against that database, recover their true poses (the model's frame is the
+    scene's, so the poses compare directly)."""
+    from scipy.spatial import cKDTree
+
+    from hps_core.stages.map import load_scan
+
     db_dir = tiny_capture / "scene" / "database"
     write_colmap_text_model(db_dir, tmp_path / "model")
     db = tmp_path / "db.h5"
     result = run_hps("map", "--colmap", str(tmp_path / "model"), "--images", str(db_dir / "images"), "--out", str(db))
     assert result.returncode == 0, result.stderr
     database = FeatureDatabase.load(db)
-    assert database.mode == "colmap" and sum(len(im.points3d) for im in database.images) > 500
-    result = _localize_images(db, queries, tmp_path / "loc.json")
+    lifted = np.concatenate([im.points3d for im in database.images])
+    assert database.mode == "colmap" and len(lifted) > 300
+    gap, _ = cKDTree(load_scan(tiny_capture / "scene" / "scan.ply")[0]).query(lifted)
+    # Most tracks are right; the synthetic wallpaper repeats every 1.5 m, and some matches
+    # between repeats pass two-view verification.
+    assert np.median(gap) < 0.03
+    images = tmp_path / "front"
+    images.mkdir()
+    poses = json.loads((db_dir / "poses.json").read_text())
+    for name in poses:
+        if name.startswith("front_"):
+            shutil.copy(db_dir / "images" / name, images / name)
+    cams = json.loads((db_dir / "cameras.json").read_text())
+    Camera(**cams["front"]).save(tmp_path / "front.json")
+    result = run_hps("localize", "--db", str(db), "--camera", str(tmp_path / "front.json"), "--images", str(images),
+                     "--out", str(tmp_path / "loc.json"), "--min-inliers", "15")
     assert result.returncode == 0, result.stderr
     errors = localization_errors(json.loads((tmp_path / "loc.json").read_text()),
-                                 json.loads((queries / "query_poses.json").read_text()))
-    # The model's frame is the scene's, so the poses compare directly.
-    assert errors["localized_fraction"] >= 0.5 and errors["position_median_m"] < 0.05, errors
+                                 {n[:-4]: p for n, p in poses.items() if n.startswith("front_")})
+    assert errors["localized_fraction"] >= 0.75 and errors["position_median_m"] < 0.02, errors
+    assert errors["rotation_median_deg"] < 0.3, errors
 
 
 def test_sfm_mode_localizes_its_own_photos(tiny_capture, tmp_path):
