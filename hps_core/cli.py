@@ -113,10 +113,7 @@ def _cmd_map(args: argparse.Namespace) -> int:
     elif args.colmap:
         map_stage.map_colmap(Path(args.colmap), images, out, config.map)
     else:
-        from hps_core.camera import Camera
-
-        camera = Camera.load(Path(args.camera)) if args.camera else None
-        map_stage.map_sfm(images, out, config.map, camera=camera)
+        map_stage.map_sfm(images, out, config.map)
     return 0
 
 
@@ -158,6 +155,29 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
     from hps_core.calibrate import options, run_calibrate
 
+    if args.capture is not None:
+        if args.images or args.video or args.out:
+            raise InputError("calibrate", "give a CAPTURE folder or --images/--video with --out, not both")
+        capture, config = _stage_config(args)
+        c = config.calibrate
+        conf = options(model=c.model, fix_aspect_ratio=c.fix_aspect_ratio, zero_tangent=c.zero_tangent,
+                       max_views=c.max_views)
+        source = capture.input("calibration")
+        out = capture.output("calibrate")
+        digest = config.digest("calibrate")
+        inputs = sorted(source.rglob("*.*")) if source.is_dir() else [source]
+        if capture.is_up_to_date(out, inputs, digest):
+            print(f"{out} is up to date")
+            return 0
+        out.parent.mkdir(parents=True, exist_ok=True)
+        is_video = source.is_file()
+        run_calibrate(out, images=None if is_video else source, video=source if is_video else None,
+                      board=args.board or c.board, square=args.square or c.square_m, conf=conf)
+        capture.mark_done(out, digest)
+        return 0
+    if (args.images is None) == (args.video is None) or args.out is None or not args.board or not args.square:
+        raise InputError("calibrate", "give a CAPTURE folder, or one of --images and --video with --board, "
+                                      "--square and --out")
     conf = options(model=args.model, fix_aspect_ratio=args.fix_aspect_ratio, zero_tangent=args.zero_tangent,
                    max_views=args.max_views, stride=args.stride, subpix_window=args.subpix_window)
     run_calibrate(Path(args.out), images=Path(args.images) if args.images else None,
@@ -228,7 +248,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--images", metavar="DIR", help="the database photos")
     p.add_argument("--cameras", help="scan mode: cameras.json ({name: camera.json entry})")
     p.add_argument("--poses", help="scan mode: poses.json ({image: {camera, position, quaternion}})")
-    p.add_argument("--camera", help="SfM mode: known intrinsics shared by all photos (camera.json)")
     p.add_argument("--figures", metavar="DIR", help="scan mode: write each photo beside its scan rendering here")
     p.add_argument("--out", help="output database (.h5)")
     p.set_defaults(func=_cmd_map)
@@ -271,12 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "and tilts), and solve for the intrinsics with OpenCV. Views whose reprojection error "
                         "stands out are dropped and the camera solved again; every view left out is listed "
                         "in camera.json with its reason.")
-    source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--images", metavar="DIR", help="folder of checkerboard photos (.jpg, .png, ...)")
-    source.add_argument("--video", metavar="FILE", help="video of the checkerboard")
-    p.add_argument("--board", required=True, metavar="COLSxROWS", help="inner corners of the board, e.g. 9x6")
-    p.add_argument("--square", required=True, type=float, metavar="METERS", help="side of one square in metres")
-    p.add_argument("--out", required=True, help="output camera.json")
+    p.add_argument("capture", nargs="?", help="capture folder: sensors/calibration -> work/camera.json, "
+                                              "with the [calibrate] settings of capture.toml")
+    p.add_argument("--images", metavar="DIR", help="folder of checkerboard photos (.jpg, .png, ...)")
+    p.add_argument("--video", metavar="FILE", help="video of the checkerboard")
+    p.add_argument("--board", metavar="COLSxROWS", help="inner corners of the board, e.g. 9x6")
+    p.add_argument("--square", type=float, metavar="METERS", help="side of one square in metres")
+    p.add_argument("--out", help="output camera.json")
     p.add_argument("--model", choices=("OPENCV", "FULL_OPENCV", "PINHOLE"), default="OPENCV",
                    help="OPENCV: fx, fy, cx, cy, k1, k2, p1, p2 (k3 = 0, the default); FULL_OPENCV: k3 free too "
                         "(OpenCV's 5 coefficients; k4..k6 written as 0); PINHOLE: no distortion")

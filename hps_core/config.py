@@ -80,6 +80,18 @@ class SyncSection:
 
 
 @dataclass
+class CalibrateSection:
+    """Checkerboard calibration of the head camera (``hps calibrate CAPTURE``)."""
+
+    board: str = "9x6"  # inner corners, COLSxROWS
+    square_m: float = 0.04  # side of one square; it scales only the board poses, never the intrinsics
+    model: str = "OPENCV"  # OPENCV (k3 = 0, as the paper) | FULL_OPENCV | PINHOLE
+    fix_aspect_ratio: bool = False
+    zero_tangent: bool = False
+    max_views: int = 30  # video: views kept for the solve
+
+
+@dataclass
 class MapSection:
     """The localization database (``hps map``)."""
 
@@ -90,6 +102,7 @@ class MapSection:
     fisheye_fov_deg: float = 110.0  # field of view of the perspective camera fisheye photos are undistorted onto
     point_size_m: float = 0.015  # splat width of a scan point: about 1.5x the scan spacing closes the lattice gaps
     depth_tolerance: float = 0.03  # a keypoint whose 3x3 depths spread more than this fraction is on an edge
+    matcher: str = "mutual_ratio"  # colmap and sfm modes (hps_core.matching.MATCHERS)
     ratio: float = 0.8  # Lowe's ratio test (colmap and sfm modes)
     exhaustive_below: int = 60  # colmap/sfm: match every pair below this many images, else by retrieval
     sfm_pairs: int = 20  # colmap/sfm: retrieval neighbours matched per image
@@ -103,6 +116,7 @@ class LocalizeSection:
     max_side: int = 1024  # frames are shrunk to this longer side before feature extraction
     max_keypoints: int = 4096
     top_k: int = 40  # database images retrieved per frame (as in the paper)
+    matcher: str = "mutual_ratio"  # hps_core.matching.MATCHERS
     ratio: float = 0.8  # Lowe's ratio test
     max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)
     min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)
@@ -120,6 +134,7 @@ class Config:
     body: BodySection = field(default_factory=BodySection)
     imu: ImuSection = field(default_factory=ImuSection)
     sync: SyncSection = field(default_factory=SyncSection)
+    calibrate: CalibrateSection = field(default_factory=CalibrateSection)
     map: MapSection = field(default_factory=MapSection)
     localize: LocalizeSection = field(default_factory=LocalizeSection)
 

@@ -80,7 +80,9 @@ EXTRACTORS: dict[str, Callable[..., Extractor]] = {"sift": SiftExtractor}
 
 def make_extractor(name: str, **conf) -> Extractor:
     if name not in EXTRACTORS:
-        raise ValueError(f"unknown feature extractor {name!r} (known: {', '.join(EXTRACTORS)})")
+        from hps_core.errors import InputError
+
+        raise InputError("extractor", f"unknown feature extractor {name!r} (known: {', '.join(EXTRACTORS)})")
     return EXTRACTORS[name](**conf)
 
 

@@ -37,6 +37,15 @@ def mutual_ratio_matches(query: np.ndarray | torch.Tensor, database: np.ndarray 
     return torch.stack([keep, nearest[keep]], dim=1).numpy().astype(np.int64)
 
 
+# name -> factory(ratio) -> match(query descriptors, database descriptors) -> (K, 2) index pairs
 MATCHERS: dict[str, Callable[..., Callable]] = {
-    "mutual_ratio": lambda ratio=0.8: (lambda q, d: mutual_ratio_matches(q.descriptors, d.descriptors, ratio)),
+    "mutual_ratio": lambda ratio=0.8: (lambda q, d: mutual_ratio_matches(q, d, ratio)),
 }
+
+
+def make_matcher(name: str, ratio: float = 0.8) -> Callable:
+    if name not in MATCHERS:
+        from hps_core.errors import InputError
+
+        raise InputError("matcher", f"unknown matcher {name!r} (known: {', '.join(MATCHERS)})")
+    return MATCHERS[name](ratio)

@@ -107,9 +107,17 @@ def test_localize_every_and_range(mapped, queries, tmp_path):
     assert sorted(json.loads(out.read_text())) == ["q002", "q005", "q008", "q011"]
 
 
-def test_localize_capture_video(mapped):
-    """The capture form: the head-camera video against work/database.h5 with work/camera.json."""
-    shutil.copy(mapped / "gt" / "camera.json", mapped / "work" / "camera.json")
+def test_calibrate_then_localize_the_capture_video(mapped):
+    """The capture forms: `hps calibrate CAPTURE` (sensors/calibration -> work/camera.json,
+    close to the true camera), then the head-camera video against work/database.h5."""
+    result = run_hps("calibrate", str(mapped))
+    assert result.returncode == 0, result.stderr
+    found = Camera.load(mapped / "work" / "camera.json")
+    true = Camera.load(mapped / "gt" / "camera.json")
+    assert found.model == "OPENCV" and found.extra["rms_px"] < 0.3
+    np.testing.assert_allclose(found.params[:4], true.params[:4], rtol=0.01)
+    np.testing.assert_allclose(found.params[4:6], true.params[4:6], atol=0.01)
+    assert "up to date" in run_hps("calibrate", str(mapped)).stdout
     result = run_hps("localize", str(mapped), "--every", "60")
     assert result.returncode == 0, result.stderr
     found = json.loads((mapped / "work" / "localization.json").read_text())
@@ -181,35 +189,40 @@ def test_colmap_mode_triangulates_with_the_model_poses(tiny_capture, tmp_path):
     assert errors["rotation_median_deg"] < 0.3, errors
 
 
-def test_sfm_mode_localizes_its_own_photos(tiny_capture, tmp_path):
-    """SfM on the front camera's photos; each photo, localized against the SfM database,
-    lands on its own SfM pose (the database is in the model's frame and scale)."""
-    images = tmp_path / "images"
-    images.mkdir()
-    for photo in sorted((tiny_capture / "scene" / "database" / "images").glob("front_*.jpg")):
-        shutil.copy(photo, images / photo.name)
-    cams = json.loads((tiny_capture / "scene" / "database" / "cameras.json").read_text())
-    Camera(**cams["front"]).save(tmp_path / "front.json")
+def test_sfm_mode_matches_the_true_poses_up_to_a_similarity(tiny_capture, tmp_path):
+    """SfM on 40 photos of a room, no scan and no intrinsics: the reconstruction, brought onto
+    the truth by the similarity of its camera centres, and 8 other photos localized against
+    it, are within 1 degree and 2 % of the room's size of the true poses."""
+    from hps_core.pose_error import apply_similarity, pose_errors, umeyama
+    from hps_core.synth.queries import orbit_views
+
+    orbit_views(tiny_capture, tmp_path / "db", 40)
+    orbit_views(tiny_capture, tmp_path / "query", 8, phase=0.37)
     db = tmp_path / "db.h5"
-    result = run_hps("map", "--sfm", "--images", str(images), "--camera", str(tmp_path / "front.json"),
-                     "--out", str(db))
+    result = run_hps("map", "--sfm", "--images", str(tmp_path / "db" / "images"), "--out", str(db))
     assert result.returncode == 0, result.stderr
     database = FeatureDatabase.load(db)
-    assert database.mode == "sfm" and database.frame == "model" and len(database.images) >= 3
+    assert database.mode == "sfm" and database.frame == "model" and len(database.images) >= 36
     assert (tmp_path / "db.h5.sfm" / "images.bin").exists()
-    result = run_hps("localize", "--db", str(db), "--camera", str(tmp_path / "front.json"), "--images", str(images),
-                     "--out", str(tmp_path / "loc.json"), "--min-inliers", "15")
+    truth = json.loads((tmp_path / "db" / "query_poses.json").read_text())
+    est = np.stack([im.cam_to_world for im in database.images])
+    ref = np.stack([pose_from_json(truth[im.name.rsplit(".", 1)[0]]) for im in database.images])
+    similarity = umeyama(est[:, :3, 3], ref[:, :3, 3])
+    room = np.ptp(np.asarray(json.loads((tiny_capture / "gt" / "scene.json").read_text())["rooms"][0]["box"]), axis=0)
+    extent = float(np.linalg.norm(room))
+    dp, dr = pose_errors(apply_similarity(est, *similarity), ref)
+    assert np.median(dp) < 0.02 * extent and np.median(dr) < 1.0, (np.median(dp), np.median(dr))
+
+    out = tmp_path / "loc.json"
+    result = run_hps("localize", "--db", str(db), "--camera", str(tmp_path / "query" / "query_camera.json"),
+                     "--images", str(tmp_path / "query" / "images"), "--out", str(out))
     assert result.returncode == 0, result.stderr
-    found = json.loads((tmp_path / "loc.json").read_text())
-    reference = {im.name.rsplit(".", 1)[0]: im.cam_to_world for im in database.images}
-    extent = np.ptp(np.concatenate([im.points3d for im in database.images]), axis=0).max()
-    checked = 0
-    for key, pose in reference.items():
-        if found.get(key) is not None:
-            est = pose_from_json(found[key])
-            assert np.linalg.norm(est[:3, 3] - pose[:3, 3]) < 0.02 * extent
-            checked += 1
-    assert checked >= 0.8 * len(reference)
+    found = {k: v for k, v in json.loads(out.read_text()).items() if v is not None}
+    assert len(found) >= 6
+    truth = json.loads((tmp_path / "query" / "query_poses.json").read_text())
+    est = apply_similarity(np.stack([pose_from_json(found[k]) for k in found]), *similarity)
+    dp, dr = pose_errors(est, np.stack([pose_from_json(truth[k]) for k in found]))
+    assert np.median(dp) < 0.02 * extent and np.median(dr) < 1.0, (dp, dr)
 
 
 def test_bad_inputs_exit_2_and_write_nothing(mapped, queries, tmp_path):

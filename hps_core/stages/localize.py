@@ -51,6 +51,9 @@ class Localizer:
         name = ex.pop("name")
         ex["max_keypoints"] = conf.max_keypoints
         self.extractor = make_extractor(name, **ex)
+        from hps_core.matching import make_matcher
+
+        self.match = make_matcher(conf.matcher, conf.ratio)
         self.globals = db.global_descriptors.astype(np.float32)
         self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)) for im in db.images]
         # A head camera is inside the mapped scene: a pose far outside every database point is a
@@ -65,7 +68,6 @@ class Localizer:
         import pycolmap
 
         from hps_core.features import to_colmap_pixels
-        from hps_core.matching import mutual_ratio_matches
         from hps_core.retrieval import top_k, vlad
         from hps_core.splat import undistort_image
 
@@ -89,7 +91,7 @@ class Localizer:
         q = torch.from_numpy(feats.descriptors)
         p2d, p3d = [], []
         for j in retrieved:
-            m = mutual_ratio_matches(q, self.descriptors[j], self.conf.ratio)
+            m = self.match(q, self.descriptors[j])
             p2d.append(feats.keypoints[m[:, 0]])
             p3d.append(self.db.images[j].points3d[m[:, 1]])
         p2d = np.concatenate(p2d) if p2d else np.zeros((0, 2), np.float32)

@@ -268,14 +268,15 @@ def _retrieval_pairs(names: list[str], feats: dict[str, Features], per_image: in
 
 
 def _match_into(db_path: Path, pairs_path: Path, names: list[str], feats: dict[str, Features],
-                pairs: set, ratio: float) -> int:
+                pairs: set, matcher: str, ratio: float) -> int:
     """Write the keypoints and the matches of ``pairs`` (index pairs into ``names``) into the
     COLMAP database whose images already exist; returns the number of matches."""
     import pycolmap
 
     from hps_core.features import to_colmap_pixels
-    from hps_core.matching import mutual_ratio_matches
+    from hps_core.matching import make_matcher
 
+    match = make_matcher(matcher, ratio)
     total = 0
     with pycolmap.Database.open(str(db_path)) as db:
         ids = {im.name: im.image_id for im in db.read_all_images()}
@@ -284,7 +285,7 @@ def _match_into(db_path: Path, pairs_path: Path, names: list[str], feats: dict[s
         lines = []
         for i, j in sorted(pairs):
             a, b = names[i], names[j]
-            m = mutual_ratio_matches(feats[a].descriptors, feats[b].descriptors, ratio)
+            m = match(feats[a].descriptors, feats[b].descriptors)
             if len(m) >= 15:
                 db.write_matches(ids[a], ids[b], m.astype(np.uint32))
                 lines.append(f"{a} {b}")
@@ -313,8 +314,9 @@ def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> 
     return images
 
 
-def map_sfm(images_dir: Path, out: Path, conf: MapSection, camera: Camera | None = None, log=print) -> dict:
-    """Incremental SfM (pycolmap) on our features; ``camera`` fixes shared intrinsics when known."""
+def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
+    """Incremental SfM (pycolmap) on our features. The photos share one camera, whose
+    intrinsics (COLMAP's SIMPLE_RADIAL) SfM estimates with the poses."""
     import pycolmap
 
     started = time.perf_counter()
@@ -329,20 +331,14 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, camera: Camera | None
     with tempfile.TemporaryDirectory(prefix="hps_sfm_") as tmp:
         tmp = Path(tmp)
         reader = pycolmap.ImageReaderOptions()
-        if camera is not None:
-            reader.camera_model = camera.model
-            reader.camera_params = ",".join(str(float(p)) for p in _colmap_params(camera))
         pycolmap.Database.open(str(tmp / "database.db")).close()  # import_images wants an existing file
         pycolmap.import_images(str(tmp / "database.db"), str(images_dir), pycolmap.CameraMode.SINGLE, names, reader)
-        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf.ratio)
+        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf.matcher, conf.ratio)
         log(f"{len(pairs)} image pairs, {n:,} matches; verifying")
         pycolmap.verify_matches(str(tmp / "database.db"), str(tmp / "pairs.txt"))
         options = pycolmap.IncrementalPipelineOptions()
         options.random_seed = 0
         options.num_threads = conf.threads
-        if camera is not None:
-            options.ba_refine_focal_length = options.ba_refine_principal_point = False
-            options.ba_refine_extra_params = False
         log("incremental SfM")
         models = pycolmap.incremental_mapping(str(tmp / "database.db"), str(images_dir), str(tmp / "sparse"), options)
         if not models:
@@ -364,13 +360,6 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, camera: Camera | None
     log(f"wrote {out}: {len(images)}/{len(names)} images registered, {rec.num_points3D():,} 3D points; "
         f"model in {sfm_dir}")
     return summary
-
-
-def _colmap_params(camera: Camera) -> np.ndarray:
-    """COLMAP's parameters of a camera: the same order, pixel centres at +0.5."""
-    params = camera.params.copy()
-    params[2:4] += 0.5
-    return params
 
 
 def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
@@ -416,7 +405,7 @@ def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, l
                 db.write_frame(frame, use_frame_id=True)
             for image in reference.images.values():
                 db.write_image(image, use_image_id=True)
-        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf.ratio)
+        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf.matcher, conf.ratio)
         log(f"{len(pairs)} co-visible pairs, {n:,} matches; verifying and triangulating with the model's poses")
         pycolmap.verify_matches(str(tmp / "database.db"), str(tmp / "pairs.txt"))
         (tmp / "tri").mkdir()

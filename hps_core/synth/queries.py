@@ -77,3 +77,28 @@ def localization_errors(localization: dict, reference: dict) -> dict:
         out.update(position_median_m=float(np.median(dp)), position_p90_m=float(np.percentile(dp, 90)),
                    rotation_median_deg=float(np.median(dr)), rotation_p90_deg=float(np.percentile(dr, 90)))
     return out
+
+
+def orbit_views(capture: Path, out: Path, count: int, radius: float = 1.2, phase: float = 0.0,
+                width: int = 320) -> list[str]:
+    """``count`` pinhole photos from a circle of ``radius`` around the first room's centre at
+    1.5 m, each looking across the room (inwards, 17 degrees off the centre, 11 down): an
+    SfM-friendly set with wide baselines. ``phase`` (in steps) shifts the circle's start."""
+    layout = json.loads((Path(capture) / "gt" / "scene.json").read_text())
+    (lo, hi) = np.asarray(layout["rooms"][0]["box"], float)
+    centre = (lo + hi) / 2
+    poses = np.tile(np.eye(4), (count, 1, 1))
+    for k in range(count):
+        a = 2 * np.pi * (k + phase) / count
+        view = np.array([-np.cos(a + 0.3), -np.sin(a + 0.3), -0.2])
+        view /= np.linalg.norm(view)
+        right = np.cross(view, [0.0, 0, 1])
+        right /= np.linalg.norm(right)
+        poses[k, :3, :3] = np.stack([right, np.cross(view, right), view], axis=1)
+        poses[k, :3, 3] = [centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), 1.5]
+    height = width * 3 // 4
+    f = 0.625 * width
+    keys = [f"view_{k:03d}" for k in range(count)]
+    write_queries(capture, Path(out), keys, poses, Camera("PINHOLE", width, height, [f, f, (width - 1) / 2,
+                                                                                    (height - 1) / 2]))
+    return keys

@@ -45,7 +45,7 @@ any wall length and stays continuous across the cuts.
                  "landing": {"box": [[x0, y0], [x1, y1]], "z": 0.68}}, ...],
      "posters": [{"room": 0, "centre": [x, y, z],            # on the wall plane (the quad is 4 mm proud)
                   "normal": [nx, ny], "size": [w, h], "texture": "poster_0"}, ...],
-     "textures": ["wall_0", ..., "poster_1"],                 # atlas tiles, row-major
+     "textures": ["wall_0~0", ..., "poster_1"],               # atlas tiles, row-major ("~k": variant k)
      "grid": {"cell": 0.1, "origin": [x, y],                 # lower-left corner of cell (0, 0)
               "shape": [ny, nx],                              # row iy is y, column ix is x
               "clearance": 0.2, "max_step": 0.2,
@@ -544,6 +544,11 @@ def _nearest_walkable(grid: WalkableGrid, xy) -> tuple[int, int] | None:
 
 # --------------------------------------------------------------------------- textures
 
+# Walls and floors come in variants, "wall_0~0" ... "wall_0~3": the same colours and kind of
+# pattern, different detail; each texture cell of a surface picks one.
+VARIANT_MARK = "~"
+TEXTURE_VARIANTS = 4
+
 def _noise(rng, size: int, cell: int) -> np.ndarray:
     """(size, size) smooth value noise in [-1, 1] with features about ``cell`` pixels across."""
     import cv2
@@ -593,23 +598,26 @@ def _shapes(rng, img: np.ndarray, count: int, colours: np.ndarray, size=(6, 60))
             cv2.ellipse(img, c, (r, max(2, r // 2)), float(rng.uniform(0, 180)), 0, 360, col, thick, cv2.LINE_AA)
 
 
-def _texture(kind: str, rng, T: int) -> np.ndarray:
-    """(T, T, 3) uint8: a procedural surface texture, rich in corners and blobs for ORB/SIFT."""
+def _texture(kind: str, rng, T: int, detail=None) -> np.ndarray:
+    """(T, T, 3) uint8: a procedural surface texture, rich in corners and blobs for ORB/SIFT.
+    ``rng`` draws the style (colours, layout) and ``detail`` (default: ``rng`` itself) the
+    detail (noise, shapes), so variants of one surface share its look but no features."""
     import cv2
 
+    d = rng if detail is None else detail
     if kind == "wall":
         base = _palette(rng, 1, sat=(0.1, 0.35), val=(0.75, 0.95))[0]
-        img = base + 28 * _fractal(rng, T)[..., None] * rng.uniform(0.6, 1.0, 3)
+        img = base + 28 * _fractal(d, T)[..., None] * rng.uniform(0.6, 1.0, 3)
         img = np.ascontiguousarray(np.clip(img, 0, 255).astype(np.float32))
-        _shapes(rng, img, int(rng.integers(60, 110)), _palette(rng, 5), size=(6, 45))
+        _shapes(d, img, int(rng.integers(60, 110)), _palette(rng, 5), size=(6, 45))
     elif kind == "floor_tiles":
         n = int(rng.choice([3, 4]))
         cols = _palette(rng, 3, sat=(0.05, 0.4), val=(0.35, 0.8))
-        idx = rng.integers(len(cols), size=(n, n))
-        tiles = cols[idx] + rng.uniform(-15, 15, (n, n, 3))
+        idx = d.integers(len(cols), size=(n, n))
+        tiles = cols[idx] + d.uniform(-15, 15, (n, n, 3))
         img = cv2.resize(tiles.astype(np.float32), (T, T), interpolation=cv2.INTER_NEAREST)
-        veins = np.abs(_fractal(rng, T, (90, 30, 10), (1.0, 0.5, 0.25)))
-        img = img * (0.75 + 0.25 * np.clip(veins / 0.08, 0, 1))[..., None] + 12 * _noise(rng, T, 3)[..., None]
+        veins = np.abs(_fractal(d, T, (90, 30, 10), (1.0, 0.5, 0.25)))
+        img = img * (0.75 + 0.25 * np.clip(veins / 0.08, 0, 1))[..., None] + 12 * _noise(d, T, 3)[..., None]
         edge = np.zeros((T, T), np.uint8)
         for k in range(n + 1):
             p = min(T - 1, k * T // n)
@@ -617,32 +625,32 @@ def _texture(kind: str, rng, T: int) -> np.ndarray:
             edge[:, max(0, p - 2):p + 2] = 1
         img[edge.astype(bool)] = rng.uniform(30, 80)
         img = np.ascontiguousarray(img.astype(np.float32))
-        _shapes(rng, img, 12, _palette(rng, 3, val=(0.2, 0.5)), size=(3, 14))
+        _shapes(d, img, 12, _palette(rng, 3, val=(0.2, 0.5)), size=(3, 14))
     elif kind in ("floor_wood", "wood"):
         planks = int(rng.integers(4, 7)) if kind == "floor_wood" else 1
         colour = _palette(rng, 1, sat=(0.45, 0.7), val=(0.35, 0.7))[0]
         colour = np.array([colour.max(), colour.max() * 0.68, colour.max() * 0.42])  # a brown
         y = np.arange(T)[:, None] * np.ones((1, T))
         x = np.ones((T, 1)) * np.arange(T)[None]
-        warp = 40 * _fractal(rng, T, (160, 60, 20), (1.0, 0.4, 0.2))
-        grain = 0.5 + 0.5 * np.sin((y + warp) * rng.uniform(0.25, 0.45) + 3 * _noise(rng, T, 64))
+        warp = 40 * _fractal(d, T, (160, 60, 20), (1.0, 0.4, 0.2))
+        grain = 0.5 + 0.5 * np.sin((y + warp) * rng.uniform(0.25, 0.45) + 3 * _noise(d, T, 64))
         shade = 0.7 + 0.3 * grain
         plank = np.floor(y * planks / T).astype(int)
-        tone = rng.uniform(0.75, 1.2, planks)[plank]
-        img = colour * (shade * tone)[..., None] + 6 * _noise(rng, T, 2)[..., None]
+        tone = d.uniform(0.75, 1.2, planks)[plank]
+        img = colour * (shade * tone)[..., None] + 6 * _noise(d, T, 2)[..., None]
         if planks > 1:
-            offs = rng.integers(0, T, planks)[plank]
+            offs = d.integers(0, T, planks)[plank]
             img[((y * planks) % T < 3) | (((x + offs) % T) < 3)] *= 0.35  # the gaps between boards
         img = np.ascontiguousarray(img.astype(np.float32))
         dark = tuple(float(v) for v in colour * 0.4)
-        for _ in range(int(rng.integers(15, 25))):  # knots, with a ring round each
-            c = tuple(int(v) for v in rng.integers(0, T, 2))
-            ax = (int(rng.integers(6, 18)), int(rng.integers(3, 8)))
+        for _ in range(int(d.integers(15, 25))):  # knots, with a ring round each
+            c = tuple(int(v) for v in d.integers(0, T, 2))
+            ax = (int(d.integers(6, 18)), int(d.integers(3, 8)))
             cv2.ellipse(img, c, ax, 0, 0, 360, dark, -1, cv2.LINE_AA)
             cv2.ellipse(img, c, (ax[0] + 5, ax[1] + 4), 0, 0, 360, tuple(float(v) for v in colour * 0.6), 2,
                         cv2.LINE_AA)
         # Wear: scratches, dents and screw heads, the detail a camera locks on to on furniture.
-        _shapes(rng, img, 60, np.stack([colour * 0.3, colour * 1.25, colour * 0.55]), size=(2, 10))
+        _shapes(d, img, 60, np.stack([colour * 0.3, colour * 1.25, colour * 0.55]), size=(2, 10))
     elif kind == "ceiling":
         img = 225 + 10 * _fractal(rng, T)[..., None] * np.ones(3)
         img = np.ascontiguousarray(img.astype(np.float32))
@@ -685,13 +693,19 @@ def _atlas(seed: int, names: list[str], T: int) -> np.ndarray:
     cols = int(np.ceil(np.sqrt(len(names))))
     rows = int(np.ceil(len(names) / cols))
     atlas = np.zeros((rows * T, cols * T, 3), np.uint8)
+    first = {}
     for i, name in enumerate(names):
-        kind = name.rsplit("_", 1)[0]
-        if name.startswith("floor_"):
-            kind = "floor_wood" if int(name.split("_")[1]) % 2 else "floor_tiles"
-        rng = np.random.default_rng([seed, 2, i])  # each tile its own stream: adding tiles keeps the others
+        base, _, variant = name.partition(VARIANT_MARK)
+        first.setdefault(base, i)
+        kind = base.rsplit("_", 1)[0]
+        if base.startswith("floor_"):
+            kind = "floor_wood" if int(base.split("_")[1]) % 2 else "floor_tiles"
+        # Each tile its own stream, so adding tiles keeps the others; the variants of one
+        # surface share its style stream and differ in their detail streams.
+        rng = np.random.default_rng([seed, 2, first[base]])
+        detail = np.random.default_rng([seed, 3, i]) if variant else None
         r, c = divmod(i, cols)
-        atlas[r * T:(r + 1) * T, c * T:(c + 1) * T] = _texture(kind, rng, T)
+        atlas[r * T:(r + 1) * T, c * T:(c + 1) * T] = _texture(kind, rng, T, detail)
     return atlas
 
 
@@ -702,6 +716,9 @@ class _MeshBuilder:
 
     def __init__(self, names: list[str], T: int, atlas_shape):
         self.tile = {n: divmod(i, int(np.ceil(np.sqrt(len(names))))) for i, n in enumerate(names)}
+        self.variants: dict[str, list[tuple[int, int]]] = {}
+        for n in names:
+            self.variants.setdefault(n.partition(VARIANT_MARK)[0], []).append(self.tile[n])
         self.T = T
         self.H, self.W = atlas_shape[:2]
         self.verts, self.uvs, self.faces = [], [], []
@@ -735,7 +752,15 @@ class _MeshBuilder:
         if transform is not None:
             rot, shift = transform
             v = v @ rot.T + shift
-        row, col = self.tile[tex]
+        # A wall or floor picks one of its variants per cell, from the cell's world position,
+        # so the texture does not repeat with the tile's period: a camera, like a real one, sees
+        # each patch of wall once, and localization has no wrong copy to lock on to.
+        tiles = self.variants.get(tex, [self.tile.get(tex)])
+        pick = (_hash_unit(np.rint(ks).astype(np.int64) * 7919 + int(round(d * 1000)),
+                           np.rint(kt).astype(np.int64) * 104729 + int(np.argmax(np.abs(n))), 17)
+                * len(tiles)).astype(int) if len(tiles) > 1 else np.zeros(len(ks), int)
+        row = np.array([tiles[k][0] for k in pick])[:, None]
+        col = np.array([tiles[k][1] for k in pick])[:, None]
         pad = 1.0  # keep bilinear lookups off the neighbouring tile
         px = col * self.T + pad + fs * (self.T - 2 * pad)
         py = row * self.T + pad + (1 - ft) * (self.T - 2 * pad)
@@ -949,7 +974,8 @@ def generate_scene(seed: int, preset: str = "tiny"):
     """One textured ``trimesh.Trimesh`` (a single atlas material) and its ``SceneLayout``."""
     params = _params(preset)
     layout = _layout(int(seed), preset, params)
-    layout.textures = ([f"wall_{r['id']}" for r in layout.rooms] + [f"floor_{r['id']}" for r in layout.rooms]
+    layout.textures = ([f"wall_{r['id']}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
+                       + [f"floor_{r['id']}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
                        + ["ceiling", "wood_0", "wood_1", "concrete"] + [p["texture"] for p in layout.posters])
     atlas = _atlas(int(seed), layout.textures, params.texture_px)
     return _build_mesh(layout, params, atlas), layout
