@@ -117,6 +117,7 @@ class LocalizeSection:
     max_keypoints: int = 4096
     top_k: int = 40  # database images retrieved per frame (as in the paper)
     matcher: str = "mutual_ratio"  # hps_core.matching.MATCHERS
+    match_precision: str = "auto"  # auto (bfloat16 where the CPU has it natively) | float32 | bfloat16
     ratio: float = 0.8  # Lowe's ratio test
     max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)
     min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)

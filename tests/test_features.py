@@ -3,7 +3,6 @@ import numpy as np
 import pytest
 
 from hps_core.features import SiftExtractor, resize_max_side
-from hps_core.matching import mutual_ratio_matches
 from hps_core.pose_error import apply_similarity, pose_errors, umeyama
 from hps_core.retrieval import top_k, train_codebook, vlad
 
@@ -12,7 +11,11 @@ def _unit(x):
     return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
 
 
-def test_mutual_ratio_matches_known_answer():
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_mutual_ratio_matches_known_answer(precision):
+    from hps_core.matching import make_matcher
+
+    mutual_ratio_matches = make_matcher("mutual_ratio", 0.8, precision)
     rng = np.random.default_rng(0)
     d = _unit(rng.normal(size=(50, 128)))
     q = _unit(d[[3, 7, 11]] + 0.01 * rng.normal(size=(3, 128)))

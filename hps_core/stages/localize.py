@@ -53,9 +53,12 @@ class Localizer:
         self.extractor = make_extractor(name, **ex)
         from hps_core.matching import make_matcher
 
-        self.match = make_matcher(conf.matcher, conf.ratio)
+        self.match = make_matcher(conf.matcher, conf.ratio, conf.match_precision)
         self.globals = db.global_descriptors.astype(np.float32)
-        self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)) for im in db.images]
+        from hps_core.matching import match_dtype
+
+        dtype = match_dtype(conf.match_precision)
+        self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)).to(dtype) for im in db.images]
         # A head camera is inside the mapped scene: a pose far outside every database point is a
         # degenerate solution (e.g. all inliers on one distant plane), not a localization.
         points = np.concatenate([im.points3d for im in db.images if len(im.points3d)])
