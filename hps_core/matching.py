@@ -50,18 +50,23 @@ def mutual_ratio_matches(query: np.ndarray | torch.Tensor, database: np.ndarray 
     d = torch.as_tensor(database).to(dtype)
     if len(q) == 0 or len(d) == 0:
         return np.zeros((0, 2), np.int64)
-    sim = (q @ d.T).float()  # (N, M)
+    sim = q @ d.T  # (N, M)
     if d.shape[0] >= 2:
         top, idx = sim.topk(2, dim=1)
+        top = top.float()
         dist = (2 - 2 * top).clamp_min(0).sqrt()
         passes = dist[:, 0] < ratio * dist[:, 1]
     else:
         top, idx = sim.max(dim=1, keepdim=True)
         passes = torch.ones(len(q), dtype=torch.bool)
     nearest = idx[:, 0]
-    back = sim.argmax(dim=0)  # (M,) the nearest query row of each database row
-    mutual = back[nearest] == torch.arange(len(q))
-    keep = torch.nonzero(passes & mutual).squeeze(1)
+    # Mutual check: only the database rows that some query row chose need their own nearest
+    # query row, and a row-wise argmax of their product is several times faster than a
+    # column-wise argmax of ``sim``.
+    cols, inverse = torch.unique(nearest[passes], return_inverse=True)
+    back = (d[cols] @ q.T).argmax(dim=1)  # (C,) nearest query row of each chosen database row
+    keep = torch.nonzero(passes).squeeze(1)
+    keep = keep[back[inverse] == keep]
     return torch.stack([keep, nearest[keep]], dim=1).numpy().astype(np.int64)
 
 

@@ -9,8 +9,9 @@
    median position and rotation errors against the truth.
    Targets: >= 95 % localized, median <= 3 cm and <= 0.5 degrees.
 3. **Speed**: ``--speed-frames`` frames rendered at 1024 x 576 (the default maximum side),
-   localized with one and with two processes; frames per second and the split per stage
-   (per frame, in one process's time).
+   localized with one and with two processes, and with 40 (the default), 20 and 10
+   retrieved images; frames per second and the split per stage (per frame, in one
+   process's time).
    Target: >= 3 frames per second on 2 cores.
 """
 from __future__ import annotations
@@ -61,8 +62,9 @@ def main(argv=None) -> int:
           f"{time.perf_counter() - t:.1f} s")
 
     rows = []
-    for name, width, every, workers in (("accuracy", args.width, args.every, 2), ("speed, 1 process", 1024, None, 1),
-                                        ("speed, 2 processes", 1024, None, 2)):
+    runs = [("accuracy", args.width, args.every, 2, 40), ("speed, 1 process", 1024, None, 1, 40),
+            *((f"speed, 2 processes, top {k}", 1024, None, 2, k) for k in (40, 20, 10))]
+    for name, width, every, workers, top in runs:
         queries = out / f"queries_{width}_{every or 'speed'}"
         if not (queries / "query_poses.json").exists():
             if every is None:  # spread the speed frames over the whole path
@@ -72,7 +74,7 @@ def main(argv=None) -> int:
         loc = queries / "localization.json"
         for stale in (loc, queries / "localization_stats.json"):
             stale.unlink(missing_ok=True)
-        result = run_localize(db, queries / "query_camera.json", loc, LocalizeSection(workers=workers),
+        result = run_localize(db, queries / "query_camera.json", loc, LocalizeSection(workers=workers, top_k=top),
                               images=queries / "images", log=quiet)
         errors = localization_errors(json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text()))
         stats = json.loads((queries / "localization_stats.json").read_text())["frames"]
@@ -89,11 +91,12 @@ def main(argv=None) -> int:
     print()
     print("per-stage seconds per frame: " + "; ".join(
         f"{name} {width}px: " + ", ".join(f"{k} {v:.3f}" for k, v in split.items()) for name, width, _, _, split in rows))
-    acc, speed = rows[0][3], max(rows[1][2], rows[2][2], key=lambda r: r["fps"])
+    acc, speed = rows[0][3], rows[2][2]
     print(f"accuracy: {100 * acc['localized_fraction']:.1f} % localized (target >= 95 %), median "
           f"{100 * acc.get('position_median_m', np.nan):.2f} cm (<= 3 cm), {acc.get('rotation_median_deg', np.nan):.3f} deg "
           f"(<= 0.5 deg)")
-    print(f"speed: {speed['fps']:.2f} frames/s at 1024 px (target >= 3; ratio {speed['fps'] / 3.0:.2f})")
+    print(f"speed: {speed['fps']:.2f} frames/s at 1024 px with the default top 40 and 2 processes "
+          f"(target >= 3; ratio {speed['fps'] / 3.0:.2f}); top 10: {rows[4][2]['fps']:.2f} frames/s")
     print(f"files in {out}")
     return 0
 

@@ -237,6 +237,11 @@ def test_bad_inputs_exit_2_and_write_nothing(mapped, queries, tmp_path):
         f.attrs["format"] = "something else"
     result = _localize_images(tmp_path / "other.h5", queries, out)
     assert result.returncode == 2 and "not an HPS localization database" in result.stderr
+    # A camera.json of another size than the frames: named, and nothing written.
+    Camera("PINHOLE", 640, 480, [500, 500, 320, 240]).save(tmp_path / "wrong.json")
+    result = run_hps("localize", "--db", str(mapped / "work" / "database.h5"), "--camera", str(tmp_path / "wrong.json"),
+                     "--images", str(queries / "images"), "--out", str(out))
+    assert result.returncode == 2 and "wrong.json is 640x480" in result.stderr and not out.exists()
     db_dir = mapped / "scene" / "database"
     poses = json.loads((db_dir / "poses.json").read_text())
     first = sorted(poses)[0]

@@ -75,8 +75,7 @@ class Localizer:
         from hps_core.splat import undistort_image
 
         if rgb.shape[:2] != (self.camera.height, self.camera.width):
-            raise InputError("frame", f"is {rgb.shape[1]}x{rgb.shape[0]}, the camera is "
-                                      f"{self.camera.width}x{self.camera.height}")
+            raise ValueError(f"a {rgb.shape[1]}x{rgb.shape[0]} frame for a {self.camera.width}x{self.camera.height} camera")
         times = {}
         t = time.perf_counter()
         flat = undistort_image(rgb, self.maps) if self.maps is not None else rgb
@@ -92,15 +91,22 @@ class Localizer:
         import torch
 
         q = torch.from_numpy(feats.descriptors)
-        p2d, p3d = [], []
+        rows, p3d = [np.zeros(0, np.int64)], [np.zeros((0, 3), np.float32)]
         for j in retrieved:
             m = self.match(q, self.descriptors[j])
-            p2d.append(feats.keypoints[m[:, 0]])
+            rows.append(m[:, 0])
             p3d.append(self.db.images[j].points3d[m[:, 1]])
-        p2d = np.concatenate(p2d) if p2d else np.zeros((0, 2), np.float32)
-        p3d = np.concatenate(p3d) if p3d else np.zeros((0, 3), np.float32)
+        rows, p3d = np.concatenate(rows), np.concatenate(p3d)
+        pooled = len(rows)
+        # Several database images usually give a keypoint the same scan point: keep one per
+        # keypoint and 5 cm cell (the duplicates only slow RANSAC down), but keep a keypoint's
+        # distinct 3D hypotheses, which make a wrong pose less likely to win.
+        cell = np.floor(p3d / 0.05).astype(np.int64)
+        _, first = np.unique(np.column_stack([rows, cell]), axis=0, return_index=True)
+        p2d, p3d = feats.keypoints[rows[first]], p3d[first]
         times["matching"] = time.perf_counter() - t
-        stats = {"keypoints": len(feats), "matches": int(len(p2d)), "inliers": 0, "reprojection_error_px": None,
+        stats = {"keypoints": len(feats), "matches": pooled, "unique_matches": int(len(p2d)), "inliers": 0,
+                 "reprojection_error_px": None,
                  "retrieved": [self.db.images[j].name for j in retrieved[:5]]}
         t = time.perf_counter()
         pose = None
@@ -212,7 +218,16 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
         return i >= conf.first and (conf.last < 0 or i <= conf.last) and (i - conf.first) % conf.every == 0
 
     source = video_frames(video, wanted) if video is not None else image_frames(images, wanted)
-    todo = ((k, rgb) for k, rgb in source if k not in results)
+
+    def todo():
+        for key, rgb in source:
+            if rgb.shape[:2] != (camera.height, camera.width):
+                where = video if video is not None else images
+                raise InputError(where, f"frame {key} is {rgb.shape[1]}x{rgb.shape[0]}, but {camera_path} is "
+                                        f"{camera.width}x{camera.height}")
+            if key not in results:
+                yield key, rgb
+
     _WORKER = Localizer(db, camera, conf)
 
     def flush():
@@ -224,7 +239,7 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     done = 0
-    bar = tqdm(desc="localize", unit="frame", dynamic_ncols=True)
+    bar = tqdm(desc="localize", unit="frame", dynamic_ncols=True, disable=None)  # None: off unless a terminal
     pool = None
     try:
         import torch
@@ -232,11 +247,16 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
         if conf.workers > 1:
             import multiprocessing as mp
 
+            # fork shares the loaded database; each worker gets its share of the cores. The thread
+            # count is set here, before the fork: changing it inside a forked child can hang
+            # (GNU OpenMP is not fork-safe once its pool exists).
+            threads = torch.get_num_threads()
             torch.set_num_threads(max(1, (os.cpu_count() or 2) // conf.workers))
             pool = mp.get_context("fork").Pool(conf.workers)
-            stream = pool.imap(_work, todo, chunksize=1)
+            torch.set_num_threads(threads)
+            stream = pool.imap(_work, todo(), chunksize=1)
         else:
-            stream = map(_work, todo)
+            stream = map(_work, todo())
         for key, pose, stats in stream:
             results[key] = None if pose is None else pose_to_json(pose, digits=8)
             frame_stats[key] = stats
@@ -245,12 +265,20 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
             bar.set_postfix(localized=sum(v is not None for v in results.values()), refresh=False)
             if done % FLUSH_EVERY == 0:
                 flush()
+        if pool is not None:  # a clean exit: terminate() would make pycolmap's signal handler print traces
+            pool.close()
+            pool.join()
+            pool = None
     finally:
+        # Keep what was done (an interrupted run resumes from it); a run that failed before
+        # its first frame leaves no output.
         bar.close()
         if pool is not None:
-            pool.terminate()
-        if done or not Path(out).exists():
+            pool.terminate()  # on success the pool is already closed and joined
+        if done:
             flush()
+    if not done and not Path(out).exists():
+        flush()
     elapsed = time.perf_counter() - started
     localized = sum(v is not None for v in results.values())
     summary = {"frames": len(results), "localized": localized, "new": done, "resumed": resumed,

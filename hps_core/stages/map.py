@@ -77,7 +77,7 @@ def _stamp(*parts) -> str:
 def _progress(total: int, desc: str):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="img", leave=False, dynamic_ncols=True)
+    return tqdm(total=total, desc=desc, unit="img", leave=False, dynamic_ncols=True, disable=None)  # off unless a terminal
 
 
 # ---------------------------------------------------------------- scan mode
