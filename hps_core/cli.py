@@ -235,6 +235,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", help="head-camera video whose frame times are the clock (default: capture.fps)")
     p.set_defaults(func=_cmd_imu)
 
+    p = add("calibrate", help="camera intrinsics (camera.json) from checkerboard photos or a video of a board",
+            description="Find a checkerboard's inner corners (sub-pixel) in a folder of photos, or in frames "
+                        "sampled from a video (sharp, non-repeating views that cover the image, board sizes "
+                        "and tilts), and solve for the intrinsics with OpenCV. Views whose reprojection error "
+                        "stands out are dropped and the camera solved again; every view left out is listed "
+                        "in camera.json with its reason.")
+    p.add_argument("capture", nargs="?", help="capture folder: sensors/calibration -> work/camera.json, "
+                                              "with the [calibrate] settings of capture.toml")
+    p.add_argument("--images", metavar="DIR", help="folder of checkerboard photos (.jpg, .png, ...)")
+    p.add_argument("--video", metavar="FILE", help="video of the checkerboard")
+    p.add_argument("--board", metavar="COLSxROWS", help="inner corners of the board, e.g. 9x6")
+    p.add_argument("--square", type=float, metavar="METERS", help="side of one square in metres")
+    p.add_argument("--out", help="output camera.json")
+    p.add_argument("--model", choices=("OPENCV", "FULL_OPENCV", "PINHOLE"), default="OPENCV",
+                   help="OPENCV: fx, fy, cx, cy, k1, k2, p1, p2 (k3 = 0, the default); FULL_OPENCV: k3 free too "
+                        "(OpenCV's 5 coefficients; k4..k6 written as 0); PINHOLE: no distortion")
+    p.add_argument("--fix-aspect-ratio", action="store_true", help="solve with fx = fy")
+    p.add_argument("--zero-tangent", action="store_true", help="solve with p1 = p2 = 0")
+    p.add_argument("--max-views", type=int, default=30, help="video: views kept for the solve (default 30)")
+    p.add_argument("--stride", type=int, default=0, help="video: look at every Nth frame (default: about 300 in all)")
+    p.add_argument("--subpix-window", type=int, default=0, metavar="PX",
+                   help="half-size of the sub-pixel corner window (default: 0.3 of the corner spacing, 3 to 11)")
+    p.set_defaults(func=_cmd_calibrate)
+
     p = add("map", help="the localization database of a scene (scan, COLMAP model or SfM)",
             description="Build the localization database (one HDF5 file): keypoints of the database photos "
                         "with their 3D points, and a retrieval index. Scan mode lifts keypoints through point-index "
@@ -283,30 +307,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scan-spacing", type=float, help="point spacing of scene/scan.ply in metres, 0.005 to 0.02")
     p.add_argument("--drift-ms-per-hour", type=float, help="clock drift of the IMU against the video (default 87)")
     p.set_defaults(func=_cmd_synth)
-
-    p = add("calibrate", help="camera intrinsics (camera.json) from checkerboard photos or a video of a board",
-            description="Find a checkerboard's inner corners (sub-pixel) in a folder of photos, or in frames "
-                        "sampled from a video (sharp, non-repeating views that cover the image, board sizes "
-                        "and tilts), and solve for the intrinsics with OpenCV. Views whose reprojection error "
-                        "stands out are dropped and the camera solved again; every view left out is listed "
-                        "in camera.json with its reason.")
-    p.add_argument("capture", nargs="?", help="capture folder: sensors/calibration -> work/camera.json, "
-                                              "with the [calibrate] settings of capture.toml")
-    p.add_argument("--images", metavar="DIR", help="folder of checkerboard photos (.jpg, .png, ...)")
-    p.add_argument("--video", metavar="FILE", help="video of the checkerboard")
-    p.add_argument("--board", metavar="COLSxROWS", help="inner corners of the board, e.g. 9x6")
-    p.add_argument("--square", type=float, metavar="METERS", help="side of one square in metres")
-    p.add_argument("--out", help="output camera.json")
-    p.add_argument("--model", choices=("OPENCV", "FULL_OPENCV", "PINHOLE"), default="OPENCV",
-                   help="OPENCV: fx, fy, cx, cy, k1, k2, p1, p2 (k3 = 0, the default); FULL_OPENCV: k3 free too "
-                        "(OpenCV's 5 coefficients; k4..k6 written as 0); PINHOLE: no distortion")
-    p.add_argument("--fix-aspect-ratio", action="store_true", help="solve with fx = fy")
-    p.add_argument("--zero-tangent", action="store_true", help="solve with p1 = p2 = 0")
-    p.add_argument("--max-views", type=int, default=30, help="video: views kept for the solve (default 30)")
-    p.add_argument("--stride", type=int, default=0, help="video: look at every Nth frame (default: about 300 in all)")
-    p.add_argument("--subpix-window", type=int, default=0, metavar="PX",
-                   help="half-size of the sub-pixel corner window (default: 0.3 of the corner spacing, 3 to 11)")
-    p.set_defaults(func=_cmd_calibrate)
     return parser
 
 

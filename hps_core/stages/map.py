@@ -300,6 +300,8 @@ def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> 
         if image.name not in feats or not image.has_pose:
             continue
         f = feats[image.name]
+        if image.num_points2D() != len(f):  # the model's 2D points must be our keypoints, in order
+            raise RuntimeError(f"{image.name}: the model has {image.num_points2D()} 2D points, we wrote {len(f)}")
         ids = np.array([p.point3D_id if p.has_point3D() else -1 for p in image.points2D], dtype=np.int64)
         keep = np.nonzero(ids >= 0)[0]
         xyz = np.array([rec.points3D[int(k)].xyz for k in ids[keep]], dtype=np.float32).reshape(-1, 3)
