@@ -52,6 +52,14 @@ STAGE_OUTPUTS: dict[str, str] = {
 }
 
 
+def _current_umask() -> int:
+    # os.umask can only be read by setting it; this is quick, and outputs are written from
+    # the main thread.
+    umask = os.umask(0o077)
+    os.umask(umask)
+    return umask
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it over ``path`` only when the
@@ -67,6 +75,8 @@ def atomic_path(path: Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        if tmp_path.exists():  # mkstemp makes it private (0600); give it the usual permissions
+            os.chmod(tmp_path, 0o666 & ~_current_umask())
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():

@@ -83,3 +83,17 @@ def test_up_to_date_follows_inputs_and_config(tmp_path):
     future = time.time() + 100
     os.utime(scan, (future, future))
     assert not cap.is_up_to_date(out, [scan], "abc")  # the input changed after the output
+
+
+def test_atomic_outputs_get_the_usual_permissions(tmp_path):
+    import os
+    import stat
+
+    from hps_core.capture import write_atomic
+
+    umask = os.umask(0o022)
+    try:
+        write_atomic(tmp_path / "out.json", "{}")
+    finally:
+        os.umask(umask)
+    assert stat.S_IMODE((tmp_path / "out.json").stat().st_mode) == 0o644
