@@ -121,6 +121,7 @@ class LocalizeSection:
     ratio: float = 0.8  # Lowe's ratio test
     max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)
     min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)
+    min_inlier_ratio: float = 0.0  # also reject below this share of inliers among the matches (0: off)
     every: int = 1  # localize every Nth frame
     first: int = 0  # first frame
     last: int = -1  # last frame (-1: to the end)

@@ -7,7 +7,8 @@
 2. **Accuracy**: every ``--every``-th frame of the true head-camera path, rendered at
    ``--width`` through the GoPro-like lens, localized; the share localized and the
    median position and rotation errors against the truth.
-   Targets: >= 95 % localized, median <= 3 cm and <= 0.5 degrees.
+   Targets: >= 95 % localized, median <= 3 cm and <= 0.5 degrees. Also printed: the
+   share localized but wrong (more than 0.5 m or 5 degrees off).
 3. **Speed**: ``--speed-frames`` frames rendered at 1024 x 576 (the default maximum side),
    localized with one and with two processes, and with 40 (the default), 20 and 10
    retrieved images; frames per second and the split per stage (per frame, in one
@@ -82,12 +83,14 @@ def main(argv=None) -> int:
         rows.append((name, width, result, errors, split))
 
     print()
-    print("| run | frame width | frames | localized | median position | median rotation | p90 position | frames/s |")
+    print("| run | frame width | frames | localized | wrong (> 0.5 m or 5 deg) | median position | median rotation "
+          "| frames/s |")
     print("|---|---|---|---|---|---|---|---|")
     for name, width, result, e, _ in rows:
         print(f"| {name} | {width} | {e['frames']} | {100 * e['localized_fraction']:.1f} % | "
+              f"{100 * e.get('wrong', 0) / max(e['frames'], 1):.1f} % | "
               f"{100 * e.get('position_median_m', np.nan):.2f} cm | {e.get('rotation_median_deg', np.nan):.3f} deg | "
-              f"{100 * e.get('position_p90_m', np.nan):.1f} cm | {result['fps']:.2f} |")
+              f"{result['fps']:.2f} |")
     print()
     print("per-stage seconds per frame: " + "; ".join(
         f"{name} {width}px: " + ", ".join(f"{k} {v:.3f}" for k, v in split.items()) for name, width, _, _, split in rows))

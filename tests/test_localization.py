@@ -107,6 +107,16 @@ def test_localize_every_and_range(mapped, queries, tmp_path):
     assert sorted(json.loads(out.read_text())) == ["q002", "q005", "q008", "q011"]
 
 
+def test_min_inlier_ratio_rejects_with_a_reason(mapped, queries, tmp_path):
+    out = tmp_path / "loc.json"
+    result = _localize_images(mapped / "work" / "database.h5", queries, out, "--last", "3",
+                              "--set", "localize.min_inlier_ratio=0.99")
+    assert result.returncode == 0, result.stderr
+    assert all(v is None for v in json.loads(out.read_text()).values())
+    stats = json.loads((tmp_path / "loc_stats.json").read_text())["frames"]
+    assert {s["rejected"] for s in stats.values()} <= {"inliers below 99% of the matches", "too few matches"}
+
+
 def test_calibrate_then_localize_the_capture_video(mapped):
     """The capture forms: `hps calibrate CAPTURE` (sensors/calibration -> work/camera.json,
     close to the true camera), then the head-camera video against work/database.h5."""

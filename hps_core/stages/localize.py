@@ -123,6 +123,8 @@ class Localizer:
             stats["inliers"] = int(result["num_inliers"]) if result is not None else 0
             if result is None or result["num_inliers"] < self.conf.min_inliers:
                 stats["rejected"] = f"fewer than {self.conf.min_inliers} inliers"
+            elif result["num_inliers"] < self.conf.min_inlier_ratio * len(p2d):
+                stats["rejected"] = f"inliers below {self.conf.min_inlier_ratio:.0%} of the matches"
             else:
                 cam_from_world = result["cam_from_world"].matrix()
                 rot, trans = cam_from_world[:3, :3], cam_from_world[:3, 3]

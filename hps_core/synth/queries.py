@@ -75,7 +75,9 @@ def localization_errors(localization: dict, reference: dict) -> dict:
         dp, dr = pose_errors(np.stack([pose_from_json(localization[k]) for k in found]),
                              np.stack([pose_from_json(reference[k]) for k in found]))
         out.update(position_median_m=float(np.median(dp)), position_p90_m=float(np.percentile(dp, 90)),
-                   rotation_median_deg=float(np.median(dr)), rotation_p90_deg=float(np.percentile(dr, 90)))
+                   rotation_median_deg=float(np.median(dr)), rotation_p90_deg=float(np.percentile(dr, 90)),
+                   # localized, but somewhere else: what the fit's outlier filter has to catch
+                   wrong=int(((dp > 0.5) | (dr > 5.0)).sum()))
     return out
 
 

@@ -544,8 +544,9 @@ def _nearest_walkable(grid: WalkableGrid, xy) -> tuple[int, int] | None:
 
 # --------------------------------------------------------------------------- textures
 
-# Walls and floors come in variants, "wall_0~0" ... "wall_0~3": the same colours and kind of
-# pattern, different detail; each texture cell of a surface picks one.
+# Walls, floors, the ceiling and the furniture's wood and concrete come in variants,
+# "wall_0~0" ... "wall_0~3": the same colours and kind of pattern, different detail; each
+# texture cell of a surface picks one. (Posters are unique already.)
 VARIANT_MARK = "~"
 TEXTURE_VARIANTS = 4
 
@@ -976,7 +977,9 @@ def generate_scene(seed: int, preset: str = "tiny"):
     layout = _layout(int(seed), preset, params)
     layout.textures = ([f"wall_{r['id']}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
                        + [f"floor_{r['id']}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
-                       + ["ceiling", "wood_0", "wood_1", "concrete"] + [p["texture"] for p in layout.posters])
+                       + [f"{name}{VARIANT_MARK}{k}" for name in ("ceiling", "wood_0", "wood_1", "concrete")
+                          for k in range(TEXTURE_VARIANTS)]
+                       + [p["texture"] for p in layout.posters])
     atlas = _atlas(int(seed), layout.textures, params.texture_px)
     return _build_mesh(layout, params, atlas), layout
 
