@@ -32,12 +32,6 @@ class Features:
     def subset(self, keep: np.ndarray) -> "Features":
         return Features(self.keypoints[keep], self.descriptors[keep], self.scores[keep])
 
-    def scaled(self, factor: float) -> "Features":
-        """The same features with keypoints in an image ``factor`` times larger."""
-        # Pixel centres sit at integers, so scaling is about the centre of pixel 0, shifted by half a pixel.
-        kp = (self.keypoints + 0.5) * factor - 0.5
-        return Features(kp.astype(np.float32), self.descriptors, self.scores)
-
 
 class Extractor(Protocol):
     name: str
