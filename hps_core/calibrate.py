@@ -28,9 +28,9 @@ import numpy as np
 
 from hps_core.camera import PARAM_COUNT, Camera
 from hps_core.errors import InputError
+from hps_core.images import IMAGE_SUFFIXES
 from hps_core.synth.checkerboard import board_corners
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 CALIBRATION_MODELS = ("OPENCV", "FULL_OPENCV", "PINHOLE")
 
 DEFAULTS = {

@@ -16,7 +16,7 @@ Layout (``format = "hps-localization-db"``, ``version = 1``)::
 
 Only keypoints with a 3D point are kept: the others cannot take part in a 2D-3D match.
 ``stamp`` records what an entry was computed from, so a rebuild recomputes only the
-images whose inputs changed (:func:`FeatureDatabase.reusable`).
+images whose inputs changed.
 """
 from __future__ import annotations
 
@@ -67,12 +67,6 @@ class FeatureDatabase:
         self.codebook = train_codebook(desc, size, seed=seed)
         self.global_descriptors = np.stack([vlad(im.descriptors.astype(np.float32), self.codebook)
                                             for im in self.images]).astype(np.float16)
-
-    def reusable(self, name: str, stamp: str) -> DbImage | None:
-        for im in self.images:
-            if im.name == name and im.stamp == stamp:
-                return im
-        return None
 
     def save(self, path: Path) -> None:
         """Write atomically (a temp file renamed over ``path``)."""

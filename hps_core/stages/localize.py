@@ -57,8 +57,8 @@ class Localizer:
         self.globals = db.global_descriptors.astype(np.float32)
         from hps_core.matching import match_dtype
 
-        dtype = match_dtype(conf.match_precision)
-        self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)).to(dtype) for im in db.images]
+        self.dtype = match_dtype(conf.match_precision)
+        self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)).to(self.dtype) for im in db.images]
         # A head camera is inside the mapped scene: a pose far outside every database point is a
         # degenerate solution (e.g. all inliers on one distant plane), not a localization.
         points = np.concatenate([im.points3d for im in db.images if len(im.points3d)])
@@ -90,7 +90,7 @@ class Localizer:
         t = time.perf_counter()
         import torch
 
-        q = torch.from_numpy(feats.descriptors)
+        q = torch.from_numpy(feats.descriptors).to(self.dtype)  # once, not once per retrieved image
         rows, p3d = [np.zeros(0, np.int64)], [np.zeros((0, 3), np.float32)]
         for j in retrieved:
             m = self.match(q, self.descriptors[j])
@@ -161,7 +161,7 @@ def video_frames(path: Path, wanted) -> Iterator[tuple[str, np.ndarray]]:
 
 
 def image_frames(folder: Path, wanted) -> Iterator[tuple[str, np.ndarray]]:
-    from hps_core.stages.map import list_images, read_rgb
+    from hps_core.images import list_images, read_rgb
 
     for i, name in enumerate(list_images(folder)):
         if wanted(i):

@@ -37,32 +37,10 @@ from hps_core.config import MapSection
 from hps_core.errors import InputError, read_json, require_file
 from hps_core.feature_db import DbImage, FeatureDatabase
 from hps_core.features import Features, make_extractor, to_gray
-
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
-
+from hps_core.images import list_images, read_rgb
 
 def extractor_for(conf: MapSection):
     return make_extractor(conf.extractor, max_keypoints=conf.max_keypoints, contrast_threshold=conf.sift_contrast)
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of an image file; an input error when it cannot be read."""
-    require_file(path)
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise InputError(path, "not a readable image")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-def list_images(folder: Path) -> list[str]:
-    """Image names (relative paths, sorted) under ``folder``."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InputError(folder, "image folder does not exist")
-    names = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not names:
-        raise InputError(folder, f"no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
-    return names
 
 
 def _file_stamp(path: Path) -> list:
@@ -113,15 +91,17 @@ def lift_keypoints(keypoints: np.ndarray, index: np.ndarray, points: np.ndarray,
     return keep, world
 
 
-def perspective_target(camera: Camera, fov_deg: float) -> Camera:
-    """The fixed perspective camera an image of ``camera`` is undistorted onto: for a
-    fisheye (or OCam) camera, a pinhole of ``fov_deg`` at its central focal length; for
-    the others, the same intrinsics without the distortion (``fov_deg`` 0), or that field
-    of view when ``fov_deg`` is given."""
+def perspective_target(camera: Camera, fov_deg: float = 0.0, fisheye_fov_deg: float = 110.0) -> Camera:
+    """The fixed perspective camera an image of ``camera`` is undistorted onto: a pinhole of
+    ``fov_deg`` at its central focal length when ``fov_deg`` is given; otherwise one of
+    ``fisheye_fov_deg`` for a fisheye (or OCam) camera, and for the others the same
+    intrinsics without the distortion."""
     from hps_core.splat import perspective_camera
 
-    if camera.model in ("OPENCV_FISHEYE", "OCAM") or fov_deg > 0:
-        return perspective_camera(camera, fov_deg or 110.0)
+    if fov_deg > 0:
+        return perspective_camera(camera, fov_deg)
+    if camera.model in ("OPENCV_FISHEYE", "OCAM"):
+        return perspective_camera(camera, fisheye_fov_deg)
     return Camera("PINHOLE", camera.width, camera.height, camera.params[:4])
 
 
@@ -157,8 +137,8 @@ def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: 
                 "fisheye_fov_deg": conf.fisheye_fov_deg, "point_size": conf.point_size_m}
     scan_stamp = _file_stamp(scan_path)
     previous = _previous(out, "scan")
-    targets = {k: perspective_target(c, conf.fisheye_fov_deg if c.model in ("OPENCV_FISHEYE", "OCAM") else 0.0)
-               for k, c in cameras.items()}
+    previous_images = {im.name: im for im in previous.images} if previous else {}
+    targets = {k: perspective_target(c, fisheye_fov_deg=conf.fisheye_fov_deg) for k, c in cameras.items()}
     maps = {k: undistortion_maps(c, targets[k]) for k, c in cameras.items()}
     images, reused = [], 0
     bar = _progress(len(poses), "map (scan)")
@@ -166,8 +146,8 @@ def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: 
         cam_name, cam_to_world = poses[name]
         stamp = _stamp(_file_stamp(Path(images_dir) / name), cameras_json[cam_name], cam_to_world.tolist(),
                        scan_stamp, settings)
-        old = previous.reusable(name, stamp) if previous else None
-        if old is not None:
+        old = previous_images.get(name)
+        if old is not None and old.stamp == stamp:
             images.append(old)
             reused += 1
             bar.update()

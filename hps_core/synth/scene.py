@@ -756,7 +756,7 @@ class _MeshBuilder:
         # A wall or floor picks one of its variants per cell, from the cell's world position,
         # so the texture does not repeat with the tile's period: a camera, like a real one, sees
         # each patch of wall once, and localization has no wrong copy to lock on to.
-        tiles = self.variants.get(tex, [self.tile.get(tex)])
+        tiles = self.variants[tex]
         pick = (_hash_unit(np.rint(ks).astype(np.int64) * 7919 + int(round(d * 1000)),
                            np.rint(kt).astype(np.int64) * 104729 + int(np.argmax(np.abs(n))), 17)
                 * len(tiles)).astype(int) if len(tiles) > 1 else np.zeros(len(ks), int)
