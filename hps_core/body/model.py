@@ -180,6 +180,37 @@ class BodyModel:
         """The concatenated vertex indices of the named sets."""
         return np.concatenate([self.vertex_sets[n] for n in names])
 
+    def posed(self, pose: np.ndarray, trans: np.ndarray, vertex_ids: np.ndarray | None = None,
+              chunk: int = 4096, dtype: torch.dtype = torch.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """No-grad forward pass over a whole motion, ``chunk`` frames at a time to bound memory.
+
+        Args:
+            pose: (T, 24, 3) axis-angle; trans: (T, 3) pelvis positions.
+            vertex_ids: the vertices to return (None: none).
+        Returns:
+            joints (T, 24, 3) and world rotations (T, 24, 3, 3) in float64, and the vertices
+            (T, N, 3) in float32 (they are many). The body is skinned at the origin in ``dtype``
+            and moved in float64 afterwards (skinning commutes with the root translation):
+            float32 at world coordinates of tens of metres would add micrometres of noise per
+            frame, which differentiating three times (jitter) turns into m/s^3.
+        """
+        pose = np.asarray(pose)
+        n = len(pose)
+        joints, rots, verts = [], [], []
+        with torch.no_grad():
+            for start in range(0, n, chunk):
+                p = torch.as_tensor(pose[start:start + chunk], dtype=dtype)
+                out = self.forward(p, p.new_zeros(len(p), 3), vertex_ids)
+                joints.append(out.joints.double().numpy())
+                rots.append(out.rotations.double().numpy())
+                verts.append(out.vertices.float().numpy())
+        count = 0 if vertex_ids is None else len(vertex_ids)
+        if n == 0:
+            return np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, NUM_JOINTS, 3, 3)), np.zeros((0, count, 3), np.float32)
+        shift = np.asarray(trans, np.float64)[:, None, :]
+        return (np.concatenate(joints) + shift, np.concatenate(rots),
+                (np.concatenate(verts) + shift).astype(np.float32))
+
     # -- persistence -----------------------------------------------------------------
     def save_npz(self, path: Path) -> None:
         from hps_core.capture import atomic_path

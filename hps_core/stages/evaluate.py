@@ -51,6 +51,7 @@ from hps_core import metrics
 from hps_core.body.skeleton import JOINT_INDEX, NUM_JOINTS, VERTEX_SET_NAMES
 from hps_core.capture import write_atomic
 from hps_core.errors import InputError, read_json
+from hps_core.playback import mounted_camera
 
 # method -> (file under work/, pose key, trans key)
 METHODS: dict[str, tuple[str, str, str]] = {
@@ -218,36 +219,9 @@ def load_method(path: Path, pose_key: str, trans_key: str, gt_times: np.ndarray,
 def _forward(model, pose: np.ndarray, trans: np.ndarray, vertex_ids: np.ndarray | None,
              chunk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Joints (T, 24, 3) and head rotations (T, 3, 3) in float64, and the requested
-    vertices (T, N, 3) in float32 (they are many), skinned in float32 ``chunk`` frames at
-    a time to bound memory."""
-    import torch
-
-    head = JOINT_INDEX["head"]
-    joints, head_rot, verts = [], [], []
-    with torch.no_grad():
-        for start in range(0, len(pose), chunk):
-            p = torch.as_tensor(pose[start:start + chunk], dtype=torch.float32)
-            # Skinned at the origin and moved in float64 afterwards (skinning commutes with the
-            # root translation): float32 at world coordinates of tens of metres would add
-            # micrometres of noise per frame, which the fps^3 of jitter turns into m/s^3.
-            out = model.forward(p, p.new_zeros(len(p), 3), vertex_ids)
-            joints.append(out.joints.numpy())
-            head_rot.append(out.rotations[:, head].numpy())
-            verts.append(out.vertices.numpy())
-    shift = np.asarray(trans, np.float64)[:, None, :]
-    return (np.concatenate(joints) + shift, np.concatenate(head_rot).astype(np.float64),
-            (np.concatenate(verts) + shift).astype(np.float32))
-
-
-def head_camera_poses(joints: np.ndarray, head_rot: np.ndarray, offset_rotation: np.ndarray,
-                      offset_translation: np.ndarray) -> np.ndarray:
-    """(T, 4, 4) camera-to-world poses of the head camera: R_C = R_head R_off,
-    p_C = J_head + R_head p_off, from joints (T, 24, 3) and head rotations (T, 3, 3)."""
-    head_rot = np.asarray(head_rot, np.float64)
-    poses = np.tile(np.eye(4), (len(head_rot), 1, 1))
-    poses[:, :3, :3] = head_rot @ np.asarray(offset_rotation, np.float64)
-    poses[:, :3, 3] = joints[:, JOINT_INDEX["head"]] + head_rot @ np.asarray(offset_translation, np.float64)
-    return poses
+    vertices (T, N, 3) in float32 (:meth:`BodyModel.posed`)."""
+    joints, rotations, verts = model.posed(pose, trans, vertex_ids, chunk=chunk)
+    return joints, rotations[:, JOINT_INDEX["head"]], verts
 
 
 def penetration_step(frames: int, limit: int | None = None) -> int:
@@ -382,7 +356,7 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
             continue
         m = methods[name]
         joints, head_rot, feet = _forward(model, m.pose, m.trans, foot_ids, CHUNK_FRAMES)
-        cams = head_camera_poses(joints, head_rot, m.offset_rotation, m.offset_translation)
+        cams = mounted_camera(joints[:, JOINT_INDEX["head"]], head_rot, m.offset_rotation, m.offset_translation)
         head_pos, head_rot_err = metrics.head_camera_errors(cams, gt.cam_poses)
         sd = _signed_distances(model, surface, m.pose[sub], m.trans[sub])
         results[name] = _rounded({

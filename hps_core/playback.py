@@ -1,0 +1,220 @@
+"""What a Blender playback or a result video shows, as arrays: a capture's motion (the fit,
+a baseline or the ground truth), its head camera and its trajectories.
+
+Blender's side (``hps_blender.animation``) turns a :class:`Playback` into keyframes; this
+module reads and checks the files and does the forward pass, so it runs without bpy.
+
+Motion sources, all under the capture folder:
+
+- ``fit``: ``work/result.npz`` (``hps fit``), its camera mount included;
+- ``imu_only``: ``work/init.npz`` ``imu_only_pose`` / ``imu_only_trans`` (the suit aligned once);
+- ``camera_only``: ``work/init.npz`` ``pose`` / ``trans`` (eq. 11's initialization);
+- ``gt``: ``gt/motion.npz`` and ``gt/headcam_poses.json`` (synthetic captures, RGB-D rigs).
+
+Frame ``k`` of every array is video frame ``k``, the master clock.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hps_core.body.skeleton import JOINT_INDEX, NUM_JOINTS, VERTEX_SET_NAMES
+from hps_core.errors import InputError
+
+SOURCES = ("fit", "imu_only", "camera_only", "gt")
+
+# source -> (file under the capture, pose key, trans key)
+SOURCE_FILES = {
+    "fit": ("work/result.npz", "pose", "trans"),
+    "imu_only": ("work/init.npz", "imu_only_pose", "imu_only_trans"),
+    "camera_only": ("work/init.npz", "pose", "trans"),
+    "gt": ("gt/motion.npz", "pose", "trans"),
+}
+_MAKER = {"fit": "hps fit", "imu_only": "hps fit", "camera_only": "hps fit", "gt": "hps synth"}
+
+
+@dataclass
+class Playback:
+    """A motion of T frames ready to show.
+
+    pose (T, 24, 3) axis-angle and trans (T, 3) pelvis positions (the result format);
+    joints (T, 24, 3) and rotations (T, 24, 3, 3) world joint positions and rotations from
+    the body model; cam_poses (T, 4, 4) head-camera-to-world (OpenCV camera axes) or None
+    when the file has no camera mount; contacts (T, 5) bool in VERTEX_SET_NAMES order or
+    None; contact_points (T, 5, 3) the mean of each contact set's vertices.
+    """
+
+    source: str
+    path: Path
+    body_model: str
+    fps: float
+    frame_times: np.ndarray
+    pose: np.ndarray
+    trans: np.ndarray
+    joints: np.ndarray
+    rotations: np.ndarray
+    cam_poses: np.ndarray | None
+    contacts: np.ndarray | None
+    contact_points: np.ndarray
+
+    @property
+    def frames(self) -> int:
+        return len(self.pose)
+
+
+def _load(path: Path, source: str) -> dict:
+    if not path.exists():
+        raise InputError(path, f"no {source} motion here (run `{_MAKER.get(source, 'hps fit')}` first)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (ValueError, OSError) as exc:
+        raise InputError(path, f"not a readable .npz: {exc}") from None
+
+
+def read_motion(path: Path, pose_key: str = "pose", trans_key: str = "trans", source: str = "fit") -> dict:
+    """The checked arrays of a motion file: pose (T, 24, 3), trans (T, 3) as float32 and
+    everything else the file holds."""
+    z = _load(Path(path), source)
+    for key in (pose_key, trans_key):
+        if key not in z:
+            raise InputError(path, f"has no {key!r} array (holds: {', '.join(sorted(z))})")
+    pose, trans = z[pose_key], z[trans_key]
+    frames = len(pose)
+    if pose.shape != (frames, NUM_JOINTS, 3) or trans.shape != (frames, 3) or frames == 0:
+        raise InputError(path, f"{pose_key} {pose.shape} and {trans_key} {trans.shape} are not (T, 24, 3) "
+                               "and (T, 3) with T > 0")
+    if not (np.isfinite(pose).all() and np.isfinite(trans).all()):
+        raise InputError(path, f"{pose_key} / {trans_key} hold NaN or infinite values")
+    z[pose_key], z[trans_key] = pose.astype(np.float32), trans.astype(np.float32)
+    return z
+
+
+def _fps(z: dict, path: Path, frames: int) -> tuple[float, np.ndarray]:
+    if "fps" not in z:
+        raise InputError(path, "has no fps")
+    fps = float(z["fps"])
+    if not fps > 0:
+        raise InputError(path, f"fps must be positive, got {fps}")
+    times = z.get("frame_times")
+    if times is None or np.shape(times) != (frames,):
+        times = np.arange(frames) / fps
+    return fps, np.asarray(times, np.float64)
+
+
+def mounted_camera(head_pos: np.ndarray, head_rot: np.ndarray, offset_rotation: np.ndarray,
+                   offset_translation: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) camera-to-world poses of a head camera on its mount: R_C = R_head R_off,
+    p_C = J_head + R_head p_off, from the head joint's positions (T, 3) and world
+    rotations (T, 3, 3)."""
+    head_rot = np.asarray(head_rot, np.float64)
+    poses = np.tile(np.eye(4), (len(head_rot), 1, 1))
+    poses[:, :3, :3] = head_rot @ np.asarray(offset_rotation, np.float64)
+    poses[:, :3, 3] = np.asarray(head_pos, np.float64) + head_rot @ np.asarray(offset_translation, np.float64)
+    return poses
+
+
+def load_playback(capture_dir: str | Path, model, source: str = "fit", path: str | Path | None = None) -> Playback:
+    """The ``source`` motion of a capture (or the result file ``path``), posed with ``model``
+    (a :class:`hps_core.body.BodyModel`, the one the motion was made for)."""
+    capture_dir = Path(capture_dir)
+    if source not in SOURCES:
+        raise InputError("source", f"unknown motion source {source!r} (known: {', '.join(SOURCES)})")
+    rel, pose_key, trans_key = SOURCE_FILES[source]
+    file = Path(path) if path else capture_dir / rel
+    z = read_motion(file, pose_key, trans_key, source)
+    pose, trans = z[pose_key], z[trans_key]
+    frames = len(pose)
+    fps, times = _fps(z, file, frames)
+    body_model = str(z.get("body_model", ""))
+    if body_model and body_model != model.name:
+        raise InputError(file, f"made for body model {body_model!r}, not {model.name!r} (set body.model)")
+    ids = model.vertex_set_ids()
+    joints, rotations, verts = model.posed(pose, trans, ids)
+    sizes = np.cumsum([0] + [len(model.vertex_sets[n]) for n in VERTEX_SET_NAMES])
+    contact_points = np.stack([verts[:, a:b].mean(axis=1) for a, b in zip(sizes[:-1], sizes[1:])], axis=1)
+
+    cam_poses = None
+    if source == "gt":
+        from hps_core.stages.evaluate import load_ground_truth
+
+        gt = load_ground_truth(file.parent)
+        cam_poses, contacts = gt.cam_poses, None
+        if "contacts" in z and np.shape(z["contacts"]) == (frames, len(VERTEX_SET_NAMES)):
+            contacts = z["contacts"].astype(bool)
+    else:
+        if "camera_offset_rotation" in z and "camera_offset_translation" in z:
+            head = JOINT_INDEX["head"]
+            cam_poses = mounted_camera(joints[:, head], rotations[:, head], z["camera_offset_rotation"],
+                                       z["camera_offset_translation"])
+        contacts = None
+        imu = capture_dir / "work" / "imu.npz"
+        if imu.exists():
+            with np.load(imu) as zi:
+                if "contacts" in zi.files and zi["contacts"].shape == (frames, len(VERTEX_SET_NAMES)):
+                    contacts = zi["contacts"].astype(bool)
+    return Playback(source=source, path=file, body_model=model.name, fps=fps, frame_times=times, pose=pose,
+                    trans=trans, joints=joints, rotations=rotations, cam_poses=cam_poses, contacts=contacts,
+                    contact_points=contact_points.astype(np.float64))
+
+
+def trajectories(capture_dir: str | Path, frames: int) -> dict[str, np.ndarray]:
+    """(T, 3) tracks to draw beside a playback, NaN where a frame has none, for those the
+    capture has: ``imu`` (the IMU-only pelvis), ``camera`` (the head camera's
+    localizations) and ``fit`` (the fitted pelvis)."""
+    capture_dir = Path(capture_dir)
+    tracks: dict[str, np.ndarray] = {}
+    init = capture_dir / "work" / "init.npz"
+    if init.exists():
+        z = read_motion(init, "imu_only_pose", "imu_only_trans", "imu_only")
+        tracks["imu"] = _fit_length(z["imu_only_trans"], frames)
+    loc = capture_dir / "work" / "localization.json"
+    if loc.exists():
+        from hps_core.stages.fit import read_localization
+
+        try:
+            _, pos = read_localization(loc, frames)
+        except InputError as exc:
+            if "no frame is localized" not in exc.problem:
+                raise
+            pos = np.full((frames, 3), np.nan)
+        tracks["camera"] = pos
+    result = capture_dir / "work" / "result.npz"
+    if result.exists():
+        tracks["fit"] = _fit_length(read_motion(result)["trans"], frames)
+    return tracks
+
+
+def _fit_length(track: np.ndarray, frames: int) -> np.ndarray:
+    out = np.full((frames, 3), np.nan)
+    n = min(frames, len(track))
+    out[:n] = track[:n]
+    return out
+
+
+def follow_camera(trans: np.ndarray, fps: float, distance: float = 3.5, height: float = 1.6,
+                  smooth_s: float = 1.5, look_height: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """A third-person camera that follows a (T, 3) pelvis track: (T, 3) eye positions and
+    (T, 3) look-at targets. The target is the track smoothed over ``smooth_s`` seconds (a
+    steady picture, no jitter); the eye stays ``distance`` metres behind the smoothed
+    direction of travel and ``height`` above the pelvis, turning slowly."""
+    from scipy.ndimage import gaussian_filter1d
+
+    trans = np.asarray(trans, np.float64)
+    sigma = max(1.0, smooth_s * fps / 2.0)
+    target = gaussian_filter1d(trans, sigma, axis=0, mode="nearest")
+    heading = np.gradient(target[:, :2], axis=0) * fps
+    # A still or slow person: keep the last direction of travel (and +Y before any).
+    speed = np.linalg.norm(heading, axis=1)
+    last_moving = np.maximum.accumulate(np.where(speed > 0.15, np.arange(len(speed)), -1))
+    direction = np.where((last_moving >= 0)[:, None], heading[last_moving] / np.maximum(speed[last_moving], 1e-9)[:, None],
+                         np.array([0.0, 1.0]))
+    direction = gaussian_filter1d(direction, 4 * sigma, axis=0, mode="nearest")
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+    eye = target.copy()
+    eye[:, :2] -= distance * direction
+    eye[:, 2] += height
+    target = target + np.array([0.0, 0.0, look_height])
+    return eye, target
