@@ -121,13 +121,8 @@ def read_inputs(imu_path: Path, localization_path: Path) -> FitInputs:
 
 def head_track(model: BodyModel, pose: np.ndarray, trans: np.ndarray, chunk: int = 4096):
     """(F, 3, 3) world rotations and (F, 3) positions of the head joint over a motion."""
-    rots, poss = [], []
-    with torch.no_grad():
-        for s in range(0, len(pose), chunk):
-            out = model.forward(torch.as_tensor(pose[s:s + chunk]), torch.as_tensor(trans[s:s + chunk]))
-            rots.append(out.rotations[:, HEAD].numpy())
-            poss.append(out.joints[:, HEAD].numpy())
-    return np.concatenate(rots), np.concatenate(poss)
+    joints, rotations, _ = model.posed(pose, trans, chunk=chunk, dtype=torch.float64)
+    return rotations[:, HEAD], joints[:, HEAD]
 
 
 # ----------------------------------------------------------------------- filter + init
@@ -485,6 +480,8 @@ def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path
         "format": CHECKPOINT_FORMAT, "algorithm": algorithm, "fit": dataclasses.asdict(conf),
         "body": dataclasses.asdict(config.body), "imu": _file_digest(Path(imu_path)),
         "localization": _file_digest(Path(localization_path)), "scan": field.meta.get("key", str(scan_path)),
+        # The sets themselves, not the path: an artist repaints them into the same file.
+        "vertex_sets": vertex_sets_digest(model.vertex_sets),
         # The starting point itself, so that a checkpoint of another filter or alignment is not resumed.
         "init": hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in (
             init["pose"], init["trans"], init["camera_offset_rotation"], init["camera_offset_translation"],
@@ -542,6 +539,8 @@ def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path
         "camera_offset_translation": np.round(init["camera_offset_translation"], 4).tolist(),
         "yaw_deg": round(float(np.degrees(init["yaw_rad"])), 3),
         "terms_mean": {k: float(v.mean()) for k, v in terms.items()},
+        "vertex_sets": {"source": config.body.vertex_sets or "shipped", "digest": vertex_sets_digest(model.vertex_sets),
+                        "counts": {n: int(len(model.vertex_sets[n])) for n in VERTEX_SET_NAMES}},
     }
     out = dict(pose=pose.astype(np.float32), trans=trans.astype(np.float32), body_model=np.array(model.name),
                algorithm=np.array(algorithm), camera_offset_rotation=init["camera_offset_rotation"],
@@ -557,6 +556,14 @@ def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path
     return fit_dir / "result.npz"
 
 
+def vertex_sets_digest(sets: dict) -> str:
+    """A digest of the contact sets' vertex indices (VERTEX_SET_NAMES order)."""
+    h = hashlib.sha256()
+    for name in VERTEX_SET_NAMES:
+        h.update(name.encode() + np.asarray(np.sort(sets[name]), np.int64).tobytes())
+    return h.hexdigest()[:16]
+
+
 def run_capture(capture, algorithm: str | None = None, log=print) -> Path:
     """The capture form, skipped when ``work/fit/<algorithm>/result.npz`` is up to date."""
     algorithm = algorithm or capture.config.fit.algorithm
@@ -569,7 +576,10 @@ def run_capture(capture, algorithm: str | None = None, log=print) -> Path:
             raise InputError(path, f"missing (run `hps {stage}` first)")
     config = capture.config
     digest = config.digest("body", "fit") + algorithm
-    if capture.is_up_to_date(out, [imu, loc, scan], digest):
+    inputs = [imu, loc, scan]
+    if config.body.vertex_sets:
+        inputs.append(Path(config.body.vertex_sets).expanduser())
+    if capture.is_up_to_date(out, inputs, digest):
         log(f"{out} is up to date")
         _publish(out, capture.output("fit"))
         return out
