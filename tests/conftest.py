@@ -55,3 +55,52 @@ def tiny_capture(tmp_path_factory, anny_body):
     result = run_hps("synth", "--preset", "tiny", "--seed", "1", "--out", str(out))
     assert result.returncode == 0, result.stderr
     return out
+
+
+@pytest.fixture(scope="session")
+def hps_extension():
+    """The Blender extension registered in this process (the bpy module), once per session."""
+    import hps_blender
+
+    hps_blender.register()
+    yield hps_blender
+    hps_blender.unregister()
+
+
+@pytest.fixture
+def blender(hps_extension):
+    """bpy with the extension registered, reset to an empty file."""
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return bpy
+
+
+FIT_STEPS = "fit.steps=40"
+
+
+def copy_inputs(capture: Path, out: Path) -> Path:
+    """A capture of the same scene, IMU and ground truth, without the video."""
+    import shutil
+
+    for part in ("scene/scan.ply", "sensors/imu.mvnx", "gt", "capture.toml"):
+        src, dst = capture / part, out / part
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        (shutil.copytree if src.is_dir() else shutil.copyfile)(src, dst)
+    return out
+
+
+@pytest.fixture(scope="session")
+def fitted_capture(tiny_capture, tmp_path_factory):
+    """The tiny capture without its video, localized by simulation and run through `hps run`
+    (both fits, 40 steps a window, and the evaluation): (capture, simulation report, run report).
+    Tests must not change it."""
+    import json
+
+    from hps_core.synth.localization import simulate_capture_localization
+
+    cap = copy_inputs(tiny_capture, tmp_path_factory.mktemp("fit") / "capture")
+    report = simulate_capture_localization(cap, seed=4)
+    result = run_hps("run", str(cap), "--set", FIT_STEPS)
+    assert result.returncode == 0, result.stderr
+    return cap, report, json.loads(result.stdout[result.stdout.index("{"):])

@@ -11,29 +11,13 @@ import time
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_hps
+from conftest import FIT_STEPS as STEPS, ROOT, copy_inputs, run_hps  # noqa: F401 (copy_inputs: used below and by others)
 
-STEPS = "fit.steps=40"
-
-
-def copy_inputs(capture, out):
-    """A capture of the same scene, IMU and ground truth, without the video."""
-    for part in ("scene/scan.ply", "sensors/imu.mvnx", "gt", "capture.toml"):
-        src, dst = capture / part, out / part
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        (shutil.copytree if src.is_dir() else shutil.copyfile)(src, dst)
-    return out
 
 
 @pytest.fixture(scope="module")
-def fitted(tiny_capture, tmp_path_factory):
-    from hps_core.synth.localization import simulate_capture_localization
-
-    cap = copy_inputs(tiny_capture, tmp_path_factory.mktemp("fit") / "capture")
-    report = simulate_capture_localization(cap, seed=4)
-    result = run_hps("run", str(cap), "--set", STEPS)
-    assert result.returncode == 0, result.stderr
-    return cap, report, json.loads(result.stdout[result.stdout.index("{"):])
+def fitted(fitted_capture):
+    return fitted_capture
 
 
 def test_run_fits_both_algorithms_and_evaluates(fitted):
