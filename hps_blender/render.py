@@ -33,21 +33,32 @@ def _reset_scene():
     return bpy.context.scene
 
 
-def _add_mesh(spec: MeshSpec):
+def triangle_mesh(name: str, vertices: np.ndarray, faces: np.ndarray, smooth: bool = False):
+    """A Blender mesh of (V, 3) ``vertices`` and (F, 3) triangle ``faces``, built in bulk."""
     import bpy
 
-    mesh = bpy.data.meshes.new(f"HPS_{spec.name}")
-    verts = np.ascontiguousarray(spec.vertices, dtype=np.float32)
-    faces = np.ascontiguousarray(spec.faces, dtype=np.int32)
+    mesh = bpy.data.meshes.new(name)
+    verts = np.ascontiguousarray(vertices, dtype=np.float32)
+    faces = np.ascontiguousarray(faces, dtype=np.int32)
     mesh.vertices.add(len(verts))
-    mesh.vertices.foreach_set("co", verts.ravel())
+    # The position attribute directly: several times faster than MeshVertex.co.
+    mesh.attributes["position"].data.foreach_set("vector", verts.ravel())
     mesh.loops.add(faces.size)
     mesh.loops.foreach_set("vertex_index", faces.ravel())
     mesh.polygons.add(len(faces))
     mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
     mesh.polygons.foreach_set("loop_total", np.full(len(faces), 3, dtype=np.int32))
+    if smooth:
+        mesh.polygons.foreach_set("use_smooth", np.ones(len(faces), dtype=bool))
     mesh.update()
     mesh.validate()
+    return mesh
+
+
+def _add_mesh(spec: MeshSpec):
+    import bpy
+
+    mesh = triangle_mesh(f"HPS_{spec.name}", spec.vertices, spec.faces)
     colors = np.asarray(spec.colors, dtype=np.float32)
     if colors.shape[1] == 3:
         colors = np.concatenate([colors, np.ones((len(colors), 1), np.float32)], axis=1)
@@ -127,6 +138,18 @@ def import_scene_file(path: str | Path) -> None:
 
 # OpenCV camera axes (x right, y down, z forward) to Blender's (x right, y up, -z forward).
 _CV_TO_BLENDER = np.diag([1.0, -1.0, -1.0])
+
+
+def camera_settings(camera) -> dict:
+    """Blender camera-data settings of an hps_core Camera: the horizontal angle from the
+    focal length and width, and the lens shift that puts the principal point (cx, cy) where
+    the pixels have it (pixel centres at integers, so the image centre is ((W-1)/2, (H-1)/2)).
+    Fisheye and OCAM cameras get the perspective camera of their central focal length."""
+    w, h = camera.width, camera.height
+    cx, cy = (camera.params[0], camera.params[1]) if camera.model == "OCAM" else camera.params[2:4]
+    # Blender's shift is a fraction of the fitted (horizontal) sensor side; +y moves the frame up.
+    return {"sensor_fit": "HORIZONTAL", "sensor_width": 36.0, "angle_x": float(2.0 * np.arctan(w / 2.0 / camera.focal)),
+            "shift_x": float(((w - 1) / 2.0 - cx) / w), "shift_y": float((cy - (h - 1) / 2.0) / w)}
 
 
 def render_pinhole_views(scene_file: str | Path, cam_to_world: np.ndarray, width: int, height: int, focal_px: float,

@@ -218,6 +218,20 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_render(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    try:  # the renderer is Blender's side: the bpy module (or a Blender binary's Python)
+        from hps_blender.video import default_output, render_capture_video
+    except ImportError as exc:
+        raise InputError("bpy", f"`hps render` needs Blender's Python module (pip install bpy): {exc}") from None
+    out = Path(args.out) if args.out else default_output(args.capture, args.source)
+    render_capture_video(args.capture, out, source=args.source, width=args.width, height=args.height,
+                         engine=args.engine, split=args.split, audio=not args.no_audio, first=args.first,
+                         last=args.last, log=lambda line: print(line, flush=True), overrides=args.overrides)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hps",
@@ -362,6 +376,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="demo_out", help="the demo capture folder (default demo_out)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_demo)
+
+    p = add("render", help="render a result video (MP4) with Blender: follow camera, optional split screen",
+            description="Render a capture's motion with Blender (the bpy module): the scene mesh (or the scan as "
+                        "coloured splats), the body and a third-person camera that follows it; --split puts the "
+                        "real head-camera frame (undistorted) and the scene seen from the estimated head camera "
+                        "beside it. H.264 MP4 with the head-camera video's sound. Workbench by default.")
+    p.add_argument("capture", help="capture folder (the motion of --source, scene/, sensors/)")
+    p.add_argument("--out", help="output .mp4 (default CAPTURE/work/render_SOURCE.mp4)")
+    p.add_argument("--source", choices=("fit", "imu_only", "camera_only", "gt"), default="fit",
+                   help="fit: work/result.npz (default); imu_only / camera_only: the baselines in "
+                        "work/init.npz; gt: the ground truth gt/motion.npz")
+    p.add_argument("--width", type=int, default=640, help="width of each view in pixels (default 640)")
+    p.add_argument("--height", type=int, default=360, help="height in pixels (default 360)")
+    p.add_argument("--engine", choices=("workbench", "eevee", "cycles"), default="workbench",
+                   help="workbench: fast, no GPU (default); eevee; cycles: path traced, about 1 s a frame on a CPU")
+    p.add_argument("--split", action="store_true",
+                   help="three views: follow camera | real head-camera frame | scene from the estimated camera")
+    p.add_argument("--no-audio", action="store_true", help="leave out the head-camera video's sound")
+    p.add_argument("--first", type=int, default=0, help="first video frame (default 0)")
+    p.add_argument("--last", type=int, default=-1, help="last video frame, inclusive (default -1: the last)")
+    p.set_defaults(func=_cmd_render)
 
     p = add("synth", help="write a synthetic capture with ground truth (scene, photos, IMU, video)",
             description="Write a complete synthetic capture: procedural scene and scan, database photos, "

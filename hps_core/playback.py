@@ -187,6 +187,12 @@ def trajectories(capture_dir: str | Path, frames: int) -> dict[str, np.ndarray]:
     return tracks
 
 
+def body_facing(rotations: np.ndarray) -> np.ndarray:
+    """(T, 2) horizontal facing direction of the pelvis (the body faces -Y at rest) from
+    world joint rotations (T, 24, 3, 3); not normalised."""
+    return -np.asarray(rotations)[:, 0, :2, 1]
+
+
 def _fit_length(track: np.ndarray, frames: int) -> np.ndarray:
     out = np.full((frames, 3), np.nan)
     n = min(frames, len(track))
@@ -195,11 +201,14 @@ def _fit_length(track: np.ndarray, frames: int) -> np.ndarray:
 
 
 def follow_camera(trans: np.ndarray, fps: float, distance: float = 3.5, height: float = 1.6,
-                  smooth_s: float = 1.5, look_height: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+                  smooth_s: float = 1.5, look_height: float = 0.1,
+                  facing: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A third-person camera that follows a (T, 3) pelvis track: (T, 3) eye positions and
     (T, 3) look-at targets. The target is the track smoothed over ``smooth_s`` seconds (a
     steady picture, no jitter); the eye stays ``distance`` metres behind the smoothed
-    direction of travel and ``height`` above the pelvis, turning slowly."""
+    direction of travel and ``height`` above the pelvis, turning slowly. Before the person
+    first moves, the eye is behind the first of the (T, 2) horizontal ``facing``
+    directions (default +Y)."""
     from scipy.ndimage import gaussian_filter1d
 
     trans = np.asarray(trans, np.float64)
@@ -209,8 +218,11 @@ def follow_camera(trans: np.ndarray, fps: float, distance: float = 3.5, height: 
     # A still or slow person: keep the last direction of travel (and +Y before any).
     speed = np.linalg.norm(heading, axis=1)
     last_moving = np.maximum.accumulate(np.where(speed > 0.15, np.arange(len(speed)), -1))
+    start = np.array([0.0, 1.0])
+    if facing is not None and np.linalg.norm(facing[0]) > 1e-6:
+        start = np.asarray(facing[0], np.float64) / np.linalg.norm(facing[0])
     direction = np.where((last_moving >= 0)[:, None], heading[last_moving] / np.maximum(speed[last_moving], 1e-9)[:, None],
-                         np.array([0.0, 1.0]))
+                         start)
     direction = gaussian_filter1d(direction, 4 * sigma, axis=0, mode="nearest")
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
     eye = target.copy()

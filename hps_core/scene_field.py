@@ -189,7 +189,7 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
               "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 
 
-def _read_binary_ply(path: Path) -> dict[str, np.ndarray] | None:
+def read_ply_vertices(path: Path) -> dict[str, np.ndarray] | None:
     """The vertex properties of a binary PLY whose first element is the vertices, read
     straight from the file; None for any other PLY (the caller falls back to trimesh)."""
     with open(path, "rb") as f:
@@ -241,7 +241,7 @@ def _read_scan(path) -> tuple[np.ndarray, np.ndarray | None]:
     require_file(path)
     props = None
     if path.suffix.lower() == ".ply":
-        props = _read_binary_ply(path)
+        props = read_ply_vertices(path)
     if props is None:
         from hps_core.scene_io import load_scene
 
