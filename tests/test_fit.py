@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import FIT_STEPS as STEPS, ROOT, copy_inputs, run_hps  # noqa: F401 (copy_inputs: used below and by others)
+from conftest import FIT_STEPS as STEPS, ROOT, run_hps
 
 
 

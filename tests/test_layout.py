@@ -68,7 +68,22 @@ def test_extension_registers_and_unregisters_cleanly():
     assert result.stdout.strip().endswith("ok")
 
 
-def test_every_registered_blender_class_has_the_prefix():
-    source = (ROOT / "hps_blender" / "__init__.py").read_text()
-    names = re.findall(r"^class\s+(\w+)\(bpy\.types\.", source, re.M)
-    assert names and all(n.startswith("HPS_") for n in names)
+def test_every_registered_blender_class_and_operator_has_the_prefix():
+    names, idnames = [], []
+    for path in (ROOT / "hps_blender").glob("*.py"):
+        source = path.read_text()
+        names += re.findall(r"^class\s+(\w+)\(.*bpy\.types\.", source, re.M)
+        idnames += re.findall(r'^\s+bl_idname\s*=\s*"([^"]+)"', source, re.M)
+    assert len(names) >= 10 and all(n.startswith("HPS_") for n in names), names
+    operators = [i for i in idnames if "." in i]
+    assert operators and all(i.startswith("hps.") for i in operators), operators
+    assert all(i.startswith("HPS_") for i in idnames if "." not in i), idnames
+
+
+def test_extension_modules_import_only_bpy_at_the_top():
+    # Heavy modules (numpy, torch, hps_core) load inside operators, not at registration.
+    code = ("import sys, bpy, hps_blender; hps_blender.register(); "
+            "print(sorted(m for m in ('numpy', 'torch', 'hps_core', 'scipy') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "torch" not in result.stdout and "hps_core" not in result.stdout, result.stdout
