@@ -43,19 +43,29 @@ def ensure_core() -> None:
 
 
 def hps_command() -> list[str]:
-    """The command line that runs the ``hps`` CLI: the preference, else this Python's
-    ``-m hps_core.cli`` (the bpy module in the .venv), else ``hps`` on PATH."""
+    """The command line that runs the ``hps`` CLI: the preference; else the ``hps`` beside
+    the preference's site-packages (``.venv/bin/hps``); else this Python's ``-m
+    hps_core.cli`` when it has the core itself (the bpy module in the .venv); else ``hps``
+    on PATH."""
     import shutil
+    from pathlib import Path
 
     prefs = preferences()
     if prefs and prefs.hps_executable:
         return [bpy.path.abspath(prefs.hps_executable)]
-    try:
-        import hps_core  # noqa: F401
-        if "python" in sys.executable.rsplit("/", 1)[-1].lower():
+    site = bpy.path.abspath(prefs.core_site_packages) if prefs and prefs.core_site_packages else ""
+    parents = Path(site).resolve().parents if site else ()
+    if len(parents) >= 3:
+        venv = parents[2]  # .venv/lib/python3.11/site-packages
+        for candidate in (venv / "bin" / "hps", venv / "Scripts" / "hps.exe"):
+            if candidate.exists():
+                return [str(candidate)]
+    if site not in sys.path or not site:
+        try:
+            import hps_core  # noqa: F401  (importable without the preference: this Python has it)
             return [sys.executable, "-m", "hps_core.cli"]
-    except ImportError:
-        pass
+        except ImportError:
+            pass
     found = shutil.which("hps")
     if found:
         return [found]

@@ -27,6 +27,19 @@ INSTALL_SCRIPT = textwrap.dedent('''
     assert bpy.ops.hps.add_body() == {"FINISHED"}
     assert bpy.context.scene.hps.body_object.type == "ARMATURE"
     print("installed and used")
+    # The preferences: a site-packages of a .venv finds that .venv's hps for background fits.
+    import os, tempfile
+    venv = os.path.realpath(tempfile.mkdtemp())
+    site = os.path.join(venv, "lib", "python3.11", "site-packages")
+    os.makedirs(site)
+    os.makedirs(os.path.join(venv, "bin"))
+    open(os.path.join(venv, "bin", "hps"), "w").close()
+    prefs = bpy.context.preferences.addons[module].preferences
+    prefs.core_site_packages = site
+    assert importlib.import_module(module + ".preferences").hps_command() == [os.path.join(venv, "bin", "hps")]
+    prefs.hps_executable = "/opt/hps/bin/hps"
+    assert importlib.import_module(module + ".preferences").hps_command() == ["/opt/hps/bin/hps"]
+    print("preferences")
     assert bpy.ops.preferences.addon_disable(module=module) == {"FINISHED"}
     assert not hasattr(bpy.types, "HPS_PT_body") and not hasattr(bpy.types.Scene, "hps")
     assert not hasattr(bpy.types, "HPS_OT_add_body")
@@ -60,7 +73,7 @@ def test_extension_builds_installs_enables_disables_and_uninstalls(tmp_path):
     result = subprocess.run([sys.executable, str(script), str(zip_path)], capture_output=True, text=True,
                             cwd=tmp_path, env=env, timeout=600)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    for step in ("installed and used", "disabled", "enabled again", "uninstalled"):
+    for step in ("installed and used", "preferences", "disabled", "enabled again", "uninstalled"):
         assert step in result.stdout
     assert (tmp_path / "blender_user").is_dir()
 
