@@ -175,7 +175,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     report = run_demo(out, seed=args.seed, overrides=args.overrides)
     print(json.dumps(report, indent=2))
     print(f"\noutputs in {out / 'work'}:")
-    for name in ("result.npz", "result.json", "metrics.json", "metrics.md", "metrics.png", "localization.json"):
+    for name in ("result.npz", "result.json", "metrics.json", "metrics.md", "metrics.png", "render_fit.mp4",
+                 "localization.json"):
         if (out / "work" / name).exists():
             print(f"  {out / 'work' / name}")
     return 0

@@ -79,3 +79,31 @@ def test_follow_camera_starts_behind_a_still_body_facing_its_way(anny_body):
     assert np.allclose(facing[0] / np.linalg.norm(facing[0]), [1.0, 0.0], atol=1e-6)
     eye, target = follow_camera(trans, 30.0, distance=3.0, facing=facing)
     assert np.allclose(eye[:, :2], [1.0 - 3.0, 2.0], atol=1e-6)  # behind it, at -X
+
+
+def test_the_demo_render_step_renders_once(fitted_capture, tmp_path):
+    """hps demo's last step: work/render_fit.mp4, skipped when up to date."""
+    import shutil
+
+    import av
+
+    from hps_core.capture import Capture
+    from hps_core.stages.run import render_result
+
+    cap, _, _ = fitted_capture
+    clone = tmp_path / "capture"
+    shutil.copytree(cap, clone)
+    capture = Capture.open(clone)
+    lines = []
+    out = render_result(capture, last=9, log=lines.append)
+    with av.open(str(out)) as container:
+        stream = container.streams.video[0]
+        assert sum(1 for _ in container.decode(stream)) == 10
+        assert (stream.width, stream.height) == (640, 360)  # no head-camera video here: no split screen
+    mtime = out.stat().st_mtime_ns
+    lines.clear()
+    assert render_result(capture, last=9, log=lines.append) == out
+    assert out.stat().st_mtime_ns == mtime and any("up to date" in line for line in lines)
+    (clone / "work" / "result.npz").unlink()
+    with pytest.raises(InputError, match="no fit to render"):
+        render_result(Capture.open(clone), last=9)

@@ -12,8 +12,8 @@ so that a rerun after a crash or Ctrl-C resumes where the work stopped.
   configured one).
 - evaluate runs when ``gt/motion.npz`` exists.
 
-``hps demo`` writes the synthetic ``demo`` capture with ``hps synth`` (once) and runs
-this pipeline on it.
+``hps demo`` writes the synthetic ``demo`` capture with ``hps synth`` (once), runs
+this pipeline on it, and renders the fit's video (:func:`render_result`).
 """
 from __future__ import annotations
 
@@ -64,6 +64,28 @@ def run_pipeline(capture, log=print) -> dict:
     return report
 
 
+def render_result(capture, overrides=(), last: int = -1, log=print) -> Path:
+    """``work/render_fit.mp4``: the fit's video through Blender (``hps render``), split
+    screen when the capture has its head-camera video; skipped when it is newer than
+    ``work/result.npz`` and was made with the same settings. ``overrides``: the config
+    values ``capture`` was opened with."""
+    result = capture.output("fit")
+    if not result.exists():
+        raise InputError(result, "no fit to render (run `hps fit` first)")
+    split = capture.find_input("headcam") is not None
+    out = capture.work / "render_fit.mp4"
+    digest = capture.config.digest("body") + f"render split={split} last={last}"
+    if capture.is_up_to_date(out, [result], digest):
+        log(f"{out} is up to date")
+        return out
+    from hps_blender.video import render_capture_video  # Blender's side, imported only here
+
+    render_capture_video(capture.root, out, source="fit", split=split, last=last, log=log,
+                         overrides=tuple(overrides))
+    capture.mark_done(out, digest)
+    return out
+
+
 def run_demo(out: Path, seed: int = 0, overrides=(), log=print) -> dict:
     """``hps synth --preset demo`` into ``out`` (unless it is already there), then
     :func:`run_pipeline`."""
@@ -88,5 +110,11 @@ def run_demo(out: Path, seed: int = 0, overrides=(), log=print) -> dict:
         log(f"== synth: the demo capture into {out} (about 8 minutes) ==")
         synthesize(out, preset="demo", seed=seed, log=log)
     # Two localization processes: the demo's 1,800 frames are most of its run time.
-    report = run_pipeline(Capture.open(out, ["localize.workers=2", *overrides]), log=log)
+    overrides = ["localize.workers=2", *overrides]
+    capture = Capture.open(out, overrides)
+    report = run_pipeline(capture, log=log)
+    log("== render ==")
+    t0 = time.perf_counter()
+    render_result(capture, overrides, log=log)
+    report["render"] = round(time.perf_counter() - t0, 2)
     return report
