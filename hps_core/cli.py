@@ -83,10 +83,13 @@ def _cmd_sync(args: argparse.Namespace) -> int:
 
     capture, config = _stage_config(args)
     if capture is not None:
-        sync.run_capture(capture)
+        out = sync.run_capture(capture)
     else:
         _require(args, "video", "imu", "out")
-        sync.run_sync(Path(args.video), Path(args.imu), Path(args.out), config)
+        out = Path(args.out)
+        sync.run_sync(Path(args.video), Path(args.imu), out, config)
+    if args.drift_report:
+        sync.write_drift_report(out)
     return 0
 
 
@@ -266,8 +269,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "fit imu_time = offset + scale * video_time. Writes CAPTURE/work/sync.json.")
     p.add_argument("capture", nargs="?", help="capture folder (inputs and output from it)")
     p.add_argument("--video", help="head-camera video with audio (instead of a capture)")
-    p.add_argument("--imu", help="IMU recording: .mvnx, .bvh or *_pose.txt (instead of a capture)")
+    p.add_argument("--imu", help="IMU recording: .mvnx, .bvh or *_pose.txt, or a hand-acceleration .npz "
+                                 "(times_s, hand_acceleration) (instead of a capture)")
     p.add_argument("--out", help="output sync.json (instead of a capture)")
+    p.add_argument("--drift-report", action="store_true",
+                   help="also write drift_report.json and .png beside sync.json: the drift after a sync on the "
+                        "first clap, at every later clap, and its rate in ms per hour (claps every few minutes)")
     p.add_argument("--imu-frame", type=int, help="the IMU frame of the clap, overriding detection")
     p.add_argument("--video-time", type=float, help="the video time (s) of the clap, overriding detection")
     p.set_defaults(func=_cmd_sync)

@@ -41,16 +41,21 @@ def run_sync(video_path: Path, imu_path: Path, out_path: Path, config: Config, l
         video_claps = detect_audio_claps(samples, rate, min_separation_s=sync.min_separation_s)
         log(f"{len(video_claps)} clap(s) in the audio")
 
-    model = load_body_model(config.body)
-    motion = load_imu(imu_path, model, fps=config.capture.fps, bvh_skeleton=config.imu.bvh_skeleton)
+    if Path(imu_path).suffix.lower() == ".npz":
+        times_s, hands = read_hand_accelerations(Path(imu_path))
+    else:
+        model = load_body_model(config.body)
+        motion = load_imu(imu_path, model, fps=config.capture.fps, bvh_skeleton=config.imu.bvh_skeleton)
+        times_s, hands = motion.times_s, None
     if sync.imu_frame >= 0:
-        if sync.imu_frame >= len(motion.times_s):
-            raise InputError(f"--imu-frame {sync.imu_frame}", f"{imu_path} has only {len(motion.times_s)} frames")
-        imu_claps = [manual_clap(motion.times_s[sync.imu_frame])]
+        if sync.imu_frame >= len(times_s):
+            raise InputError(f"--imu-frame {sync.imu_frame}", f"{imu_path} has only {len(times_s)} frames")
+        imu_claps = [manual_clap(times_s[sync.imu_frame])]
         log(f"IMU clap given by hand at frame {sync.imu_frame}")
     else:
-        hands = hand_accelerations(model, motion)
-        imu_claps = detect_imu_claps(motion.times_s, hands, min_separation_s=sync.min_separation_s)
+        if hands is None:
+            hands = hand_accelerations(model, motion)
+        imu_claps = detect_imu_claps(times_s, hands, min_separation_s=sync.min_separation_s)
         log(f"{len(imu_claps)} clap(s) in the hand accelerations of {imu_path}")
 
     fit = fit_clock(video_claps, imu_claps, video_source=f"{video_path} (audio)", imu_source=f"{imu_path} (hands)")
@@ -68,6 +73,46 @@ def run_sync(video_path: Path, imu_path: Path, out_path: Path, config: Config, l
     log(f"wrote {out_path}: offset {fit.offset_s:.4f} s, drift {fit.drift_ms_per_hour:.1f} ms/h, "
         f"{len(fit.pairs)} clap pair(s)")
     return result
+
+
+def read_hand_accelerations(path: Path):
+    """(T,) IMU times and (T, H, 3) hand accelerations (m/s^2, world frame) of a
+    hand-acceleration NPZ: ``times_s`` and ``hand_acceleration``, the IMU reduced to what
+    the clap sync uses (for recordings whose suit export is elsewhere, and for tests)."""
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            times, hands = np.asarray(z["times_s"], np.float64), np.asarray(z["hand_acceleration"], np.float64)
+    except FileNotFoundError:
+        raise InputError(path, "IMU file does not exist") from None
+    except KeyError as exc:
+        raise InputError(path, f"a hand-acceleration NPZ needs times_s and hand_acceleration ({exc})") from None
+    except (ValueError, OSError) as exc:
+        raise InputError(path, f"not a readable .npz: {exc}") from None
+    if times.ndim != 1 or hands.shape[:1] != times.shape or hands.ndim != 3 or hands.shape[2] != 3 or len(times) < 2:
+        raise InputError(path, f"times_s {times.shape} and hand_acceleration {hands.shape} are not (T,) and (T, H, 3)")
+    if not (np.all(np.diff(times) > 0) and np.isfinite(hands).all()):
+        raise InputError(path, "times_s must increase and hand_acceleration be finite")
+    return times, hands
+
+
+def write_drift_report(sync_path: Path, log=print) -> Path:
+    """``drift_report.json`` and ``.png`` beside ``sync_path``, from its matched claps
+    (:mod:`hps_core.drift`): the drift after a sync on the first clap, and its rate."""
+    from hps_core import drift
+    from hps_core.errors import read_json
+
+    data = read_json(sync_path, "sync")
+    pairs = data.get("pairs") if isinstance(data, dict) else None
+    if not isinstance(pairs, list):
+        raise InputError(sync_path, "has no clap pairs (not a sync.json from `hps sync`)")
+    report = drift.drift_report(pairs, source=str(sync_path))
+    out, png = drift.write_drift_report(report, Path(sync_path).with_name("drift_report.json"),
+                                        title=f"clock drift over {report.duration_min:.0f} min, {len(pairs)} claps")
+    log(f"wrote {out} and {png.name}: {report.drift_ms_per_hour:.1f} ms/h after a sync on the first clap "
+        f"({report.max_drift_ms:.1f} ms at most, {report.residual_ms:.2f} ms RMS about the line)")
+    return out
 
 
 def run_capture(capture, log=print) -> Path:
