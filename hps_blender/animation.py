@@ -12,6 +12,7 @@ import numpy as np
 
 from .points import add_point_cloud
 from .render import _CV_TO_BLENDER as CV_TO_BLENDER
+from .render import remove_objects
 TRACK_COLOURS = {"imu": (0.95, 0.55, 0.1), "camera": (0.15, 0.45, 0.95), "fit": (0.1, 0.75, 0.3)}
 SET_COLOURS = ((0.9, 0.2, 0.2), (0.95, 0.6, 0.2), (0.2, 0.3, 0.9), (0.2, 0.7, 0.95), (0.7, 0.3, 0.8))
 
@@ -185,22 +186,14 @@ def replace_collection(name: str, parent=None):
     parent = parent or bpy.context.scene.collection
     coll = bpy.data.collections.get(name)
     if coll is not None:
-        for obj in list(coll.all_objects):
-            data = obj.data
-            bpy.data.objects.remove(obj, do_unlink=True)
-            if data is not None and data.users == 0:
-                getattr(bpy.data, _DATA_COLLECTIONS.get(type(data).__name__, "meshes")).remove(data)
-        for child in list(coll.children):
-            bpy.data.collections.remove(child)
+        remove_objects(list(coll.all_objects))
+        bpy.data.batch_remove(list(coll.children_recursive))
     else:
         coll = bpy.data.collections.new(name)
     if coll.name not in parent.children:
         parent.children.link(coll)
     return coll
 
-
-_DATA_COLLECTIONS = {"Mesh": "meshes", "Curve": "curves", "Camera": "cameras", "Armature": "armatures",
-                     "PointCloud": "pointclouds"}
 
 
 def import_playback(playback, arm, tracks: dict | None = None, camera: dict | None = None, scene=None,

@@ -187,16 +187,21 @@ class HPS_OT_select_vertex_set(_EditModeSetOperator, bpy.types.Operator):
         return f"{len(ids)} vertices of {name} selected"
 
 
-def _target_mesh(context):
-    obj = context.edit_object if context.edit_object is not None else None
+def _body_and_json(op, context):
+    """(HPS body mesh, vertex-set JSON path) a load / save operator works on: the mesh in
+    Edit Mode, else the panel's body; the operator's file, else the panel's. None, with
+    the report made, when either is missing."""
+    obj = context.edit_object
     if obj is None or "hps_vertex_count" not in obj:
         obj = body_mesh(context.scene.hps.body_object)
-    return obj
-
-
-def _json_path(op, settings) -> str | None:
-    path = op.filepath or settings.vertex_sets_path
-    return bpy.path.abspath(path) if path else None
+    path = op.filepath or context.scene.hps.vertex_sets_path
+    if obj is None:
+        op.report({"ERROR"}, "no HPS body: add one first")
+        return None
+    if not path:
+        op.report({"ERROR"}, "set the vertex-set JSON path first")
+        return None
+    return obj, bpy.path.abspath(path)
 
 
 class HPS_OT_export_vertex_sets(bpy.types.Operator):
@@ -210,14 +215,10 @@ class HPS_OT_export_vertex_sets(bpy.types.Operator):
 
     def execute(self, context):
         settings = context.scene.hps
-        obj = _target_mesh(context)
-        path = _json_path(self, settings)
-        if obj is None:
-            self.report({"ERROR"}, "no HPS body: add one first")
+        target = _body_and_json(self, context)
+        if target is None:
             return {"CANCELLED"}
-        if not path:
-            self.report({"ERROR"}, "set the vertex-set JSON path first")
-            return {"CANCELLED"}
+        obj, path = target
         if obj.mode == "EDIT":
             obj.update_from_editmode()
         from .rig import group_members
@@ -253,14 +254,10 @@ class HPS_OT_import_vertex_sets(bpy.types.Operator):
 
     def execute(self, context):
         settings = context.scene.hps
-        obj = _target_mesh(context)
-        path = _json_path(self, settings)
-        if obj is None:
-            self.report({"ERROR"}, "no HPS body: add one first")
+        target = _body_and_json(self, context)
+        if target is None:
             return {"CANCELLED"}
-        if not path:
-            self.report({"ERROR"}, "set the vertex-set JSON path first")
-            return {"CANCELLED"}
+        obj, path = target
         try:
             from .preferences import ensure_core
 

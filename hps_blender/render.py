@@ -55,6 +55,22 @@ def triangle_mesh(name: str, vertices: np.ndarray, faces: np.ndarray, smooth: bo
     return mesh
 
 
+def remove_objects(objects) -> None:
+    """Delete objects and the data, materials and images they leave without users (a
+    scan's mesh holds millions of points, a scene mesh its textures: they must not linger
+    as orphan data after a re-import)."""
+    import bpy
+
+    datas = {o.data for o in objects if o.data is not None}
+    materials = {m for d in datas for m in getattr(d, "materials", ()) if m is not None}
+    images = {n.image for m in materials if m.node_tree is not None for n in m.node_tree.nodes
+              if n.type == "TEX_IMAGE" and n.image is not None}
+    bpy.data.batch_remove(list(objects))  # one pass: removing thousands one by one is quadratic
+    bpy.data.batch_remove([d for d in datas if d.users == 0])
+    bpy.data.batch_remove([m for m in materials if m.users == 0])
+    bpy.data.batch_remove([i for i in images if i.users == 0])
+
+
 def _add_mesh(spec: MeshSpec):
     import bpy
 

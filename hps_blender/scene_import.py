@@ -26,7 +26,7 @@ import numpy as np
 from hps_core.errors import InputError, read_json, require_file
 
 from .points import add_point_cloud
-from .render import _CV_TO_BLENDER, camera_settings, import_scene_file
+from .render import _CV_TO_BLENDER, camera_settings, import_scene_file, remove_objects
 
 COLLECTION = "HPS_scene"
 DATABASE_COLLECTION = "HPS_database"
@@ -297,14 +297,14 @@ def _import_mesh(path: Path, collection, view_layer) -> list:
     try:
         import_scene_file(path)
     except (RuntimeError, ValueError) as exc:
-        _remove_objects([o for o in bpy.data.objects if o.as_pointer() not in before])
+        remove_objects([o for o in bpy.data.objects if o.as_pointer() not in before])
         problem = str(exc).strip().removeprefix("Error:").strip().splitlines()
         raise InputError(path, f"cannot import the mesh: {problem[0] if problem else exc}") from None
     finally:
         view_layer.active_layer_collection = active
     created = [o for o in bpy.data.objects if o.as_pointer() not in before]
     if not any(o.type == "MESH" for o in created):
-        _remove_objects(created)
+        remove_objects(created)
         raise InputError(path, "no mesh in the file")
     for obj in created:  # an importer that ignores the active collection
         if collection not in obj.users_collection:
@@ -342,24 +342,10 @@ def _add_database_cameras(views: list[DatabaseView], cameras: dict, collection) 
     return made
 
 
-def _remove_objects(objects) -> None:
-    """Delete objects and the meshes, cameras, materials and images left without users (a
-    scan's mesh holds millions of points, a scene mesh its textures: they must not linger
-    as orphan data after a re-import)."""
-    datas = {o.data for o in objects if o.data is not None}
-    materials = {m for d in datas if isinstance(d, bpy.types.Mesh) for m in d.materials if m is not None}
-    images = {n.image for m in materials if m.node_tree is not None for n in m.node_tree.nodes
-              if n.type == "TEX_IMAGE" and n.image is not None}
-    bpy.data.batch_remove(list(objects))  # one pass: removing thousands one by one is quadratic
-    bpy.data.batch_remove([d for d in datas if d.users == 0 and isinstance(d, (bpy.types.Mesh, bpy.types.Camera))])
-    bpy.data.batch_remove([m for m in materials if m.users == 0])
-    bpy.data.batch_remove([i for i in images if i.users == 0])
-
-
 def remove_collection(collection) -> None:
     """Delete a collection, its child collections and their objects."""
     children = list(collection.children_recursive)
-    _remove_objects(list(collection.all_objects))
+    remove_objects(list(collection.all_objects))
     bpy.data.batch_remove([*children, collection])
 
 

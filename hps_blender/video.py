@@ -191,6 +191,7 @@ def add_scan_splats(name: str, points: np.ndarray, colours: np.ndarray | None, n
     from scipy.spatial import cKDTree
 
     from .points import attribute_material
+    from .render import triangle_mesh
     from .scene_import import linear_rgba
 
     points = np.asarray(points, np.float64)
@@ -209,15 +210,7 @@ def add_scan_splats(name: str, points: np.ndarray, colours: np.ndarray | None, n
     v = np.cross(normals, u)
     angle = rng.uniform(0, 2 * np.pi, n)[:, None] + np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3])
     corners = points[:, None] + radius * (np.cos(angle)[..., None] * u[:, None] + np.sin(angle)[..., None] * v[:, None])
-    mesh = bpy.data.meshes.new(name)
-    mesh.vertices.add(3 * n)
-    mesh.vertices.foreach_set("co", corners.astype(np.float32).ravel())
-    mesh.loops.add(3 * n)
-    mesh.loops.foreach_set("vertex_index", np.arange(3 * n, dtype=np.int32))
-    mesh.polygons.add(n)
-    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * n, 3, dtype=np.int32))
-    mesh.polygons.foreach_set("loop_total", np.full(n, 3, dtype=np.int32))
-    mesh.update()
+    mesh = triangle_mesh(name, corners.reshape(-1, 3), np.arange(3 * n).reshape(n, 3))
     attr = mesh.color_attributes.new(name="Col", type="FLOAT_COLOR", domain="POINT")
     attr.data.foreach_set("color", np.repeat(linear_rgba(colours, n), 3, axis=0).ravel())
     mesh.color_attributes.active_color = attr
