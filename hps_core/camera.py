@@ -281,6 +281,23 @@ def remap_maps(dst: Camera, src: Camera) -> tuple[np.ndarray, np.ndarray]:
     return px[:, 0].reshape(u.shape).astype(np.float32), px[:, 1].reshape(u.shape).astype(np.float32)
 
 
+def look_at(eye, target, roll_rad: float = 0.0) -> np.ndarray:
+    """(4, 4) camera-to-world pose in OpenCV axes at ``eye`` looking at ``target``, world Z up,
+    rolled by ``roll_rad`` about the optical axis."""
+    eye = np.asarray(eye, float)
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    c, s = np.cos(roll_rad), np.sin(roll_rad)
+    x, y = c * x + s * y, -s * x + c * y
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([x, y, z], axis=1)
+    pose[:3, 3] = eye
+    return pose
+
+
 def pose_to_json(cam_to_world: np.ndarray, digits: int | None = None) -> dict:
     """A (4, 4) camera-to-world pose as ``{"position": [x, y, z], "quaternion": [w, x, y, z]}``,
     the pose format of DESIGN.md, numbers rounded to ``digits`` decimals when given."""

@@ -18,20 +18,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def look_at(eye, target) -> np.ndarray:
-    """(4, 4) camera-to-world pose, OpenCV axes, at ``eye`` looking at ``target``, Z up."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    pose = np.eye(4)
-    pose[:3, :3] = np.stack([x, y, z], axis=1)
-    pose[:3, 3] = eye
-    return pose
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seed", type=int, default=3)
@@ -40,7 +26,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from hps_blender.render import render_pinhole_views
-    from hps_core.camera import gopro_like
+    from hps_core.camera import gopro_like, look_at
     from hps_core.scene_io import export_glb
     from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
     from hps_core.synth.scene import generate_scene

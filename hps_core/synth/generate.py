@@ -18,6 +18,8 @@ Steps (each writes its files atomically; ``scripts/bench_synth.py`` times them):
    ``gt/headcam_poses.json`` (HPS format: frame -> camera-to-world pose), ``gt/camera.json``
    (the true intrinsics), ``gt/sync.json`` (the true clock mapping), ``gt/seeds.json``
    (the seed of every random draw); and ``capture.toml``.
+8. **kinects** (``kinects=True`` only): three synthetic Azure Kinects around the subject
+   (:mod:`hps_core.synth.kinect`): ``sensors/rgbd/`` and ``gt/rgbd.json``, ``gt/rgbd/``.
 """
 from __future__ import annotations
 
@@ -103,9 +105,11 @@ def clap_sound(rate: int, seconds: float, clap_s: float, rng: np.random.Generato
 
 
 def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = True, scan_spacing: float | None = None,
-               drift_ms_per_hour: float | None = None, log=print) -> dict:
+               drift_ms_per_hour: float | None = None, kinects: bool = False, log=print) -> dict:
     """Write a synthetic capture into ``out``; returns the seconds each step took.
-    ``render=False`` skips the Blender renders (database photos and head-camera video)."""
+    ``render=False`` skips the Blender renders (database photos and head-camera video).
+    ``kinects=True`` adds three synthetic RGB-D cameras as a last step (their colour is
+    rendered, so it needs ``render``)."""
     from hps_core.body import load_body_model
     from hps_core.camera import gopro_like, pose_to_json
     from hps_core.config import load_config
@@ -120,6 +124,8 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     from hps_core.synth.scene import SceneLayout
     from hps_core.synth.xsens_export import ImuErrors, export_xsens
 
+    if kinects and not render:
+        raise InputError("--kinects", "the Kinects' colour is rendered with Blender: it cannot go with --no-render")
     if preset not in PRESETS:
         raise InputError("--preset", f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     p = PRESETS[preset]
@@ -134,12 +140,14 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = {name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-             for k, name in enumerate(("scene", "database", "motion", "imu", "clock", "audio", "calibration"))}
+             for k, name in enumerate(("scene", "database", "motion", "imu", "clock", "audio", "calibration",
+                                       *(("kinects",) if kinects else ())))}
     timings: dict[str, float] = {}
+    steps = 8 if kinects else 7
 
     def step(name):
         timings[name] = time.perf_counter()
-        log(f"[{len(timings)}/7] {name}")
+        log(f"[{len(timings)}/{steps}] {name}")
 
     def done(name):
         timings[name] = time.perf_counter() - timings[name]
@@ -228,4 +236,11 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
                                        + ('headcam = "sensors/headcam.mp4"\n' if p.video and render else "")
                                        + 'calibration = "sensors/calibration"\n')
     done("gt")
+
+    if kinects:
+        from hps_core.synth.kinect import write_kinects
+
+        step("kinects")
+        write_kinects(out, seeds["kinects"], model=model, log=log)
+        done("kinects")
     return timings
