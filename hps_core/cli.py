@@ -194,8 +194,39 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()) and not args.force:
         raise InputError(out, "output folder is not empty (pass --force to write into it)")
     timings = synthesize(out, preset=args.preset, seed=args.seed, scan_spacing=args.scan_spacing,
-                         drift_ms_per_hour=args.drift_ms_per_hour)
+                         drift_ms_per_hour=args.drift_ms_per_hour, kinects=args.kinects)
     print("done: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hps_core.stages.bench import BenchOptions, run_bench
+
+    out = Path(args.out)
+    opts = BenchOptions(out=out, root=Path(args.root) if args.root else out / "captures", preset=args.preset,
+                        seeds=args.seeds, steps=args.steps, localize_every=args.localize_every,
+                        localize_width=args.localize_width, rgbd=not args.no_rgbd, kinect_seconds=args.kinect_seconds,
+                        rerun=args.rerun, overrides=list(args.overrides))
+    run_bench(opts, log=lambda *a: print(*a, flush=True))
+    return 0
+
+
+def _cmd_gt(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from hps_core.stages import gt
+
+    capture, _ = _stage_config(args)
+    corrections = Path(args.corrections) if getattr(args, "corrections", None) else None
+    if args.gt_command == "register":
+        gt.run_register(capture, corrections)
+    elif args.gt_command == "cloud":
+        gt.run_cloud(capture)
+    else:
+        out = gt.run_all(capture, corrections) if args.gt_command == "all" else gt.run_chamfer(capture)
+        print(gt.markdown_table(json.loads(out.read_text()), title=capture.root.name))
     return 0
 
 
@@ -378,6 +409,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("capture", help="capture folder")
     p.set_defaults(func=_cmd_run)
 
+    p = sub.add_parser("gt", help="RGB-D ground truth: register depth cameras, extract body clouds, Chamfer scores",
+                       description="Ground truth from static RGB-D cameras (sensors/rgbd/: rig.json, depth PNGs, an "
+                                   "empty-scene recording). register: each camera's pose in the scan (localizer on "
+                                   "the empty-scene colour frame, point-to-plane ICP, corrections, final ICP); "
+                                   "cloud: the body's points per frame (background subtraction, DBSCAN); chamfer: "
+                                   "the Chamfer distance of every method's body to those points. Outputs in "
+                                   "CAPTURE/work/rgbd/; each step is skipped when up to date.")
+    gt_sub = p.add_subparsers(dest="gt_command", metavar="STEP", required=True)
+    steps = {
+        "register": "depth-camera poses in the scan -> work/rgbd/registration.json (needs `hps map` first)",
+        "cloud": "the body's RGB-D points per depth frame -> work/rgbd/clouds.npz",
+        "chamfer": "Chamfer distance of each method's body (and the ground truth's) -> work/rgbd/chamfer.json",
+        "all": "register, cloud and chamfer in order",
+    }
+    for step, text in steps.items():
+        q = gt_sub.add_parser(step, parents=[common], help=text, description=text)
+        q.add_argument("capture", help="capture folder with sensors/rgbd/")
+        if step in ("register", "all"):
+            q.add_argument("--corrections", metavar="FILE",
+                           help="per-camera corrections after the first ICP: {cam: {translation_m: [x, y, z], "
+                                "rotation_deg: [rx, ry, rz]}} (world axes, about the camera centre) or {cam: "
+                                "{depth_to_world: 4x4}} to start a camera by hand (default: "
+                                "sensors/rgbd/corrections.json when present)")
+        q.set_defaults(func=_cmd_gt)
+
     p = add("demo", help="the synthetic demo end to end: hps synth --preset demo, then hps run",
             description="Write the synthetic demo capture (once; about 8 minutes) and run every stage on it. "
                         "Prints where the outputs are.")
@@ -416,7 +472,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="write into a folder that is not empty")
     p.add_argument("--scan-spacing", type=float, help="point spacing of scene/scan.ply in metres, 0.005 to 0.02")
     p.add_argument("--drift-ms-per-hour", type=float, help="clock drift of the IMU against the video (default 87)")
+    p.add_argument("--kinects", action="store_true",
+                   help="add three synthetic Azure Kinects around the subject (sensors/rgbd/, gt/rgbd.json) for "
+                        "`hps gt`")
     p.set_defaults(func=_cmd_synth)
+
+    p = add("bench", help="the benchmark report: accuracy, localization, fit speed and RGB-D Chamfer over seeds",
+            description="Run synthetic captures over several seeds (made once under --root and reused) through "
+                        "the localizer, both fits, the evaluation and the RGB-D ground truth, and write "
+                        "OUT/index.md with its plots. A seed's figures are kept in its capture's work/bench.json; "
+                        "an interrupted run resumes at the seed it stopped in.")
+    p.add_argument("--out", required=True, help="the report folder (index.md, summary.json, summary.md, PNGs)")
+    p.add_argument("--root", help="where the captures are made and kept (default: OUT/captures)")
+    p.add_argument("--preset", choices=("tiny", "demo", "bench"), default="bench",
+                   help="the synthetic preset (default bench: 3 minutes, 5,400 frames)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="one capture per seed (default 0 1)")
+    p.add_argument("--steps", type=int, help="Adam steps per fit window (default: the config's)")
+    p.add_argument("--localize-every", type=int, default=30,
+                   help="localize every Nth frame of the true head-camera path (default 30)")
+    p.add_argument("--localize-width", type=int, default=640, help="width of those rendered frames (default 640)")
+    p.add_argument("--kinect-seconds", type=float, default=1.0, help="seconds of RGB-D per capture (default 1)")
+    p.add_argument("--no-rgbd", action="store_true", help="leave out the Kinects and the Chamfer metric")
+    p.add_argument("--rerun", action="store_true", help="measure every seed again instead of reusing kept figures")
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 

@@ -166,6 +166,23 @@ class FitSection:
 
 
 @dataclass
+class RgbdSection:
+    """The RGB-D ground truth (``hps gt``): background subtraction, clustering, registration
+    of the depth cameras to the scan (point-to-plane ICP), all in metres."""
+
+    tolerance_m: float = 0.03  # a pixel is foreground when nearer than the empty scene by more than this
+    cluster_eps_m: float = 0.12  # DBSCAN's neighbourhood radius; only the largest cluster is kept
+    min_samples: int = 30  # DBSCAN: points within eps that make a core point
+    cluster_voxel_m: float = 0.03  # DBSCAN runs on the means of voxels this size, weighted by points (0: every point)
+    icp_voxel_m: float = 0.01  # the empty-scene depth and the scan are downsampled to this for ICP
+    icp_distances_m: list[float] = field(default_factory=lambda: [0.25, 0.1, 0.05, 0.02])  # stage 2, coarse to fine
+    final_icp_distances_m: list[float] = field(default_factory=lambda: [0.1, 0.05, 0.02, 0.01])  # after corrections
+    icp_iterations: int = 30  # the most ICP iterations per distance
+    min_fitness: float = 0.5  # final share of empty-scene points within the last distance of the scan, or it failed
+    threads: int = 1  # ICP and DBSCAN threads
+
+
+@dataclass
 class Config:
     capture: CaptureSection = field(default_factory=CaptureSection)
     inputs: InputsSection = field(default_factory=InputsSection)
@@ -176,6 +193,7 @@ class Config:
     map: MapSection = field(default_factory=MapSection)
     localize: LocalizeSection = field(default_factory=LocalizeSection)
     fit: FitSection = field(default_factory=FitSection)
+    rgbd: RgbdSection = field(default_factory=RgbdSection)
 
     def section(self, name: str) -> Any:
         return getattr(self, name)

@@ -43,32 +43,6 @@ def prepare(root: Path, preset: str, seed: int, log) -> Path:
     return cap
 
 
-def clear_fits(cap: Path) -> None:
-    """Remove earlier fits and metrics, so that every fit is timed and runs the current code."""
-    import shutil
-
-    shutil.rmtree(cap / "work" / "fit", ignore_errors=True)
-    for pattern in ("result.*", ".result.*", "metrics.*", ".metrics.*"):
-        for path in (cap / "work").glob(pattern):
-            path.unlink()
-
-
-def step_time(cap: Path, overrides: list[str], steps: int = 30) -> float:
-    """Milliseconds per Adam step of the modified algorithm on the first 100-frame window."""
-    from hps_core.capture import Capture
-    from hps_core.stages import fit
-
-    capture = Capture.open(cap, overrides + [f"fit.steps={steps}"])
-    conf = capture.config.fit
-    problem = fit.build_problem(capture.output("imu"), capture.output("localize"), capture.input("scan"),
-                                capture.work, capture.config, "modified", capture.root, log=lambda *_: None)
-    stop = min(conf.window, len(problem.init_pose))
-    fit.optimize_window(problem, 0, stop, 0, None)  # warm-up
-    t0 = time.perf_counter()
-    fit.optimize_window(problem, 0, stop, 0, None)
-    return 1000.0 * (time.perf_counter() - t0) / steps
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="bench", choices=("tiny", "demo", "bench"))
@@ -80,6 +54,7 @@ def main(argv=None) -> int:
 
     from hps_core.capture import Capture
     from hps_core.stages import evaluate, fit
+    from hps_core.stages.bench import clear_fits, step_time
 
     overrides = list(args.overrides) + ([f"fit.steps={args.steps}"] if args.steps else [])
     log = lambda *a: print(*a, flush=True)  # noqa: E731

@@ -1,0 +1,529 @@
+"""``hps bench --out report/``: the benchmark report over synthetic captures.
+
+For each seed, one synthetic capture (``--preset``, default ``bench``: 3 minutes, 5,400
+frames, a multi-room scene) under ``--root``. Captures are kept and reused: making one
+takes minutes. What a capture lacks is made, what it has is reused:
+
+1. **capture**: ``hps synth`` without renders, then the database photos
+   (:func:`hps_core.synth.database.write_database`) and, for the RGB-D part, three virtual
+   Kinects (:func:`hps_core.synth.kinect.write_kinects`).
+2. **map**: ``hps map`` in scan mode (``work/database.h5``).
+3. **localization**: every ``--localize-every``-th frame of the true head-camera path,
+   rendered at ``--localize-width`` pixels through the GoPro-like lens
+   (:func:`hps_core.synth.queries.headcam_queries`), localized with the capture's
+   ``[localize]`` settings: the share localized, the share wrong (more than 0.5 m or 5°
+   off), the median errors, and frames per second with the split per stage.
+4. **fit**: the fit needs a localization of every frame; the bench preset has no video, so it
+   uses the true clock mapping and a simulated localization
+   (:mod:`hps_core.synth.localization`: 1 cm and 0.5° of noise, 10 % of frames missing in
+   runs, 3 % wrong). ``hps imu``, then both algorithms fitted from scratch and timed, the
+   time of one Adam step on a 100-frame window, and ``hps evaluate``: the accuracy of
+   IMU-only, camera-only, HPS main and HPS modified.
+5. **RGB-D**: ``hps gt register``, ``cloud`` and ``chamfer``: each camera's registration
+   error against the true pose, the cloud extraction's speed, and the Chamfer distance
+   between the ground-truth clouds and every method's body.
+
+A seed's figures are kept in ``<capture>/work/bench.json`` and reused by later runs (so an
+interrupted run resumes at the seed it stopped in); ``--rerun`` measures again.
+
+Writes ``report/index.md`` (last), ``report/summary.json``, ``report/summary.md`` (the
+summary table the README embeds) and the plots ``accuracy.png``, ``localization.png``,
+``fit_speed.png`` and ``rgbd.png``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hps_core.capture import write_atomic
+from hps_core.errors import InputError
+
+METHODS = ("imu_only", "camera_only", "hps_main", "hps_modified")
+LABELS = {"imu_only": "IMU-only", "camera_only": "camera-only", "hps_main": "HPS main",
+          "hps_modified": "HPS modified", "gt": "ground-truth motion"}
+# metric key -> (column title, scale from metrics.json's unit to the report's)
+COLUMNS = {"root_error_m": ("root error (cm)", 100.0), "mpjpe_mm": ("MPJPE (mm)", 1.0),
+           "head_pos_error_m": ("head cam. (cm)", 100.0), "head_rot_error_deg": ("head cam. (°)", 1.0),
+           "foot_skate_m": ("foot skate (cm/frame)", 100.0), "penetration_m": ("penetration (cm)", 100.0),
+           "jitter": ("jitter (m/s³)", 1.0)}
+BENCH_FILE = "bench.json"
+BENCH_VERSION = 1
+
+
+@dataclass
+class BenchOptions:
+    out: Path
+    root: Path
+    preset: str = "bench"
+    seeds: list[int] = field(default_factory=lambda: [0, 1])
+    steps: int | None = None  # Adam steps per window; None: the config's
+    localize_every: int = 30
+    localize_width: int = 640
+    rgbd: bool = True
+    kinect_seconds: float = 1.0
+    rerun: bool = False
+    overrides: list[str] = field(default_factory=list)
+
+    def check(self) -> None:
+        from hps_core.synth.generate import PRESETS
+
+        if self.preset not in PRESETS:
+            raise InputError("--preset", f"unknown preset {self.preset!r} (known: {', '.join(PRESETS)})")
+        if not self.seeds or any(s < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds):
+            raise InputError("--seeds", f"need distinct seeds >= 0, got {self.seeds}")
+        if self.localize_every < 1:
+            raise InputError("--localize-every", f"must be at least 1, got {self.localize_every}")
+        if not 160 <= self.localize_width <= 4096:
+            raise InputError("--localize-width", f"{self.localize_width} px is outside 160 to 4096")
+        if self.steps is not None and self.steps < 1:
+            raise InputError("--steps", f"must be at least 1, got {self.steps}")
+        if not 0.1 <= self.kinect_seconds <= 60.0:
+            raise InputError("--kinect-seconds", f"{self.kinect_seconds} s is outside 0.1 to 60")
+        if self.out.exists() and not self.out.is_dir():
+            raise InputError(self.out, "exists and is not a folder")
+
+    @property
+    def fit_overrides(self) -> list[str]:
+        return list(self.overrides) + ([f"fit.steps={self.steps}"] if self.steps else [])
+
+    def settings(self) -> dict:
+        """What a seed's figures depend on: a kept bench.json with other settings is stale."""
+        return {"version": BENCH_VERSION, "preset": self.preset, "overrides": self.fit_overrides,
+                "localize_every": self.localize_every, "localize_width": self.localize_width,
+                "rgbd": self.rgbd, "kinect_seconds": self.kinect_seconds}
+
+
+# --------------------------------------------------------------------------- one capture
+
+def prepare_capture(cap: Path, opts: BenchOptions, seed: int, log=print) -> None:
+    """Make what the capture lacks: the synthetic capture, its database photos, its Kinects."""
+    from hps_core.synth.generate import PRESETS, synthesize
+
+    quiet = lambda *_: None  # noqa: E731
+    if not (cap / "gt" / "seeds.json").exists():
+        log(f"  synthesizing {cap} ({opts.preset}, seed {seed}, no renders)")
+        synthesize(cap, preset=opts.preset, seed=seed, render=False, log=quiet)
+    if not (cap / "scene" / "database" / "poses.json").exists():
+        from hps_core.synth.database import write_database
+        from hps_core.synth.scene import SceneLayout
+
+        log("  rendering the database photos")
+        p = PRESETS[opts.preset]
+        seeds = json.loads((cap / "gt" / "seeds.json").read_text())
+        layout = SceneLayout.from_json((cap / "gt" / "scene.json").read_text())
+        write_database(cap, cap / "scene" / "mesh.glb", layout, seed=seeds["database"], width=p.database_width,
+                       max_stations=p.database_stations, log=quiet)
+    if opts.rgbd and not (cap / "sensors" / "rgbd" / "rig.json").exists():
+        from hps_core.synth.kinect import write_kinects
+
+        log(f"  placing three Kinects ({opts.kinect_seconds:g} s of RGB-D)")
+        write_kinects(cap, seed=seed, seconds=opts.kinect_seconds, log=quiet)
+
+
+def bench_localization(cap: Path, opts: BenchOptions, capture) -> dict:
+    """Accuracy and speed of the real localizer on frames rendered along the true path."""
+    from hps_core.stages.localize import run_localize, stats_path
+    from hps_core.synth.queries import headcam_queries, localization_errors
+
+    queries = cap / "work" / "bench" / f"queries_{opts.localize_width}_every{opts.localize_every}"
+    if not (queries / "query_poses.json").exists():
+        headcam_queries(cap, queries, opts.localize_every, opts.localize_width)
+    loc = queries / "localization.json"
+    for stale in (loc, stats_path(loc)):
+        stale.unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    summary = run_localize(capture.output("map"), queries / "query_camera.json", loc, capture.config.localize,
+                           images=queries / "images", log=lambda *_: None)
+    seconds = time.perf_counter() - t0
+    errors = localization_errors(json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text()))
+    frames = json.loads(stats_path(loc).read_text())["frames"]
+    stages = next(iter(frames.values()))["seconds"].keys() if frames else ()
+    split = {k: float(np.mean([s["seconds"][k] for s in frames.values()])) for k in stages}
+    frame_errors = _frame_errors(json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text()))
+    return {**errors, "fps": summary["fps"], "seconds": seconds, "width": opts.localize_width,
+            "workers": capture.config.localize.workers, "top_k": capture.config.localize.top_k,
+            "stage_seconds_per_frame": split, "frame_errors": frame_errors}
+
+
+def _frame_errors(localization: dict, reference: dict) -> dict:
+    """Per localized frame: position (m) and rotation (°) errors, for the plot."""
+    from hps_core.camera import pose_from_json
+    from hps_core.pose_error import pose_errors
+
+    found = [k for k in reference if localization.get(k) is not None]
+    if not found:
+        return {"position_m": [], "rotation_deg": []}
+    dp, dr = pose_errors(np.stack([pose_from_json(localization[k]) for k in found]),
+                         np.stack([pose_from_json(reference[k]) for k in found]))
+    return {"position_m": [round(float(v), 6) for v in dp], "rotation_deg": [round(float(v), 5) for v in dr]}
+
+
+def clear_fits(cap: Path) -> None:
+    """Remove earlier fits and metrics, so that every fit is timed and runs the current code."""
+    shutil.rmtree(cap / "work" / "fit", ignore_errors=True)
+    for pattern in ("result.*", ".result.*", "metrics.*", ".metrics.*"):
+        for path in (cap / "work").glob(pattern):
+            path.unlink()
+
+
+def step_time(cap: Path, overrides: list[str], steps: int = 30) -> float:
+    """Milliseconds per Adam step of the modified algorithm on the first 100-frame window."""
+    from hps_core.capture import Capture
+    from hps_core.stages import fit
+
+    capture = Capture.open(cap, [o for o in overrides if not o.startswith("fit.steps=")] + [f"fit.steps={steps}"])
+    conf = capture.config.fit
+    problem = fit.build_problem(capture.output("imu"), capture.output("localize"), capture.input("scan"),
+                                capture.work, capture.config, "modified", capture.root, log=lambda *_: None)
+    stop = min(conf.window, len(problem.init_pose))
+    fit.optimize_window(problem, 0, stop, 0, None)  # warm-up
+    t0 = time.perf_counter()
+    fit.optimize_window(problem, 0, stop, 0, None)
+    return 1000.0 * (time.perf_counter() - t0) / steps
+
+
+def bench_fit(cap: Path, opts: BenchOptions, seed: int) -> dict:
+    """Both fits from scratch (timed) on a simulated localization, then the evaluation."""
+    from hps_core.capture import Capture
+    from hps_core.stages import evaluate, fit, imu
+    from hps_core.synth.localization import simulate_capture_localization
+
+    quiet = lambda *_: None  # noqa: E731
+    simulate_capture_localization(cap, seed=seed)
+    imu.run_capture(Capture.open(cap, opts.fit_overrides), log=quiet)
+    clear_fits(cap)
+    seconds = {}
+    for algorithm in ("main", "modified"):
+        t0 = time.perf_counter()
+        fit.run_capture(Capture.open(cap, opts.fit_overrides), algorithm=algorithm, log=quiet)
+        seconds[algorithm] = time.perf_counter() - t0
+    metrics = json.loads(Path(evaluate.run_capture(Capture.open(cap, opts.fit_overrides), log=quiet)).read_text())
+    frames = int(metrics["frames"])
+    return {"methods": metrics["methods"], "ground_truth": metrics["notes"].get("ground_truth"), "frames": frames,
+            "fit_seconds": seconds, "fit_frames_per_second": {a: frames / s for a, s in seconds.items()},
+            "step_ms": step_time(cap, opts.fit_overrides)}
+
+
+def bench_rgbd(cap: Path, opts: BenchOptions) -> dict:
+    """Register the Kinects, extract the clouds (timed), and the Chamfer distances."""
+    from hps_core.capture import Capture
+    from hps_core.pose_error import pose_errors
+    from hps_core.stages import gt
+
+    quiet = lambda *_: None  # noqa: E731
+    rgbd = cap / "work" / "rgbd"
+    for name in ("registration.json", "clouds.npz", "chamfer.json"):
+        (rgbd / name).unlink(missing_ok=True)
+    capture = Capture.open(cap, opts.fit_overrides)
+    t0 = time.perf_counter()
+    registration = json.loads(Path(gt.run_register(capture, log=quiet)).read_text())
+    register_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    clouds_path = gt.run_cloud(capture, log=quiet)
+    cloud_s = time.perf_counter() - t0
+    chamfer = json.loads(Path(gt.run_chamfer(capture, log=quiet)).read_text())
+    truth = json.loads((cap / "gt" / "rgbd.json").read_text())["cameras"]
+    cameras = {}
+    for name, entry in registration["cameras"].items():
+        est = np.asarray(entry["depth_to_world"], float)
+        ref = np.asarray(truth[name]["depth_to_world"], float)
+        dp, dr = pose_errors(est[None], ref[None])
+        start = np.asarray(entry["stages"]["localize"]["depth_to_world"], float)
+        dp0, dr0 = pose_errors(start[None], ref[None])
+        cameras[name] = {"position_error_cm": 100.0 * float(dp[0]), "rotation_error_deg": float(dr[0]),
+                         "localized_position_error_cm": 100.0 * float(dp0[0]),
+                         "localized_rotation_error_deg": float(dr0[0])}
+    with np.load(clouds_path) as z:
+        frames = len(z["times_s"])
+        points = int(np.diff(z["offsets"]).mean()) if frames else 0
+    return {"cameras": cameras, "register_seconds": register_s, "cloud_seconds": cloud_s, "frames": frames,
+            "cloud_frames_per_second": frames / cloud_s if cloud_s > 0 else None, "points_per_frame": points,
+            "chamfer": {m: {k: v for k, v in c.items() if k != "per_frame"} for m, c in chamfer.items()
+                        if isinstance(c, dict) and "chamfer_cm" in c},
+            "chamfer_per_frame": {m: c["per_frame"]["chamfer_cm"] for m, c in chamfer.items()
+                                  if isinstance(c, dict) and "per_frame" in c}}
+
+
+def bench_seed(opts: BenchOptions, seed: int, log=print) -> dict:
+    """One seed's figures: from ``<capture>/work/bench.json`` when kept with the same settings."""
+    from hps_core.capture import Capture
+    from hps_core.stages import map as map_stage
+
+    cap = opts.root / f"{opts.preset}_{seed}"
+    kept = cap / "work" / BENCH_FILE
+    if kept.exists() and not opts.rerun:
+        try:
+            old = json.loads(kept.read_text())
+            if old.get("settings") == opts.settings():
+                log(f"seed {seed}: kept figures from {kept} (--rerun measures again)")
+                return old
+        except ValueError:
+            pass
+    log(f"seed {seed}: {cap}")
+    started = time.perf_counter()
+    prepare_capture(cap, opts, seed, log)
+    capture = Capture.open(cap, opts.fit_overrides)
+    t0 = time.perf_counter()
+    map_stage.run_capture(capture, log=lambda *_: None)
+    log(f"  map: {time.perf_counter() - t0:.0f} s")
+    t0 = time.perf_counter()
+    loc = bench_localization(cap, opts, capture)
+    log(f"  localization: {loc['localized']}/{loc['frames']} frames, {loc['fps']} frames/s "
+        f"({time.perf_counter() - t0:.0f} s)")
+    t0 = time.perf_counter()
+    fitted = bench_fit(cap, opts, seed)
+    log(f"  fit: main {fitted['fit_seconds']['main']:.0f} s, modified {fitted['fit_seconds']['modified']:.0f} s, "
+        f"root error {100 * fitted['methods']['hps_modified']['root_error_m']:.1f} cm (modified) "
+        f"({time.perf_counter() - t0:.0f} s)")
+    result = {"settings": opts.settings(), "seed": seed, "capture": str(cap), "localization": loc, "fit": fitted}
+    if opts.rgbd:
+        t0 = time.perf_counter()
+        result["rgbd"] = bench_rgbd(cap, opts)
+        ch = result["rgbd"]["chamfer"].get("hps_modified", {}).get("chamfer_cm")
+        log(f"  rgbd: Chamfer {'n/a' if ch is None else f'{ch:.2f} cm'} (modified) ({time.perf_counter() - t0:.0f} s)")
+    result["seconds"] = time.perf_counter() - started
+    write_atomic(kept, json.dumps(result, indent=1) + "\n")
+    return result
+
+
+# --------------------------------------------------------------------------- the report
+
+def _mean(values) -> float | None:
+    vals = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(vals)) if vals else None
+
+
+def summarize(runs: list[dict]) -> dict:
+    """Means over seeds of every figure the report shows."""
+    out = {"methods": {}, "localization": {}, "fit": {}, "rgbd": None}
+    for m in METHODS:
+        out["methods"][m] = {k: _mean(r["fit"]["methods"][m].get(k) for r in runs) for k in COLUMNS}
+        out["methods"][m]["chamfer_cm"] = _mean(r.get("rgbd", {}).get("chamfer", {}).get(m, {}).get("chamfer_cm")
+                                                for r in runs) if runs[0].get("rgbd") else None
+    loc = [r["localization"] for r in runs]
+    out["localization"] = {
+        "frames": int(sum(x["frames"] for x in loc)), "localized": int(sum(x["localized"] for x in loc)),
+        "wrong": int(sum(x.get("wrong", 0) for x in loc)),
+        "position_median_cm": _mean(100.0 * x["position_median_m"] for x in loc if "position_median_m" in x),
+        "rotation_median_deg": _mean(x["rotation_median_deg"] for x in loc if "rotation_median_deg" in x),
+        "fps": _mean(x["fps"] for x in loc), "width": loc[0]["width"], "workers": loc[0]["workers"],
+        "top_k": loc[0]["top_k"]}
+    out["fit"] = {"frames": _mean(r["fit"]["frames"] for r in runs), "step_ms": _mean(r["fit"]["step_ms"] for r in runs),
+                  **{f"{a}_seconds": _mean(r["fit"]["fit_seconds"][a] for r in runs) for a in ("main", "modified")},
+                  **{f"{a}_frames_per_second": _mean(r["fit"]["fit_frames_per_second"][a] for r in runs)
+                     for a in ("main", "modified")}}
+    if runs[0].get("rgbd"):
+        rg = [r["rgbd"] for r in runs]
+        cams = [c for x in rg for c in x["cameras"].values()]
+        out["rgbd"] = {"cameras": len(cams),
+                       "position_error_cm_max": max(c["position_error_cm"] for c in cams),
+                       "rotation_error_deg_max": max(c["rotation_error_deg"] for c in cams),
+                       "position_error_cm_mean": _mean(c["position_error_cm"] for c in cams),
+                       "rotation_error_deg_mean": _mean(c["rotation_error_deg"] for c in cams),
+                       "cloud_frames_per_second": _mean(x["cloud_frames_per_second"] for x in rg),
+                       "register_seconds": _mean(x["register_seconds"] / max(len(x["cameras"]), 1) for x in rg),
+                       "gt_chamfer_cm": _mean(x["chamfer"].get("gt", {}).get("chamfer_cm") for x in rg)}
+    return out
+
+
+def _cell(value, digits: int = 2) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def summary_table(summary: dict) -> str:
+    """The accuracy table (methods as rows), with the RGB-D Chamfer column when measured."""
+    keys = list(COLUMNS)
+    titles = [COLUMNS[k][0] for k in keys]
+    chamfer = summary["rgbd"] is not None
+    if chamfer:
+        titles.append("RGB-D Chamfer (cm)")
+    lines = ["| method | " + " | ".join(titles) + " |", "|---|" + "---:|" * len(titles)]
+    digits = {"mpjpe_mm": 2, "jitter": 0, "head_rot_error_deg": 2}
+    for m in METHODS:
+        row = summary["methods"][m]
+        cells = [_cell(None if row[k] is None else row[k] * COLUMNS[k][1], digits.get(k, 2)) for k in keys]
+        if chamfer:
+            cells.append(_cell(row["chamfer_cm"]))
+        lines.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _figure(width: float, height: float, cols: int = 1):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(1, cols)
+
+
+def _png(fig) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def plot_accuracy(runs: list[dict]) -> bytes:
+    """Per method: root error and head-camera error, one bar per seed and the mean."""
+    fig, axes = _figure(11, 4, 3)
+    x = np.arange(len(METHODS))
+    w = 0.8 / len(runs)
+    for ax, (key, title, scale) in zip(axes, (("root_error_m", "root error (cm)", 100.0),
+                                              ("head_pos_error_m", "head-camera position error (cm)", 100.0),
+                                              ("jitter", "jitter (m/s³)", 1.0))):
+        for i, r in enumerate(runs):
+            vals = [np.nan if r["fit"]["methods"][m][key] is None else r["fit"]["methods"][m][key] * scale
+                    for m in METHODS]
+            ax.bar(x + (i - (len(runs) - 1) / 2) * w, vals, w, label=f"seed {r['seed']}")
+        ax.set_xticks(x, [LABELS[m] for m in METHODS], rotation=20)
+        ax.set_yscale("log")  # IMU-only drifts an order of magnitude further than the rest
+        ax.set_title(title + ", log scale")
+    axes[0].legend(fontsize="small")
+    return _png(fig)
+
+
+def plot_localization(runs: list[dict]) -> bytes:
+    """The cumulative distribution of the localized frames' position and rotation errors."""
+    fig, axes = _figure(10, 4, 2)
+    for r in runs:
+        fe = r["localization"]["frame_errors"]
+        n = r["localization"]["frames"]
+        for ax, key, scale in ((axes[0], "position_m", 100.0), (axes[1], "rotation_deg", 1.0)):
+            v = np.sort(np.asarray(fe[key], float) * scale)
+            ax.step(v, np.arange(1, len(v) + 1) / max(n, 1), where="post", label=f"seed {r['seed']}")
+    axes[0].set(xscale="log", xlabel="position error (cm)", ylabel="share of frames", title="localization: position")
+    axes[1].set(xscale="log", xlabel="rotation error (°)", ylabel="share of frames", title="localization: rotation")
+    for ax in axes:
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    return _png(fig)
+
+
+def plot_fit_speed(runs: list[dict]) -> bytes:
+    """Seconds per fit for each algorithm and seed."""
+    fig, ax = _figure(6, 4)
+    x = np.arange(2)
+    w = 0.8 / len(runs)
+    for i, r in enumerate(runs):
+        ax.bar(x + (i - (len(runs) - 1) / 2) * w, [r["fit"]["fit_seconds"][a] for a in ("main", "modified")], w,
+               label=f"seed {r['seed']} ({r['fit']['frames']} frames)")
+    ax.set_xticks(x, ["HPS main", "HPS modified"])
+    ax.set(ylabel="seconds per capture", title="fit time")
+    ax.legend(fontsize="small")
+    return _png(fig)
+
+
+def plot_rgbd(runs: list[dict]) -> bytes:
+    """The Chamfer distance per RGB-D frame, per method, for each seed."""
+    fig, axes = _figure(5 * len(runs), 4, len(runs))
+    axes = np.atleast_1d(axes)
+    for ax, r in zip(axes, runs):
+        for m, values in r["rgbd"]["chamfer_per_frame"].items():
+            ax.plot(np.asarray(values, float), label=LABELS.get(m, m), linestyle="--" if m == "gt" else "-")
+        ax.set(xlabel="RGB-D frame", ylabel="Chamfer distance (cm)", title=f"seed {r['seed']}")
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize="small")
+    return _png(fig)
+
+
+def _environment() -> dict:
+    import subprocess
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {"cpus": os.cpu_count(), "machine": platform.machine(), "python": platform.python_version(),
+            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "commit": commit,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+
+
+def write_report(out: Path, opts: BenchOptions, runs: list[dict]) -> Path:
+    """report/index.md and its figures, index.md last."""
+    summary = summarize(runs)
+    env = _environment()
+    pictures = {"accuracy.png": plot_accuracy(runs), "localization.png": plot_localization(runs),
+                "fit_speed.png": plot_fit_speed(runs)}
+    if summary["rgbd"]:
+        pictures["rgbd.png"] = plot_rgbd(runs)
+    table = summary_table(summary)
+    loc, fit, rg = summary["localization"], summary["fit"], summary["rgbd"]
+    seeds = ", ".join(str(r["seed"]) for r in runs)
+    md = ["# HPS benchmark report", "",
+          f"`{opts.preset}` preset, seeds {seeds}; {env['date']}; {env['cpus']} CPUs ({env['machine']}), "
+          f"Python {env['python']}, OMP_NUM_THREADS={env['omp_num_threads'] or 'unset'}"
+          + (f", commit {env['commit']}" if env['commit'] else "") + ".", "",
+          "Reproduce: `hps bench --out " + str(out) + f" --preset {opts.preset} --seeds {' '.join(map(str, opts.seeds))}"
+          + (f" --steps {opts.steps}" if opts.steps else "") + "`.", "",
+          "## Accuracy (mean over seeds)", "",
+          f"Each method against the ground truth of {_cell(fit['frames'], 0)} frames per capture (`hps evaluate`); "
+          "the fits use a simulated localization (1 cm and 0.5° of noise, 10 % missing, 3 % wrong). "
+          "The RGB-D Chamfer distance is between the clouds of three virtual Kinects, segmented by background "
+          "subtraction and DBSCAN, and each method's body surface.", "",
+          table, "![accuracy](accuracy.png)", "",
+          "## Localization", "",
+          f"The real localizer on every {opts.localize_every}th frame of the true head-camera path, rendered at "
+          f"{loc['width']} px through the GoPro-like lens ({loc['workers']} processes, top {loc['top_k']} "
+          "retrieved images).", "",
+          "| seed | frames | localized | wrong (> 0.5 m or 5°) | median position (cm) | median rotation (°) "
+          "| frames/s |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in runs:
+        x = r["localization"]
+        md.append(f"| {r['seed']} | {x['frames']} | {100 * x['localized_fraction']:.1f} % | {x.get('wrong', 0)} | "
+                  f"{_cell(100 * x['position_median_m'] if 'position_median_m' in x else None)} | "
+                  f"{_cell(x.get('rotation_median_deg'), 3)} | {_cell(x['fps'])} |")
+    md += [f"| **all** | {loc['frames']} | {100 * loc['localized'] / max(loc['frames'], 1):.1f} % | {loc['wrong']} | "
+           f"{_cell(loc['position_median_cm'])} | {_cell(loc['rotation_median_deg'], 3)} | {_cell(loc['fps'])} |", "",
+           "Seconds per frame and process, by stage (first seed): " + ", ".join(
+               f"{k} {v:.3f}" for k, v in runs[0]["localization"]["stage_seconds_per_frame"].items()) + ".", "",
+           "![localization](localization.png)", "",
+           "## Fit speed", "",
+           "| algorithm | seconds per capture | frames/s |", "|---|---:|---:|",
+           f"| HPS main | {_cell(fit['main_seconds'], 1)} | {_cell(fit['main_frames_per_second'], 1)} |",
+           f"| HPS modified | {_cell(fit['modified_seconds'], 1)} | {_cell(fit['modified_frames_per_second'], 1)} |", "",
+           f"One Adam step of the modified algorithm on a 100-frame window: {_cell(fit['step_ms'], 1)} ms.", "",
+           "![fit speed](fit_speed.png)", ""]
+    if rg:
+        md += ["## RGB-D ground truth", "",
+               f"Three virtual Kinects per capture ({opts.kinect_seconds:g} s at 30 fps), registered in three stages "
+               "(the localizer on the colour image, point-to-plane ICP on the averaged empty depth, corrections + "
+               "final ICP).", "",
+               "| seed | camera | localized: position (cm) | rotation (°) | registered: position (cm) | rotation (°) |",
+               "|---|---|---:|---:|---:|---:|"]
+        for r in runs:
+            for name, c in r["rgbd"]["cameras"].items():
+                md.append(f"| {r['seed']} | {name} | {c['localized_position_error_cm']:.2f} | "
+                          f"{c['localized_rotation_error_deg']:.3f} | {c['position_error_cm']:.2f} | "
+                          f"{c['rotation_error_deg']:.3f} |")
+        md += ["", f"Cloud extraction (subtraction, unprojection of 3 cameras, DBSCAN): "
+                   f"{_cell(rg['cloud_frames_per_second'], 1)} frames/s; registration "
+                   f"{_cell(rg['register_seconds'], 1)} s per camera. The ground-truth motion itself scores a "
+                   f"Chamfer distance of {_cell(rg['gt_chamfer_cm'])} cm: the floor set by depth noise and "
+                   "the sampling of the body.", "", "![rgbd](rgbd.png)", ""]
+    out.mkdir(parents=True, exist_ok=True)
+    for name, data in pictures.items():
+        write_atomic(out / name, data)
+    write_atomic(out / "summary.json", json.dumps({"environment": env, "options": opts.settings(), "seeds": opts.seeds,
+                                                   "summary": summary, "runs": runs}, indent=1) + "\n")
+    write_atomic(out / "summary.md", table)
+    write_atomic(out / "index.md", "\n".join(md) + "\n")
+    return out / "index.md"
+
+
+def run_bench(opts: BenchOptions, log=print) -> Path:
+    opts.check()
+    runs = [bench_seed(opts, seed, log) for seed in opts.seeds]
+    index = write_report(Path(opts.out), opts, runs)
+    log(f"wrote {index}")
+    return index
