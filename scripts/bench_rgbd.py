@@ -4,8 +4,7 @@
 
 Without ``--capture``: ``hps synth --preset tiny`` into ``--out`` (default a temporary
 folder), three synthetic Kinects on it (:func:`hps_core.synth.kinect.write_kinects`,
-``--seconds`` at 30 fps), and, when the tiny preset's database photos do not reach the
-Kinects' room, the scanner's photos of the whole scene at 3 m spacing; then ``hps map``.
+``--seconds`` at 30 fps); then ``hps map``.
 With ``--capture``: a capture that already has ``sensors/rgbd`` (``hps map`` is run when
 ``work/database.h5`` is missing). Then:
 
@@ -41,19 +40,6 @@ def build(out: Path, seed: int, seconds: float) -> None:
         t = time.perf_counter()
         write_kinects(out, seed=seed, seconds=seconds, empty_frames=8, log=lambda *_: None)
         print(f"synthetic Kinects: {time.perf_counter() - t:.1f} s")
-    truth = json.loads((out / "gt" / "rgbd.json").read_text())["cameras"]
-    poses = json.loads((out / "scene" / "database" / "poses.json").read_text())
-    photos = np.array([p["position"] for p in poses.values()])
-    if any(np.linalg.norm(photos - np.asarray(c["depth_to_world"])[:3, 3], axis=1).min() > 2.5 for c in truth.values()):
-        import shutil
-
-        from hps_core.synth.database import write_database
-        from hps_core.synth.scene import SceneLayout
-
-        print("the database photos do not reach the Kinects: rendering the whole scene at 3 m spacing")
-        shutil.rmtree(out / "scene" / "database")
-        layout = SceneLayout.from_json((out / "gt" / "scene.json").read_text())
-        write_database(out, out / "scene" / "mesh.glb", layout, width=320, spacing=3.0, log=lambda *_: None)
 
 
 def main(argv=None) -> int:

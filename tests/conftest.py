@@ -108,19 +108,13 @@ def fitted_capture(tiny_capture, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def rgbd_capture(tiny_capture, anny_body, tmp_path_factory):
-    """The tiny capture's scene, ground truth, IMU and capture.toml, plus three synthetic
-    Kinects: `write_kinects(root, seed=3, seconds=0.5, empty_frames=8)` (15 frames each,
-    about 20 s). Tests may add files under its work/ folder, never change its inputs.
-
-    The tiny preset's database keeps its first 8 scanner stations, all in the first room,
-    while the subject (and so the Kinects) may be in the other: the Kinects' colour frames
-    could not be localized. This capture's database is the scanner's photos of the whole
-    scene instead, stations 3 m apart (8 stations, about 15 s)."""
+    """The tiny capture's scene (with its database), ground truth, IMU and capture.toml, plus
+    three synthetic Kinects: `write_kinects(root, seed=3, seconds=0.5, empty_frames=8)`
+    (15 frames each, about 20 s). Tests may add files under its work/ folder, never change
+    its inputs."""
     import shutil
 
-    from hps_core.synth.database import write_database
     from hps_core.synth.kinect import write_kinects
-    from hps_core.synth.scene import SceneLayout
 
     root = tmp_path_factory.mktemp("rgbd") / "capture"
     for part in ("scene", "gt", "sensors/imu.mvnx", "capture.toml"):
@@ -128,7 +122,4 @@ def rgbd_capture(tiny_capture, anny_body, tmp_path_factory):
         dst.parent.mkdir(parents=True, exist_ok=True)
         (shutil.copytree if src.is_dir() else shutil.copyfile)(src, dst)
     write_kinects(root, seed=3, seconds=0.5, empty_frames=8, model=anny_body, log=lambda *_: None)
-    shutil.rmtree(root / "scene" / "database")
-    layout = SceneLayout.from_json((root / "gt" / "scene.json").read_text())
-    write_database(root, root / "scene" / "mesh.glb", layout, seed=0, width=320, spacing=3.0, log=lambda *_: None)
     return root

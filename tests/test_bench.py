@@ -24,8 +24,8 @@ def _run(seed: int, root_cm: dict, chamfer: dict | None) -> dict:
         run["rgbd"] = {"cameras": {"kinect_0": {"position_error_cm": 0.2 + seed, "rotation_error_deg": 0.05,
                                                 "localized_position_error_cm": 1.0,
                                                 "localized_rotation_error_deg": 0.2}},
-                       "register_seconds": 6.0, "cloud_seconds": 1.0, "frames": 3, "cloud_frames_per_second": 30.0,
-                       "points_per_frame": 5000,
+                       "register_seconds": 6.0, "cloud_seconds": 1.0, "frames": 3, "dbscan_ms": 20.0 + seed,
+                       "frame_ms": 40.0, "foreground_points_per_frame": 6000.0, "points_per_frame": 5000.0,
                        "chamfer": {m: {"chamfer_cm": v, "gt_to_body_cm": v, "body_to_gt_cm": v}
                                    for m, v in chamfer.items()},
                        "chamfer_per_frame": {m: [v, v, v] for m, v in chamfer.items()}}
@@ -50,6 +50,7 @@ def test_summary_is_the_mean_over_seeds_and_the_table_shows_it(tmp_path):
     assert s["fit"]["modified_seconds"] == pytest.approx(20.5)
     assert s["rgbd"]["position_error_cm_max"] == pytest.approx(1.2)
     assert s["rgbd"]["gt_chamfer_cm"] == pytest.approx(0.6)
+    assert s["rgbd"]["dbscan_ms"] == pytest.approx(20.5)
     table = summary_table(s)
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in table.splitlines()[2:]}
     assert rows["IMU-only"][0] == "27.00" and rows["HPS modified"][0] == "1.50"
@@ -60,6 +61,7 @@ def test_summary_is_the_mean_over_seeds_and_the_table_shows_it(tmp_path):
     index = write_report(out, BenchOptions(out=out, root=tmp_path, seeds=[0, 1]), runs)
     text = index.read_text()
     assert table in text and "![rgbd](rgbd.png)" in text
+    assert "DBSCAN 20.5 ms (49 frames/s" in text
     for name in ("accuracy.png", "localization.png", "fit_speed.png", "rgbd.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "summary.md").read_text() == table
@@ -125,6 +127,7 @@ def test_bench_on_a_tiny_capture_with_kinects(rgbd_capture, tmp_path):
     assert all(c["position_error_cm"] < 1.0 and c["rotation_error_deg"] < 0.5 for c in rg["cameras"].values())
     assert rg["chamfer"]["gt"]["chamfer_cm"] < 2.0
     assert rg["chamfer"]["imu_only"]["chamfer_cm"] > rg["chamfer"]["gt"]["chamfer_cm"]
+    assert rg["frames"] == 15 and rg["dbscan_ms"] > 0 and rg["points_per_frame"] > 1000
     index = (out / "index.md").read_text()
     for label in ("IMU-only", "camera-only", "HPS main", "HPS modified", "RGB-D Chamfer"):
         assert label in index

@@ -240,15 +240,22 @@ def bench_rgbd(cap: Path, opts: BenchOptions) -> dict:
         cameras[name] = {"position_error_cm": 100.0 * float(dp[0]), "rotation_error_deg": float(dr[0]),
                          "localized_position_error_cm": 100.0 * float(dp0[0]),
                          "localized_rotation_error_deg": float(dr0[0])}
-    with np.load(clouds_path) as z:
-        frames = len(z["times_s"])
-        points = int(np.diff(z["offsets"]).mean()) if frames else 0
-    return {"cameras": cameras, "register_seconds": register_s, "cloud_seconds": cloud_s, "frames": frames,
-            "cloud_frames_per_second": frames / cloud_s if cloud_s > 0 else None, "points_per_frame": points,
+    speed = cloud_speed(clouds_path)
+    return {"cameras": cameras, "register_seconds": register_s, "cloud_seconds": cloud_s, **speed,
             "chamfer": {m: {k: v for k, v in c.items() if k != "per_frame"} for m, c in chamfer.items()
                         if isinstance(c, dict) and "chamfer_cm" in c},
             "chamfer_per_frame": {m: c["per_frame"]["chamfer_cm"] for m, c in chamfer.items()
                                   if isinstance(c, dict) and "per_frame" in c}}
+
+
+def cloud_speed(clouds_path: Path) -> dict:
+    """Per-frame figures of ``hps gt cloud`` from its clouds.npz: medians of the DBSCAN time and
+    of the whole extraction of a frame (reading the PNGs to the kept points)."""
+    with np.load(clouds_path) as z:
+        frames = len(z["times_s"])
+        return {"frames": frames, "foreground_points_per_frame": float(z["count_foreground"].mean()),
+                "points_per_frame": float(z["count_kept"].mean()),
+                "dbscan_ms": float(np.median(z["dbscan_ms"])), "frame_ms": float(np.median(z["frame_ms"]))}
 
 
 def bench_seed(opts: BenchOptions, seed: int, log=print) -> dict:
@@ -327,7 +334,8 @@ def summarize(runs: list[dict]) -> dict:
                        "rotation_error_deg_max": max(c["rotation_error_deg"] for c in cams),
                        "position_error_cm_mean": _mean(c["position_error_cm"] for c in cams),
                        "rotation_error_deg_mean": _mean(c["rotation_error_deg"] for c in cams),
-                       "cloud_frames_per_second": _mean(x["cloud_frames_per_second"] for x in rg),
+                       "dbscan_ms": _mean(x["dbscan_ms"] for x in rg), "frame_ms": _mean(x["frame_ms"] for x in rg),
+                       "foreground_points_per_frame": _mean(x["foreground_points_per_frame"] for x in rg),
                        "register_seconds": _mean(x["register_seconds"] / max(len(x["cameras"]), 1) for x in rg),
                        "gt_chamfer_cm": _mean(x["chamfer"].get("gt", {}).get("chamfer_cm") for x in rg)}
     return out
@@ -474,8 +482,8 @@ def write_report(out: Path, opts: BenchOptions, runs: list[dict]) -> Path:
           table, "![accuracy](accuracy.png)", "",
           "## Localization", "",
           f"The real localizer on every {opts.localize_every}th frame of the true head-camera path, rendered at "
-          f"{loc['width']} px through the GoPro-like lens ({loc['workers']} processes, top {loc['top_k']} "
-          "retrieved images).", "",
+          f"{loc['width']} px through the GoPro-like lens ({loc['workers']} "
+          f"process{'es' if loc['workers'] != 1 else ''}, top {loc['top_k']} retrieved images).", "",
           "| seed | frames | localized | wrong (> 0.5 m or 5°) | median position (cm) | median rotation (°) "
           "| frames/s |", "|---|---:|---:|---:|---:|---:|---:|"]
     for r in runs:
@@ -506,8 +514,10 @@ def write_report(out: Path, opts: BenchOptions, runs: list[dict]) -> Path:
                 md.append(f"| {r['seed']} | {name} | {c['localized_position_error_cm']:.2f} | "
                           f"{c['localized_rotation_error_deg']:.3f} | {c['position_error_cm']:.2f} | "
                           f"{c['rotation_error_deg']:.3f} |")
-        md += ["", f"Cloud extraction (subtraction, unprojection of 3 cameras, DBSCAN): "
-                   f"{_cell(rg['cloud_frames_per_second'], 1)} frames/s; registration "
+        md += ["", f"Per 3-camera frame (median, {_cell(rg['foreground_points_per_frame'], 0)} foreground points): "
+                   f"DBSCAN {_cell(rg['dbscan_ms'], 1)} ms ({_cell(1000 / rg['dbscan_ms'], 0)} frames/s against the "
+                   f"30 fps target), the whole extraction (reading the PNGs, subtraction, unprojection, DBSCAN) "
+                   f"{_cell(rg['frame_ms'], 1)} ms ({_cell(1000 / rg['frame_ms'], 0)} frames/s). Registration: "
                    f"{_cell(rg['register_seconds'], 1)} s per camera. The ground-truth motion itself scores a "
                    f"Chamfer distance of {_cell(rg['gt_chamfer_cm'])} cm: the floor set by depth noise and "
                    "the sampling of the body.", "", "![rgbd](rgbd.png)", ""]
