@@ -20,7 +20,7 @@ The algorithms (numpy, scipy, scikit-learn and small_gicp; no bpy):
   clusters (flying pixels, stray foreground) are dropped. Plain DBSCAN on every point is too
   slow at 30 fps x 3 cameras: a body at 2 to 3 m gives 20,000 to 40,000 points a frame, each
   with about 2,000 neighbours within 12 cm, and scikit-learn materializes every
-  neighbourhood (2.5 s a frame, against 27 ms this way: ``scripts/bench_rgbd.py``). So the points are first
+  neighbourhood (2 to 2.5 s a frame, against 27 ms this way: ``scripts/bench_rgbd.py``). So the points are first
   reduced to the means of a ``cluster_voxel_m`` voxel grid, DBSCAN runs on those with
   ``sample_weight`` = points per voxel (``min_samples`` counts points, as on the full
   cloud), and each point takes its voxel's label. The reduction moves a point by at most
