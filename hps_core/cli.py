@@ -435,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.set_defaults(func=_cmd_gt)
 
     p = add("demo", help="the synthetic demo end to end: hps synth --preset demo, then hps run",
-            description="Write the synthetic demo capture (once; about 8 minutes) and run every stage on it. "
+            description="Write the synthetic demo capture (once; about 10 minutes) and run every stage on it. "
                         "Prints where the outputs are.")
     p.add_argument("--out", default="demo_out", help="the demo capture folder (default demo_out)")
     p.add_argument("--seed", type=int, default=0)

@@ -107,7 +107,7 @@ def run_demo(out: Path, seed: int = 0, overrides=(), log=print) -> dict:
         own = {"scene", "sensors", "gt", "work", "capture.toml"}
         if out.exists() and any(p.name not in own for p in out.iterdir()):
             raise InputError(out, "is not empty and holds no synthetic capture; choose another --out")
-        log(f"== synth: the demo capture into {out} (about 8 minutes) ==")
+        log(f"== synth: the demo capture into {out} (about 10 minutes) ==")
         synthesize(out, preset="demo", seed=seed, log=log)
     # Two localization processes: the demo's 1,800 frames are most of its run time.
     overrides = ["localize.workers=2", *overrides]

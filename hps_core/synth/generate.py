@@ -57,7 +57,8 @@ PRESETS = {
     # tiny: the first 16 stations of the scanner's walk from the first room reach the second
     # room too (8 would not: its Kinects could not be localized).
     "tiny": SynthPreset(10.0, (320, 180), Fraction(30000, 1001), 0.01, 320, 16, 12),
-    "demo": SynthPreset(60.0, (640, 360), Fraction(30000, 1001), 0.01, 480, 20, 15, render_oversample=0.75),
+    # demo: every station (44 for seed 0); its first 20 were mostly in a room the subject never enters.
+    "demo": SynthPreset(60.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15, render_oversample=0.75),
     "bench": SynthPreset(180.0, None, Fraction(30, 1), 0.01, 480, None, 15),
 }
 

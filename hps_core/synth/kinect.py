@@ -558,43 +558,47 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
             R, c = d2w[:3, :3], d2w[:3, 3]
             cR, cc = c2w[:3, :3], c2w[:3, 3]
             masks = np.zeros((n_frames, H, W), bool)
-            frames = []
-            for k in range(n_frames):
-                verts = body[k]
-                caster = Caster(verts, faces)
-                z = z_scene.ravel().copy()
-                cos = cos_scene.ravel().copy()
-                from_body = np.zeros(H * W, bool)
-                idx = _bbox_pixels(dcam, (verts - c) @ R)
-                if idx is not None:
-                    tb, tri = caster.cast(c, rays[idx] @ R.T)
-                    zb = tb * rays[idx, 2]
-                    nearer = zb < z[idx]
-                    sel = idx[nearer]
-                    z[sel] = zb[nearer]
-                    n_cam = caster.normals[tri[nearer]] @ R
-                    cos[sel] = np.abs(np.einsum("ij,ij->i", n_cam, rays[sel]))
-                    from_body[sel] = True
-                depth, flying = measure(z.reshape(H, W), cos.reshape(H, W), rng)
-                _write_png(out / "depth" / f"{k:06d}.png", depth)
-                masks[k] = from_body.reshape(H, W) & (depth > 0) & ~flying
-                # colour: the body over the empty scene where it is nearer
-                image = background.copy()
-                cidx = _bbox_pixels(ccam, (verts - cc) @ cR)
-                if cidx is not None:
-                    dirs = ccam.pixel_rays(np.stack([cidx % ccam.width, cidx // ccam.width], axis=1)) @ cR.T
-                    tb, tri = caster.cast(cc, dirs)
-                    hit = tri >= 0
-                    ts, _ = scene.cast(cc, dirs[hit])
-                    front = np.flatnonzero(hit)[tb[hit] < ts]
-                    n = caster.normals[tri[front]]
-                    shade = 0.35 + 0.65 * np.abs(np.einsum("ij,ij->i", n, dirs[front]))
-                    rgb = np.clip(face_colours[tri[front]] * shade[:, None] * 255.0, 0, 255).astype(np.uint8)
-                    image.reshape(-1, 3)[cidx[front]] = rgb
-                frames.append(image)
+
+            def colour_frames():
+                """Each frame's depth PNG and mask, yielding its colour frame: the video is
+                encoded as they come, never held in memory."""
+                for k in range(n_frames):
+                    verts = body[k]
+                    caster = Caster(verts, faces)
+                    z = z_scene.ravel().copy()
+                    cos = cos_scene.ravel().copy()
+                    from_body = np.zeros(H * W, bool)
+                    idx = _bbox_pixels(dcam, (verts - c) @ R)
+                    if idx is not None:
+                        tb, tri = caster.cast(c, rays[idx] @ R.T)
+                        zb = tb * rays[idx, 2]
+                        nearer = zb < z[idx]
+                        sel = idx[nearer]
+                        z[sel] = zb[nearer]
+                        n_cam = caster.normals[tri[nearer]] @ R
+                        cos[sel] = np.abs(np.einsum("ij,ij->i", n_cam, rays[sel]))
+                        from_body[sel] = True
+                    depth, flying = measure(z.reshape(H, W), cos.reshape(H, W), rng)
+                    _write_png(out / "depth" / f"{k:06d}.png", depth)
+                    masks[k] = from_body.reshape(H, W) & (depth > 0) & ~flying
+                    # colour: the body over the empty scene where it is nearer
+                    image = background.copy()
+                    cidx = _bbox_pixels(ccam, (verts - cc) @ cR)
+                    if cidx is not None:
+                        dirs = ccam.pixel_rays(np.stack([cidx % ccam.width, cidx // ccam.width], axis=1)) @ cR.T
+                        tb, tri = caster.cast(cc, dirs)
+                        hit = tri >= 0
+                        ts, _ = scene.cast(cc, dirs[hit])
+                        front = np.flatnonzero(hit)[tb[hit] < ts]
+                        n = caster.normals[tri[front]]
+                        shade = 0.35 + 0.65 * np.abs(np.einsum("ij,ij->i", n, dirs[front]))
+                        rgb = np.clip(face_colours[tri[front]] * shade[:, None] * 255.0, 0, 255).astype(np.uint8)
+                        image.reshape(-1, 3)[cidx[front]] = rgb
+                    yield image
+
+            write_video(out / "colour.mp4", colour_frames(), Fraction(int(FPS), 1))
             counts[name] = masks.reshape(n_frames, -1).sum(axis=1).tolist()
             np.savez_compressed(tmp_g / f"{name}_body_mask.npz", mask=masks)
-            write_video(out / "colour.mp4", frames, Fraction(int(FPS), 1))
             t_frames += time.perf_counter() - t
             log(f"{name}: {n_frames} frames + {empty_frames} empty, body pixels per frame "
                 f"{min(counts[name])} to {max(counts[name])}")
