@@ -400,10 +400,12 @@ def apply_correction(pose: np.ndarray, translation_m=(0.0, 0.0, 0.0), rotation_d
 
 
 def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """(position difference in m, geodesic rotation difference in degrees) of two poses."""
-    r = a[:3, :3].T @ b[:3, :3]
-    angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(r) - 1.0) / 2.0))))
-    return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), angle
+    """(position difference in m, geodesic rotation difference in degrees) of two (4, 4) poses
+    (:func:`hps_core.pose_error.pose_errors`, whose atan2 keeps its digits near 0)."""
+    from hps_core.pose_error import pose_errors
+
+    dp, dr = pose_errors(np.asarray(a, float)[None], np.asarray(b, float)[None])
+    return float(dp[0]), float(dr[0])
 
 
 def read_corrections(path: Path, names) -> dict[str, dict]:

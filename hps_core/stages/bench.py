@@ -130,7 +130,7 @@ def prepare_capture(cap: Path, opts: BenchOptions, seed: int, log=print) -> None
 def bench_localization(cap: Path, opts: BenchOptions, capture) -> dict:
     """Accuracy and speed of the real localizer on frames rendered along the true path."""
     from hps_core.stages.localize import run_localize, stats_path
-    from hps_core.synth.queries import headcam_queries, localization_errors
+    from hps_core.synth.queries import frame_errors, headcam_queries, localization_errors
 
     queries = cap / "work" / "bench" / f"queries_{opts.localize_width}_every{opts.localize_every}"
     if not (queries / "query_poses.json").exists():
@@ -142,27 +142,16 @@ def bench_localization(cap: Path, opts: BenchOptions, capture) -> dict:
     summary = run_localize(capture.output("map"), queries / "query_camera.json", loc, capture.config.localize,
                            images=queries / "images", log=lambda *_: None)
     seconds = time.perf_counter() - t0
-    errors = localization_errors(json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text()))
+    found, reference = json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text())
+    _, dp, dr = frame_errors(found, reference)  # per localized frame, for the plot
     frames = json.loads(stats_path(loc).read_text())["frames"]
     stages = next(iter(frames.values()))["seconds"].keys() if frames else ()
     split = {k: float(np.mean([s["seconds"][k] for s in frames.values()])) for k in stages}
-    frame_errors = _frame_errors(json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text()))
-    return {**errors, "fps": summary["fps"], "seconds": seconds, "width": opts.localize_width,
-            "workers": capture.config.localize.workers, "top_k": capture.config.localize.top_k,
-            "stage_seconds_per_frame": split, "frame_errors": frame_errors}
-
-
-def _frame_errors(localization: dict, reference: dict) -> dict:
-    """Per localized frame: position (m) and rotation (°) errors, for the plot."""
-    from hps_core.camera import pose_from_json
-    from hps_core.pose_error import pose_errors
-
-    found = [k for k in reference if localization.get(k) is not None]
-    if not found:
-        return {"position_m": [], "rotation_deg": []}
-    dp, dr = pose_errors(np.stack([pose_from_json(localization[k]) for k in found]),
-                         np.stack([pose_from_json(reference[k]) for k in found]))
-    return {"position_m": [round(float(v), 6) for v in dp], "rotation_deg": [round(float(v), 5) for v in dr]}
+    return {**localization_errors(found, reference), "fps": summary["fps"], "seconds": seconds,
+            "width": opts.localize_width, "workers": capture.config.localize.workers,
+            "top_k": capture.config.localize.top_k, "stage_seconds_per_frame": split,
+            "frame_errors": {"position_m": [round(float(v), 6) for v in dp],
+                             "rotation_deg": [round(float(v), 5) for v in dr]}}
 
 
 def clear_fits(cap: Path) -> None:

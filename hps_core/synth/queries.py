@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.camera import Camera, gopro_like, pose_from_json, pose_to_json
+from hps_core.camera import Camera, gopro_like, look_at, pose_from_json, pose_to_json
 
 
 def write_queries(capture: Path, out: Path, keys: list[str], poses: np.ndarray, camera: Camera) -> None:
@@ -64,16 +64,25 @@ def near_database_queries(capture: Path, out: Path, count: int, width: int = 320
     return keys
 
 
-def localization_errors(localization: dict, reference: dict) -> dict:
-    """Accuracy of an HPS localization dict against reference poses (same keys)."""
+def frame_errors(localization: dict, reference: dict) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The keys of the reference frames that were localized, and their (N,) position and (N,)
+    rotation (degrees) errors."""
     from hps_core.pose_error import pose_errors
 
+    found = [k for k in reference if localization.get(k) is not None]
+    if not found:
+        return found, np.zeros(0), np.zeros(0)
+    dp, dr = pose_errors(np.stack([pose_from_json(localization[k]) for k in found]),
+                         np.stack([pose_from_json(reference[k]) for k in found]))
+    return found, dp, dr
+
+
+def localization_errors(localization: dict, reference: dict) -> dict:
+    """Accuracy of an HPS localization dict against reference poses (same keys)."""
     keys = [k for k in reference if k in localization]
-    found = [k for k in keys if localization[k] is not None]
+    found, dp, dr = frame_errors(localization, reference)
     out = {"frames": len(keys), "localized": len(found), "localized_fraction": len(found) / max(len(keys), 1)}
     if found:
-        dp, dr = pose_errors(np.stack([pose_from_json(localization[k]) for k in found]),
-                             np.stack([pose_from_json(reference[k]) for k in found]))
         out.update(position_median_m=float(np.median(dp)), position_p90_m=float(np.percentile(dp, 90)),
                    rotation_median_deg=float(np.median(dr)), rotation_p90_deg=float(np.percentile(dr, 90)),
                    # localized, but somewhere else: what the fit's outlier filter has to catch
@@ -92,12 +101,8 @@ def orbit_views(capture: Path, out: Path, count: int, radius: float = 1.2, phase
     poses = np.tile(np.eye(4), (count, 1, 1))
     for k in range(count):
         a = 2 * np.pi * (k + phase) / count
-        view = np.array([-np.cos(a + 0.3), -np.sin(a + 0.3), -0.2])
-        view /= np.linalg.norm(view)
-        right = np.cross(view, [0.0, 0, 1])
-        right /= np.linalg.norm(right)
-        poses[k, :3, :3] = np.stack([right, np.cross(view, right), view], axis=1)
-        poses[k, :3, 3] = [centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), 1.5]
+        eye = np.array([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a), 1.5])
+        poses[k] = look_at(eye, eye + [-np.cos(a + 0.3), -np.sin(a + 0.3), -0.2])
     height = width * 3 // 4
     f = 0.625 * width
     keys = [f"view_{k:03d}" for k in range(count)]
