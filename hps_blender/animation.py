@@ -73,16 +73,14 @@ def keyframe_channels(id_block, action_name: str, channels, frames: np.ndarray):
 def bone_channels(arm, pose: np.ndarray, trans: np.ndarray):
     """The F-curve channels that pose the HPS armature ``arm`` with a (T, 24, 3) axis-angle
     ``pose`` and (T, 3) pelvis positions ``trans`` (world; the armature at the origin)."""
-    from scipy.spatial.transform import Rotation
-
     from hps_core.body.skeleton import JOINT_NAMES
-    from hps_core.rotations import matrix_to_wxyz
+    from hps_core.rotations import matrix_to_wxyz, rotvec_to_matrix
 
     from .rig import bone_rest_rotations
 
     frames = len(pose)
     rest = bone_rest_rotations(arm)  # (24, 3, 3)
-    local = Rotation.from_rotvec(np.asarray(pose, np.float64).reshape(-1, 3)).as_matrix().reshape(frames, 24, 3, 3)
+    local = rotvec_to_matrix(pose)
     # Blender poses a bone in its own rest frame B_j: basis = B_j^T R_j B_j.
     basis = np.einsum("jba,tjbc,jcd->tjad", rest, local, rest)
     quats = continuous_quaternions(matrix_to_wxyz(basis))  # (T, 24, 4)

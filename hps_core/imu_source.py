@@ -118,7 +118,11 @@ def bvh_joint_map(names: list[str], path: Path, skeleton: str = "auto") -> dict[
     return BVH_JOINT_MAPS[best]
 
 
-def load_bvh(path: Path, model: BodyModel, skeleton: str = "auto") -> ImuMotion:
+def bvh_source(path: Path, skeleton: str = "auto"):
+    """The BVH at ``path`` as a retargeting source: (:class:`SourceMotion`, the joint map
+    chosen by the joint names, the :class:`hps_core.io.bvh.BvhMotion`). The rest pose is
+    the calibration pose; the units are scaled to the body model's legs, and the floor is
+    where the feet are lowest."""
     from hps_core.io.bvh import read_bvh
 
     motion = read_bvh(path)
@@ -138,6 +142,11 @@ def load_bvh(path: Path, model: BodyModel, skeleton: str = "auto") -> ImuMotion:
     source = SourceMotion(names=list(motion.joint_names), rotations=rot, root_positions=pos[:, root],
                           calib_rotations=np.tile(np.eye(3), (len(motion.joint_names), 1, 1)),
                           calib_positions=rest, up=up, root=joint_map["pelvis"], units_to_m=None, floor="motion")
+    return source, joint_map, motion
+
+
+def load_bvh(path: Path, model: BodyModel, skeleton: str = "auto") -> ImuMotion:
+    source, joint_map, motion = bvh_source(path, skeleton)
     try:
         out = retarget(source, joint_map, model)
     except ValueError as exc:

@@ -172,7 +172,7 @@ def trajectories(capture_dir: str | Path, frames: int) -> dict[str, np.ndarray]:
         tracks["imu"] = _fit_length(z["imu_only_trans"], frames)
     loc = capture_dir / "work" / "localization.json"
     if loc.exists():
-        from hps_core.stages.fit import read_localization
+        from hps_core.outputs import read_localization
 
         try:
             _, pos = read_localization(loc, frames)

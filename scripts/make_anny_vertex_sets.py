@@ -12,12 +12,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hps_core.body.anny_model import fold_anny, make_anny, phenotype_dict  # noqa: E402
+from hps_core.body.anny_model import DEFAULT_PHENOTYPE, fold_anny, make_anny  # noqa: E402
 from hps_core.body.vertex_sets import SHIPPED_DIR, derive_contact_sets, save_vertex_sets  # noqa: E402
 
 
 def main() -> None:
-    model = fold_anny(make_anny(), phenotype_dict({}))
+    model = fold_anny(make_anny(), dict(DEFAULT_PHENOTYPE))
     sets = derive_contact_sets(model)
     out = SHIPPED_DIR / "anny.json"
     save_vertex_sets(out, sets, "anny", model.num_vertices)

@@ -1,4 +1,5 @@
 """The folded Anny model against Anny's own forward pass, and its vertex sets."""
+import os
 import subprocess
 import sys
 
@@ -145,12 +146,54 @@ def test_shipped_sets_follow_the_geometric_rule(anny_body):
         np.testing.assert_array_equal(ids, derived[name], err_msg=name)
 
 
-def test_cached_model_loads_without_anny(anny_body):
-    code = ("import sys; from hps_core.body.anny_model import load_anny; m = load_anny(); "
-            "assert 'anny' not in sys.modules, 'the cache should make Anny unnecessary'; print(m.num_vertices)")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+def test_the_shipped_default_is_a_fresh_fold(anny_reference):
+    from hps_core.body.anny_model import DEFAULT_PHENOTYPE, SHIPPED_DEFAULT, fold_anny
+    from hps_core.body.model import BodyModel
+
+    shipped = BodyModel.load_npz(SHIPPED_DEFAULT)
+    fresh = fold_anny(anny_reference, dict(DEFAULT_PHENOTYPE))
+    assert shipped.name == fresh.name == "anny" and shipped.meta == fresh.meta
+    for key in ("faces", "skin_joints", "parents"):
+        np.testing.assert_array_equal(getattr(shipped, key), getattr(fresh, key), err_msg=key)
+    for key in ("rest_vertices", "rest_joints", "skin_weights"):
+        np.testing.assert_allclose(getattr(shipped, key), getattr(fresh, key), rtol=0, atol=1e-9, err_msg=key)
+    assert SHIPPED_DEFAULT.stat().st_size < 1_000_000
+
+
+# A Python with numpy and nothing else of the engine: what a Blender binary has.
+NUMPY_ONLY = ("import sys\n"
+              "for name in ('torch', 'roma', 'anny', 'scipy', 'cv2', 'pycolmap', 'trimesh'):\n"
+              "    sys.modules[name] = None  # an import of it fails\n")
+
+
+def test_the_default_body_loads_and_poses_without_anny_or_torch(anny_body, tmp_path):
+    code = NUMPY_ONLY + (
+        "import numpy as np\n"
+        "from hps_core.body.anny_model import load_anny\n"
+        "m = load_anny()\n"
+        "pose = np.zeros((2, 24, 3)); pose[1, 18] = [0, 0, 1.0]\n"
+        "joints, rots, verts = m.posed(pose, np.zeros((2, 3)), m.vertex_set_ids())\n"
+        "print(m.num_vertices, verts.shape[1])\n")
+    env = {**os.environ, "HPS_CACHE_DIR": str(tmp_path / "empty-cache")}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
+                            env=env)
     assert result.returncode == 0, result.stderr
-    assert int(result.stdout) == anny_body.num_vertices
+    assert result.stdout.split() == [str(anny_body.num_vertices), str(len(anny_body.vertex_set_ids()))]
+    assert not (tmp_path / "empty-cache" / "body").exists() or not any((tmp_path / "empty-cache" / "body").iterdir())
+
+
+def test_another_phenotype_needs_anny(monkeypatch):
+    from importlib import metadata
+
+    from hps_core.body.anny_model import load_anny
+    from hps_core.errors import InputError
+
+    def missing(name):
+        raise metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(metadata, "version", missing)
+    with pytest.raises(InputError, match="needs the `anny` package"):
+        load_anny({"height": 0.9})
 
 
 def test_phenotype_changes_the_body(anny_reference):
@@ -168,9 +211,9 @@ def test_damaged_cache_is_rebuilt(anny_body, monkeypatch, tmp_path):
     from hps_core.body.anny_model import load_anny
 
     monkeypatch.setenv("HPS_CACHE_DIR", str(tmp_path))
-    first = load_anny()
+    first = load_anny({"height": 0.6})  # another phenotype than the shipped default: built, then cached
     (entry,) = (tmp_path / "body").glob("anny-*.npz")
     entry.write_bytes(b"truncated")
-    again = load_anny()
+    again = load_anny({"height": 0.6})
     np.testing.assert_array_equal(again.rest_vertices, first.rest_vertices)
-    np.testing.assert_array_equal(first.rest_vertices, anny_body.rest_vertices)
+    assert np.ptp(first.rest_vertices[:, 2]) > np.ptp(anny_body.rest_vertices[:, 2])

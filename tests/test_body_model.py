@@ -25,6 +25,25 @@ def test_zero_pose_is_the_rest_pose_moved_to_trans(capsule_body):
     np.testing.assert_allclose(out.rotations[0].numpy(), np.tile(np.eye(3), (24, 1, 1)), atol=1e-12)
 
 
+def test_numpy_posing_matches_the_torch_forward(capsule_body):
+    m = capsule_body
+    rng = np.random.default_rng(5)
+    pose = rng.normal(0, 0.6, (7, 24, 3))
+    pose[0] = 0.0
+    pose[1, 3] = [1e-9, 0, 0]  # a tiny angle keeps its digits
+    trans = rng.normal(0, 10, (7, 3))
+    ids = np.arange(0, m.num_vertices, 7)
+    joints, rotations, verts = m.posed(pose, trans, ids, chunk=3)
+    out = forward(m, pose, trans, ids)
+    np.testing.assert_allclose(joints, out.joints.numpy(), atol=1e-12)
+    np.testing.assert_allclose(rotations, out.rotations.numpy(), atol=1e-12)
+    assert verts.dtype == np.float32 and verts.shape == (7, len(ids), 3)
+    np.testing.assert_allclose(verts, out.vertices.numpy(), atol=1e-5)  # float32 at 10 m
+    assert m.posed(pose[:0], trans[:0], ids)[2].shape == (0, len(ids), 3)
+    with pytest.raises(ValueError, match=r"pose must be \(T, 24, 3\)"):
+        m.posed(pose[:, :23], trans)
+
+
 def test_elbow_rotation_known_answer(capsule_body):
     m = capsule_body
     pose = np.zeros((1, 24, 3))

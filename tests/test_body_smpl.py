@@ -102,6 +102,9 @@ def test_matches_the_published_smpl_function(smpl_arrays, tmp_path, kind):
     out = model.forward(torch.tensor(pose_z[None]), torch.tensor(trans_z[None]), np.arange(model.num_vertices))
     np.testing.assert_allclose(out.vertices[0].numpy(), expected_y @ Y_TO_Z.T, atol=1e-9)
     assert model.rest_vertices[:, 2].ptp() > 1.5  # Z is up
+    # The numpy path (display, playback), pose blend shapes included; its vertices are float32.
+    _, _, verts = model.posed(pose_z[None], trans_z[None], np.arange(model.num_vertices))
+    np.testing.assert_allclose(verts[0], expected_y @ Y_TO_Z.T, atol=2e-6)
 
 
 def test_smpl_vertex_sets_come_from_the_geometric_rule(smpl_arrays, tmp_path):

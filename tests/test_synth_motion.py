@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import real_file
 
 from hps_core.body.skeleton import VERTEX_SET_NAMES
 from hps_core.contacts import posed_vertices
@@ -16,7 +15,10 @@ SEED = 3  # the tiny preset's seed 3 has a bench, a chair and a staircase to a 0
 
 @pytest.fixture(scope="module")
 def walk_bvh():
-    return real_file("cmu_bvh/walk.bvh")
+    """The walk: the shipped CMU clip (tests/test_walk_clip.py checks it against the real BVH)."""
+    from hps_core.synth.walk_clip import SHIPPED_WALK
+
+    return SHIPPED_WALK
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +28,7 @@ def layout():
 
 @pytest.fixture(scope="module")
 def motion(capsule_body, layout, walk_bvh) -> GtMotion:
-    return make_motion(capsule_body, layout, 40.0, seed=1, gait_bvh=walk_bvh)
+    return make_motion(capsule_body, layout, 40.0, seed=1, walk=walk_bvh)
 
 
 def _sets(model, m: GtMotion):
@@ -51,9 +53,9 @@ def test_shapes_and_determinism(capsule_body, layout, walk_bvh, motion):
     assert motion.pose.shape == (T, 24, 3) and motion.trans.shape == (T, 3) and motion.contacts.shape == (T, 5)
     assert motion.contacts.dtype == bool and motion.fps == 30.0
     assert np.isfinite(motion.pose).all() and np.isfinite(motion.trans).all()
-    a = make_motion(capsule_body, layout, 6.0, seed=4, gait_bvh=walk_bvh, ik_iters=60)
-    b = make_motion(capsule_body, layout, 6.0, seed=4, gait_bvh=walk_bvh, ik_iters=60)
-    c = make_motion(capsule_body, layout, 6.0, seed=5, gait_bvh=walk_bvh, ik_iters=60)
+    a = make_motion(capsule_body, layout, 6.0, seed=4, walk=walk_bvh, ik_iters=60)
+    b = make_motion(capsule_body, layout, 6.0, seed=4, walk=walk_bvh, ik_iters=60)
+    c = make_motion(capsule_body, layout, 6.0, seed=5, walk=walk_bvh, ik_iters=60)
     assert np.array_equal(a.pose, b.pose) and np.array_equal(a.trans, b.trans)
     assert np.array_equal(a.contacts, b.contacts)
     assert not np.allclose(a.trans, c.trans)
@@ -106,7 +108,7 @@ def test_stays_in_walkable_space(motion, layout):
 
 
 def test_sitting_touches_the_seat(anny_body, layout, walk_bvh):
-    m = make_motion(anny_body, layout, 12.0, seed=1, gait_bvh=walk_bvh)
+    m = make_motion(anny_body, layout, 12.0, seed=1, walk=walk_bvh)
     seated = m.contacts[:, 4]
     assert seated.sum() > 30
     hips = _sets(anny_body, m)[4]
@@ -128,11 +130,7 @@ def test_sitting_touches_the_seat(anny_body, layout, walk_bvh):
     assert np.abs(feet[..., 2].min(axis=1)).max() < 0.015
 
 
-def test_missing_library_names_where_it_looked(capsule_body, layout, tmp_path, monkeypatch):
-    import hps_core.synth.motion as motion_mod
-
-    monkeypatch.setenv("HPS_MOTION_LIBRARY", str(tmp_path))
-    monkeypatch.setattr(motion_mod, "__file__", str(tmp_path / "x" / "y" / "motion.py"))
-    with pytest.raises(InputError, match="walk.bvh") as err:
-        make_motion(capsule_body, layout, 1.0, seed=0)
-    assert str(tmp_path) in str(err.value)
+def test_a_missing_walk_is_named(capsule_body, layout, tmp_path):
+    for missing in (tmp_path / "walk.bvh", tmp_path / "walk.npz"):
+        with pytest.raises(InputError, match=str(missing)):
+            make_motion(capsule_body, layout, 1.0, seed=0, walk=missing)

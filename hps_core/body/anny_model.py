@@ -12,7 +12,11 @@ its nearest mapped ancestor. Anny's reference bone orientations are disabled,
 so a zero pose is the rest pose, and local rotations are in world-aligned axes
 (Anny's ``local-ref`` parameterization): SMPL semantics.
 
-Building Anny takes a minute or more the first time (Anny caches to
+The default phenotype (every value 0.5) ships folded, as package data
+(``hps_core/body/data/anny_default.npz``, about 0.5 MB; ``scripts/make_anny_default.py``
+regenerates it and a test checks it against a fresh fold), so the default body needs
+neither Anny nor torch: a Blender whose Python has only numpy loads it. Any other
+phenotype is built from Anny, which takes a minute or more the first time (Anny caches to
 ``ANNY_CACHE_DIR``); the folded model is then cached as a small ``.npz`` under
 ``~/.cache/hps/body``, and later loads need not import Anny at all.
 """
@@ -22,15 +26,20 @@ import hashlib
 import json
 import zipfile
 from importlib import metadata
+from pathlib import Path
 
 import numpy as np
 
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 from hps_core.cache import cache_dir
+from hps_core.errors import InputError
 
 FOLD_VERSION = 1
 PHENOTYPE_KEYS = ("gender", "age", "muscle", "weight", "height", "proportions")
+DEFAULT_PHENOTYPE = {k: 0.5 for k in PHENOTYPE_KEYS}
+# The folded model at DEFAULT_PHENOTYPE, shipped with the package.
+SHIPPED_DEFAULT = Path(__file__).resolve().parent / "data" / "anny_default.npz"
 
 
 def _sided(names: list[str], side: str) -> list[str]:
@@ -131,21 +140,34 @@ def fold_anny(anny_model, phenotype: dict[str, float]) -> BodyModel:
 
 
 def load_anny(phenotype: dict | None = None, vertex_sets: dict | None = None) -> BodyModel:
-    """The folded Anny model at ``phenotype``, from the cache or built (and cached)."""
+    """The folded Anny model at ``phenotype``: the shipped file for the default phenotype,
+    else from the cache or built (and cached)."""
     from hps_core.body.vertex_sets import SHIPPED_DIR, load_vertex_sets
 
     phen = phenotype_dict(phenotype)
-    key = hashlib.sha256(json.dumps([phen, FOLD_VERSION], sort_keys=True).encode()).hexdigest()[:12]
-    path = cache_dir("body") / f"anny-{metadata.version('anny')}-{key}.npz"
-    model = None
-    if path.exists():
-        try:
-            model = BodyModel.load_npz(path)
-        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
-            model = None  # a damaged or outdated cache entry: rebuild it
-    if model is None:
-        model = fold_anny(make_anny(), phen)
-        model.save_npz(path)
+    if phen == DEFAULT_PHENOTYPE:
+        model = BodyModel.load_npz(SHIPPED_DEFAULT)
+    else:
+        model = _cached_fold(phen)
     model.vertex_sets = vertex_sets if vertex_sets is not None else load_vertex_sets(
         SHIPPED_DIR / "anny.json", "anny", model.num_vertices)
+    return model
+
+
+def _cached_fold(phen: dict[str, float]) -> BodyModel:
+    try:
+        version = metadata.version("anny")
+    except metadata.PackageNotFoundError:
+        raise InputError("body", f"Anny's phenotype {phen} is not the shipped default: building it needs the "
+                                 "`anny` package (and torch), which this Python lacks. Run it in the hps engine "
+                                 "(`make install`), or keep the default phenotype (every value 0.5)") from None
+    key = hashlib.sha256(json.dumps([phen, FOLD_VERSION], sort_keys=True).encode()).hexdigest()[:12]
+    path = cache_dir("body") / f"anny-{version}-{key}.npz"
+    if path.exists():
+        try:
+            return BodyModel.load_npz(path)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+            pass  # a damaged or outdated cache entry: rebuild it
+    model = fold_anny(make_anny(), phen)
+    model.save_npz(path)
     return model

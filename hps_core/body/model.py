@@ -3,6 +3,12 @@
 World convention: Z up, metres, the body facing -Y in its rest pose, its left
 side towards +X. ``trans`` is the world position of the pelvis joint, so a
 result means the same thing whatever body model produced it.
+
+Two skinning paths of one model: :func:`lbs` in torch, differentiable, for the fit
+(:meth:`BodyModel.forward`), and :func:`lbs_numpy`, for display, playback and evaluation
+(:meth:`BodyModel.posed`). The numpy path lets a Blender whose Python has numpy and
+nothing else load, pose and show a body: this module imports torch only when
+:meth:`BodyModel.forward` runs.
 """
 from __future__ import annotations
 
@@ -10,20 +16,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import roma
-import torch
 
 from hps_core.body.skeleton import NUM_JOINTS, PARENTS, VERTEX_SET_NAMES
+
+if TYPE_CHECKING:
+    import torch
 
 # Bump when the layout of the cached .npz changes.
 NPZ_FORMAT = 1
 
 
 class BodyOutput(NamedTuple):
-    joints: torch.Tensor  # (T, 24, 3) world joint positions
-    rotations: torch.Tensor  # (T, 24, 3, 3) world joint rotations
-    vertices: torch.Tensor  # (T, N, 3) the requested vertices, in the requested order
+    joints: "torch.Tensor"  # (T, 24, 3) world joint positions
+    rotations: "torch.Tensor"  # (T, 24, 3, 3) world joint rotations
+    vertices: "torch.Tensor"  # (T, N, 3) the requested vertices, in the requested order
 
 
 def lbs(
@@ -49,6 +58,8 @@ def lbs(
     Returns:
         BodyOutput with joints (T, 24, 3), rotations (T, 24, 3, 3), vertices (T, N, 3).
     """
+    import torch
+
     rel = rest_joints - rest_joints[torch.as_tensor(np.maximum(parents, 0))]
     glob_rot: list[torch.Tensor] = []
     glob_pos: list[torch.Tensor] = []
@@ -77,6 +88,47 @@ def lbs(
         v = rest_vertices + vertex_offsets
         vertices = (blended[..., :3] * v[..., None, :]).sum(-1) + blended[..., 3]
     return BodyOutput(joints=joints, rotations=rot, vertices=vertices)
+
+
+def lbs_numpy(rotations: np.ndarray, trans: np.ndarray, rest_joints: np.ndarray, parents: np.ndarray,
+              rest_vertices: np.ndarray, weights: np.ndarray, vertex_offsets: np.ndarray | None = None):
+    """:func:`lbs` in numpy (float64), for display and evaluation, where nothing is
+    differentiated. Same arguments and shapes as :func:`lbs`; returns (joints (T, 24, 3),
+    rotations (T, 24, 3, 3), vertices (T, N, 3)) as arrays."""
+    rel = rest_joints - rest_joints[np.maximum(parents, 0)]
+    n_frames = len(rotations)
+    rot = np.empty((n_frames, len(parents), 3, 3))
+    joints = np.empty((n_frames, len(parents), 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            rot[:, j], joints[:, j] = rotations[:, j], trans
+        else:
+            rot[:, j] = rot[:, p] @ rotations[:, j]
+            joints[:, j] = joints[:, p] + rot[:, p] @ rel[j]
+    t = joints - (rot @ rest_joints[..., None])[..., 0]
+    transforms = np.concatenate([rot, t[..., None]], axis=-1)  # (T, 24, 3, 4)
+    n_verts = len(rest_vertices)
+    if vertex_offsets is None:
+        homogeneous = np.concatenate([rest_vertices, np.ones((n_verts, 1))], axis=1)
+        basis = (weights[:, :, None] * homogeneous[:, None, :]).reshape(n_verts, -1)  # (N, 96)
+        rows = transforms.transpose(0, 2, 1, 3).reshape(n_frames * 3, -1)  # (3T, 96)
+        vertices = (rows @ basis.T).reshape(n_frames, 3, n_verts).transpose(0, 2, 1)
+    else:
+        blended = np.einsum("nj,tjab->tnab", weights, transforms)
+        v = rest_vertices + vertex_offsets
+        vertices = (blended[..., :3] * v[..., None, :]).sum(-1) + blended[..., 3]
+    return joints, rot, vertices
+
+
+def _check_motion(pose, trans) -> None:
+    if pose.ndim != 3 or tuple(pose.shape[1:]) != (NUM_JOINTS, 3):
+        raise ValueError(f"pose must be (T, 24, 3), got {tuple(pose.shape)}")
+    if tuple(trans.shape) != (pose.shape[0], 3):
+        raise ValueError(f"trans must be (T, 3) with T={pose.shape[0]}, got {tuple(trans.shape)}")
+
+
+def _vertex_ids(vertex_ids) -> np.ndarray:
+    return np.zeros(0, dtype=np.int64) if vertex_ids is None else np.asarray(vertex_ids, dtype=np.int64)
 
 
 @dataclass
@@ -127,26 +179,32 @@ class BodyModel:
                   self.skin_weights[idx].ravel())
         return out
 
-    def _tensor(self, key: str, array: np.ndarray, dtype: torch.dtype, device) -> torch.Tensor:
+    def _tensor(self, key: str, array: np.ndarray, dtype, device) -> "torch.Tensor":
+        import torch
+
         cache_key = (key, dtype, str(device))
         if cache_key not in self._tensors:
             self._tensors[cache_key] = torch.as_tensor(array, dtype=dtype, device=device)
         return self._tensors[cache_key]
 
-    def _subset(self, ids: np.ndarray, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
-        """Rest positions (N, 3) and dense weights (N, 24) of ``ids``; a fit asks for the
-        same vertices every step, so the last few subsets are kept."""
+    def _subset(self, ids: np.ndarray, dtype=None, device=None):
+        """Rest positions (N, 3) and dense weights (N, 24) of ``ids``: torch tensors of
+        ``dtype`` on ``device``, or float64 arrays when ``dtype`` is None. A fit asks for
+        the same vertices every step, so the last few subsets are kept."""
         key = ("subset", ids.tobytes(), dtype, str(device))
         if key not in self._tensors:
             subsets = [k for k in self._tensors if k[0] == "subset"]
             for old in subsets[:-3]:
                 del self._tensors[old]
-            self._tensors[key] = (torch.as_tensor(self.rest_vertices[ids], dtype=dtype, device=device),
-                                  torch.as_tensor(self.dense_weights(ids), dtype=dtype, device=device))
+            arrays = (self.rest_vertices[ids].astype(np.float64), self.dense_weights(ids))
+            if dtype is not None:
+                import torch
+
+                arrays = tuple(torch.as_tensor(a, dtype=dtype, device=device) for a in arrays)
+            self._tensors[key] = arrays
         return self._tensors[key]
 
-    def forward(self, pose: torch.Tensor, trans: torch.Tensor,
-                vertex_ids: np.ndarray | torch.Tensor | None = None) -> BodyOutput:
+    def forward(self, pose: "torch.Tensor", trans: "torch.Tensor", vertex_ids=None) -> BodyOutput:
         """Differentiable forward pass.
 
         Args:
@@ -157,13 +215,12 @@ class BodyModel:
         Returns:
             joints (T, 24, 3), rotations (T, 24, 3, 3), vertices (T, N, 3).
         """
-        if pose.ndim != 3 or pose.shape[1:] != (NUM_JOINTS, 3):
-            raise ValueError(f"pose must be (T, 24, 3), got {tuple(pose.shape)}")
-        if trans.shape != (pose.shape[0], 3):
-            raise ValueError(f"trans must be (T, 3) with T={pose.shape[0]}, got {tuple(trans.shape)}")
+        import roma
+        import torch
+
+        _check_motion(pose, trans)
         dtype, device = pose.dtype, pose.device
-        ids = np.zeros(0, dtype=np.int64) if vertex_ids is None else np.asarray(
-            vertex_ids.cpu() if isinstance(vertex_ids, torch.Tensor) else vertex_ids, dtype=np.int64)
+        ids = _vertex_ids(vertex_ids.cpu() if isinstance(vertex_ids, torch.Tensor) else vertex_ids)
         rotations = roma.rotvec_to_rotmat(pose)
         rest_vertices, weights = self._subset(ids, dtype, device)
         offsets = None
@@ -181,35 +238,44 @@ class BodyModel:
         return np.concatenate([self.vertex_sets[n] for n in names])
 
     def posed(self, pose: np.ndarray, trans: np.ndarray, vertex_ids: np.ndarray | None = None,
-              chunk: int = 4096, dtype: torch.dtype = torch.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """No-grad forward pass over a whole motion, ``chunk`` frames at a time to bound memory.
+              chunk: int = 4096) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The forward pass over a whole motion in numpy (no torch), ``chunk`` frames at a
+        time to bound memory: for display, playback and evaluation.
 
         Args:
             pose: (T, 24, 3) axis-angle; trans: (T, 3) pelvis positions.
             vertex_ids: the vertices to return (None: none).
         Returns:
             joints (T, 24, 3) and world rotations (T, 24, 3, 3) in float64, and the vertices
-            (T, N, 3) in float32 (they are many). The body is skinned at the origin in ``dtype``
-            and moved in float64 afterwards (skinning commutes with the root translation):
-            float32 at world coordinates of tens of metres would add micrometres of noise per
-            frame, which differentiating three times (jitter) turns into m/s^3.
+            (T, N, 3) in float32 (they are many). Skinned in float64 at the origin and moved
+            afterwards (skinning commutes with the root translation), so that world
+            coordinates of tens of metres add no noise that differentiating three times
+            (jitter) would turn into m/s^3.
         """
-        pose = np.asarray(pose)
+        from hps_core.rotations import rotvec_to_matrix
+
+        pose = np.asarray(pose, np.float64)
+        trans = np.asarray(trans, np.float64)
+        _check_motion(pose, trans)
+        ids = _vertex_ids(vertex_ids)
+        rest_vertices, weights = self._subset(ids)
         n = len(pose)
-        joints, rots, verts = [], [], []
-        with torch.no_grad():
-            for start in range(0, n, chunk):
-                p = torch.as_tensor(pose[start:start + chunk], dtype=dtype)
-                out = self.forward(p, p.new_zeros(len(p), 3), vertex_ids)
-                joints.append(out.joints.double().numpy())
-                rots.append(out.rotations.double().numpy())
-                verts.append(out.vertices.float().numpy())
-        count = 0 if vertex_ids is None else len(vertex_ids)
-        if n == 0:
-            return np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, NUM_JOINTS, 3, 3)), np.zeros((0, count, 3), np.float32)
-        shift = np.asarray(trans, np.float64)[:, None, :]
-        return (np.concatenate(joints) + shift, np.concatenate(rots),
-                (np.concatenate(verts) + shift).astype(np.float32))
+        chunk = max(1, min(chunk, 4_000_000 // max(1, len(ids))))  # about 100 MB per temporary
+        joints = np.empty((n, NUM_JOINTS, 3))
+        rots = np.empty((n, NUM_JOINTS, 3, 3))
+        verts = np.empty((n, len(ids), 3), np.float32)
+        for start in range(0, n, chunk):
+            rows = slice(start, start + chunk)
+            local = rotvec_to_matrix(pose[rows])
+            offsets = None
+            if self.pose_blendshapes is not None and len(ids):
+                feature = (local[:, 1:] - np.eye(3)).reshape(len(local), -1)  # (t, 207)
+                offsets = np.einsum("nck,tk->tnc", self.pose_blendshapes[ids], feature)
+            j, r, v = lbs_numpy(local, np.zeros((len(local), 3)), self.rest_joints.astype(np.float64), self.parents,
+                                rest_vertices, weights, offsets)
+            shift = trans[rows, None, :]
+            joints[rows], rots[rows], verts[rows] = j + shift, r, v + shift
+        return joints, rots, verts
 
     # -- persistence -----------------------------------------------------------------
     def save_npz(self, path: Path) -> None:

@@ -9,9 +9,9 @@ directions a recording's own calibration frame shows (an N-pose, say).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hps_core.body.skeleton import JOINT_INDEX as J, NUM_JOINTS, PARENTS
+from hps_core.rotations import matrix_to_rotvec, rotvec_to_matrix
 
 # The limb links a calibration pose sets, as (joint, child joint) pairs.
 LIMB_LINKS: tuple[tuple[str, str], ...] = tuple(
@@ -31,8 +31,8 @@ def minimal_rotation(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
         if c > 0:
             return np.eye(3)
         perp = np.cross(src, [1.0, 0.0, 0.0] if abs(src[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return Rotation.from_rotvec(np.pi * perp / np.linalg.norm(perp)).as_matrix()
-    return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
+        return rotvec_to_matrix(np.pi * perp / np.linalg.norm(perp))
+    return rotvec_to_matrix(axis / s * np.arctan2(s, c))
 
 
 def limb_pose_globals(rest_joints: np.ndarray, directions: dict[tuple[str, str], np.ndarray]) -> np.ndarray:
@@ -58,7 +58,7 @@ def local_from_global(glob: np.ndarray) -> np.ndarray:
 
 def limb_pose(rest_joints: np.ndarray, directions: dict[tuple[str, str], np.ndarray]) -> np.ndarray:
     """(24, 3) axis-angle pose of :func:`limb_pose_globals`."""
-    return Rotation.from_matrix(local_from_global(limb_pose_globals(rest_joints, directions))).as_rotvec()
+    return matrix_to_rotvec(local_from_global(limb_pose_globals(rest_joints, directions)))
 
 
 def tpose_directions() -> dict[tuple[str, str], np.ndarray]:

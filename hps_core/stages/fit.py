@@ -47,6 +47,7 @@ from hps_core.body.skeleton import JOINT_INDEX, VERTEX_SET_NAMES
 from hps_core.capture import atomic_path, write_atomic
 from hps_core.config import Config, FitSection
 from hps_core.errors import InputError, read_json
+from hps_core.outputs import read_localization
 from hps_core import energies as E
 
 ALGORITHMS = ("main", "modified")
@@ -73,34 +74,6 @@ class FitInputs:
     body_model: str
 
 
-def read_localization(path: Path, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """(F, 3, 3) rotations and (F, 3) positions (NaN where null) of a localization.json."""
-    from hps_core.camera import pose_from_json
-
-    data = read_json(path, "localization")
-    if not isinstance(data, dict):
-        raise InputError(path, "expected {frame: pose or null}")
-    rot = np.tile(np.eye(3), (n_frames, 1, 1))
-    pos = np.full((n_frames, 3), np.nan)
-    for key, pose in data.items():
-        try:
-            frame = int(key)
-        except ValueError:
-            raise InputError(path, f"frame key {key!r} is not an integer") from None
-        if pose is None or not 0 <= frame < n_frames:
-            continue
-        try:
-            m = pose_from_json(pose)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(path, f"frame {key}: not a pose ({exc})") from None
-        if not np.all(np.isfinite(m)):
-            raise InputError(path, f"frame {key}: the pose is not finite")
-        rot[frame], pos[frame] = m[:3, :3], m[:3, 3]
-    if not np.isfinite(pos[:, 0]).any():
-        raise InputError(path, "no frame is localized: the fit needs the head camera in the scene")
-    return rot, pos
-
-
 def read_inputs(imu_path: Path, localization_path: Path) -> FitInputs:
     try:
         imu = np.load(imu_path)
@@ -121,7 +94,7 @@ def read_inputs(imu_path: Path, localization_path: Path) -> FitInputs:
 
 def head_track(model: BodyModel, pose: np.ndarray, trans: np.ndarray, chunk: int = 4096):
     """(F, 3, 3) world rotations and (F, 3) positions of the head joint over a motion."""
-    joints, rotations, _ = model.posed(pose, trans, chunk=chunk, dtype=torch.float64)
+    joints, rotations, _ = model.posed(pose, trans, chunk=chunk)
     return rotations[:, HEAD], joints[:, HEAD]
 
 

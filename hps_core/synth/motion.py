@@ -2,8 +2,8 @@
 rooms, turning on the spot, stepping up and down stairs, sitting down on the furniture
 and standing up, and standing still, at the video rate.
 
-The walk is a real one: one gait cycle of a CMU BVH recording (``walk.bvh``),
-retargeted onto the body model (:func:`load_gait`), made periodic and expressed
+The walk is a real one: one gait cycle of a CMU recording (``walk.bvh``, shipped as
+:mod:`hps_core.synth.walk_clip`), retargeted onto the body model (:func:`load_gait`), made periodic and expressed
 relative to the root's travel. It is played along planned paths with its phase tied to
 the distance travelled, so the stride matches the ground speed. Standing, turning on
 the spot (small steps) and sitting are procedural.
@@ -29,7 +29,6 @@ foot slide and the floor and seat errors the IK left.
 from __future__ import annotations
 
 import heapq
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -155,28 +154,16 @@ class Gait:
         return pose, offset, contacts
 
 
-def default_gait_bvh() -> Path:
-    """``$HPS_MOTION_LIBRARY/walk.bvh``, else ``<repo>/../shared/data/real/cmu_bvh/walk.bvh``."""
-    tried = []
-    lib = os.environ.get("HPS_MOTION_LIBRARY")
-    if lib:
-        tried.append(Path(lib).expanduser() / "walk.bvh")
-    tried.append(Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real" / "cmu_bvh" / "walk.bvh")
-    for path in tried:
-        if path.is_file():
-            return path
-    raise InputError(tried[0], "the CMU walk recording (walk.bvh) that synthetic motion is built from is missing; "
-                               f"looked at {', '.join(map(str, tried))}; set HPS_MOTION_LIBRARY to the folder "
-                               "that holds it")
-
-
-def load_gait(model: BodyModel, bvh_path: Path, rate: float = 60.0) -> Gait:
-    """One clean gait cycle of a walking BVH, retargeted onto ``model``, resampled to ``rate``."""
+def load_gait(model: BodyModel, walk: Path | None = None, rate: float = 60.0) -> Gait:
+    """One clean gait cycle of a walk (a BVH or a walk clip; default: the shipped CMU walk,
+    :func:`hps_core.synth.walk_clip.default_walk`), retargeted onto ``model``, resampled to
+    ``rate``."""
     from hps_core.contacts import detect_foot_contacts
-    from hps_core.imu_source import load_imu
     from hps_core.resample import resample_motion
+    from hps_core.synth.walk_clip import load_walk
 
-    rec = load_imu(Path(bvh_path), model)
+    rec = load_walk(model, walk)
+    bvh_path = rec.path
     times = np.arange(rec.times_s[0], rec.times_s[-1], 1.0 / rate)
     res = resample_motion(rec.times_s, rec.pose, rec.trans, times)
     pose, trans = res.pose, res.trans
@@ -809,13 +796,14 @@ def _pre_sit_spot(b: _Builder, seat: dict) -> np.ndarray:
 
 
 def make_motion(model: BodyModel, layout, seconds: float, seed: int, fps: float = 30.0,
-                gait_bvh: Path | None = None, ik_iters: int = 400) -> GtMotion:
+                walk: Path | None = None, ik_iters: int = 400) -> GtMotion:
     """The subject's motion through ``layout`` (a :class:`~hps_core.synth.scene.SceneLayout`)
     for ``seconds`` at ``fps``: stand, walk to a seat, turn and sit, stand up, walk into
-    another room, up the stairs to the landing and back down, stand; repeated to length."""
+    another room, up the stairs to the landing and back down, stand; repeated to length.
+    ``walk``: the walk whose gait cycle is played (see :func:`load_gait`)."""
     if layout.grid is None:
         raise ValueError("the layout has no walkable grid")
-    gait = load_gait(model, Path(gait_bvh) if gait_bvh is not None else default_gait_bvh())
+    gait = load_gait(model, walk)
     rng = np.random.default_rng([int(seed), 17])
     b = _Builder(model, layout, gait, fps, rng)
     n_target = int(round(seconds * fps))
@@ -888,4 +876,4 @@ def make_motion(model: BodyModel, layout, seconds: float, seed: int, fps: float 
 
 
 __all__ = ["GtMotion", "Gait", "load_gait", "make_motion", "standing_pose", "seated_pose_for", "contact_report",
-           "default_gait_bvh", "heading_of"]
+           "heading_of"]
