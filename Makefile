@@ -5,7 +5,7 @@ PYTHON ?= python3.11
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean
+.PHONY: demo test install extension clean
 
 install: $(STAMP)
 
@@ -21,5 +21,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest
 
+# The Blender extension: dist/hps-<version>-<platform>.zip (install it in Blender with
+# Edit > Preferences > Get Extensions > Install from Disk).
+extension: $(STAMP)
+	$(VENV)/bin/python scripts/build_extension.py --out dist
+
 clean:
-	rm -rf $(VENV) demo_out
+	rm -rf $(VENV) demo_out dist wheels

@@ -32,9 +32,6 @@ def body_config(settings):
 
 
 def load_model(settings):
-    from .preferences import ensure_core
-
-    ensure_core()
     from hps_core.body import load_body_model
 
     return load_body_model(body_config(settings))
@@ -43,9 +40,7 @@ def load_model(settings):
 def _errors():
     from hps_core.errors import InputError
 
-    from .preferences import CoreMissing
-
-    return (InputError, CoreMissing, OSError, ValueError)
+    return (InputError, OSError, ValueError)
 
 
 class HPS_OT_add_body(bpy.types.Operator):
@@ -59,9 +54,6 @@ class HPS_OT_add_body(bpy.types.Operator):
     def execute(self, context):
         settings = context.scene.hps
         try:
-            from .preferences import ensure_core
-
-            ensure_core()
             model = load_model(settings)
             from .rig import build_body
 
@@ -229,9 +221,6 @@ class HPS_OT_export_vertex_sets(bpy.types.Operator):
             self.report({"ERROR"}, f"empty contact sets: {', '.join(empty)} (the fit needs all five)")
             return {"CANCELLED"}
         try:
-            from .preferences import ensure_core
-
-            ensure_core()
             from pathlib import Path
 
             from hps_core.body.vertex_sets import save_vertex_sets
@@ -259,9 +248,6 @@ class HPS_OT_import_vertex_sets(bpy.types.Operator):
             return {"CANCELLED"}
         obj, path = target
         try:
-            from .preferences import ensure_core
-
-            ensure_core()
             from pathlib import Path
 
             from hps_core.body.vertex_sets import load_vertex_sets

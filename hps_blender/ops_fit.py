@@ -92,11 +92,17 @@ class HPS_OT_run_fit(bpy.types.Operator):
     steps: bpy.props.IntProperty(name="Steps", default=0, min=0,
                                  description="Adam steps per window (0: the capture's config, 300 by default)")
 
+    @classmethod
+    def poll(cls, context):
+        from .preferences import engine_poll
+
+        return engine_poll(cls)
+
     def execute(self, context):
         import os
 
         from .jobs import FitJob
-        from .preferences import CoreMissing, hps_command
+        from .preferences import EngineMissing, hps_command
 
         s = context.scene.hps
         job = _state["job"]
@@ -112,7 +118,7 @@ class HPS_OT_run_fit(bpy.types.Operator):
             return {"CANCELLED"}
         try:
             command = hps_command()
-        except CoreMissing as exc:
+        except EngineMissing as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         extra = ["--steps", str(self.steps)] if self.steps else []

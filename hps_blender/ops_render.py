@@ -119,13 +119,18 @@ class HPS_OT_render_video(bpy.types.Operator):
                       "optionally the split screen with the head-camera view")
     bl_options = {"REGISTER", "UNDO"}
 
+    @classmethod
+    def poll(cls, context):
+        from .preferences import engine_poll
+
+        return engine_poll(cls)
+
     def execute(self, context):
-        from .preferences import CoreMissing, ensure_core, hps_command
+        from .preferences import EngineMissing, hps_command
 
         try:
-            ensure_core()
             command = hps_command()
-        except CoreMissing as exc:
+        except EngineMissing as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         from hps_core.errors import InputError

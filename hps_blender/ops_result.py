@@ -68,9 +68,6 @@ class HPS_OT_import_result(bpy.types.Operator):
 
         settings = context.scene.hps
         try:
-            from .preferences import ensure_core
-
-            ensure_core()
             arm, playback, created, seconds = import_result(context, settings)
         except _errors() as exc:
             self.report({"ERROR"}, str(exc))

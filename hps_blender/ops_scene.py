@@ -10,18 +10,6 @@ from __future__ import annotations
 import bpy
 
 
-def _core(operator) -> bool:
-    """Make hps_core importable; False (with a report) where it is not."""
-    from .preferences import CoreMissing, ensure_core
-
-    try:
-        ensure_core()
-        return True
-    except CoreMissing as exc:
-        operator.report({"ERROR"}, str(exc))
-        return False
-
-
 def _settings_sources(context):
     """The SceneSources of the scene's settings (an InputError for a missing file)."""
     from .scene_import import scene_sources
@@ -68,8 +56,6 @@ class HPS_OT_import_scene(bpy.types.Operator):
     _busy = False  # one threaded import at a time
 
     def execute(self, context):
-        if not _core(self):
-            return {"CANCELLED"}
         from hps_core.errors import InputError
 
         from . import scene_import
@@ -90,8 +76,6 @@ class HPS_OT_import_scene(bpy.types.Operator):
             return self.execute(context)
         if HPS_OT_import_scene._busy:
             self.report({"ERROR"}, "a scene import is already running")
-            return {"CANCELLED"}
-        if not _core(self):
             return {"CANCELLED"}
         from hps_core.errors import InputError
 

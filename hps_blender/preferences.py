@@ -1,19 +1,37 @@
-"""Add-on preferences, and the one place that makes ``hps_core`` importable.
+"""Add-on preferences, and where the ``hps`` engine is.
 
-With the ``bpy`` module in the HPS ``.venv``, ``hps_core`` is importable as it is. Inside a
-Blender binary, whose bundled Python (3.11 in Blender 4.2-5.0) has no torch or pycolmap,
-the preferences point at the site-packages of the HPS ``.venv``.
+The extension bundles ``hps_core`` (a wheel of this project) and the light wheels it needs,
+so that everything Blender does in its own process (scene import, the body, contact sets,
+result playback) works in a Blender whose Python has only numpy. The heavy work (fit,
+render) runs in the **engine**: the ``.venv`` that ``make install`` creates, started as a
+subprocess. It is found, in this order:
+
+1. the preference "hps executable", when it is set;
+2. this Python itself, when it has the engine's packages (the ``bpy`` module inside the
+   ``.venv``);
+3. an ``hps`` command on ``PATH``;
+4. ``.venv/bin/hps`` of the checkout that the extension zip was built from
+   (``build_info.json``, written by ``make extension``).
+
+When none is found, the buttons that need it are greyed out, and their tooltip says how to
+install it (:data:`INSTALL_HINT`).
 """
 from __future__ import annotations
 
-import sys
+import time
 
 import bpy
 
 from .properties import addon_package
 
+INSTALL_HINT = ("install the HPS engine: in a clone of the HPS repository run `make install`, then set "
+                "Preferences > Add-ons > HPS > 'hps executable' to its .venv/bin/hps (or put that hps on PATH)")
+_ENGINE_MODULES = ("torch", "pycolmap", "cv2")
+_CACHE_S = 2.0  # panels redraw often; the file system is asked at most this often
+_cache: dict = {"key": None, "at": 0.0, "value": None}
 
-class CoreMissing(RuntimeError):
+
+class EngineMissing(RuntimeError):
     pass
 
 
@@ -22,73 +40,93 @@ def preferences():
     return addon.preferences if addon else None
 
 
-def ensure_core() -> None:
-    """Import ``hps_core``, first adding the preference's site-packages to ``sys.path``;
-    :class:`CoreMissing` with what to set when that fails."""
-    try:
-        import hps_core  # noqa: F401
-        return
-    except ImportError:
-        pass
-    prefs = preferences()
-    site = bpy.path.abspath(prefs.core_site_packages) if prefs and prefs.core_site_packages else ""
-    if site and site not in sys.path:
-        sys.path.append(site)
-    try:
-        import hps_core  # noqa: F401
-    except ImportError as exc:
-        raise CoreMissing(
-            "HPS core not found: set Preferences > Add-ons > HPS > 'HPS site-packages' to the "
-            f"site-packages folder of the HPS .venv ({exc})") from None
-
-
-def hps_command() -> list[str]:
-    """The command line that runs the ``hps`` CLI: the preference; else the ``hps`` beside
-    the preference's site-packages (``.venv/bin/hps``); else this Python's ``-m
-    hps_core.cli`` when it has the core itself (the bpy module in the .venv); else ``hps``
-    on PATH."""
-    import shutil
+def _build_info() -> dict:
+    import json
     from pathlib import Path
 
-    prefs = preferences()
-    if prefs and prefs.hps_executable:
-        return [bpy.path.abspath(prefs.hps_executable)]
-    site = bpy.path.abspath(prefs.core_site_packages) if prefs and prefs.core_site_packages else ""
-    parents = Path(site).resolve().parents if site else ()
-    if len(parents) >= 3:
-        venv = parents[2]  # .venv/lib/python3.11/site-packages
-        for candidate in (venv / "bin" / "hps", venv / "Scripts" / "hps.exe"):
-            if candidate.exists():
-                return [str(candidate)]
-    if site not in sys.path or not site:
-        try:
-            import hps_core  # noqa: F401  (importable without the preference: this Python has it)
-            return [sys.executable, "-m", "hps_core.cli"]
-        except ImportError:
-            pass
+    path = Path(__file__).with_name("build_info.json")
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _find_engine(preference: str) -> list[str]:
+    import importlib.util
+    import os
+    import shutil
+    import sys
+    from pathlib import Path
+
+    if preference:
+        path = Path(bpy.path.abspath(preference))
+        if not path.is_file() or not os.access(path, os.X_OK):
+            raise EngineMissing(f"the 'hps executable' preference, {path}, is not an executable file; "
+                                f"{INSTALL_HINT}")
+        return [str(path)]
+    if all(importlib.util.find_spec(m) is not None for m in _ENGINE_MODULES):
+        return [sys.executable, "-m", "hps_core.cli"]
     found = shutil.which("hps")
     if found:
         return [found]
-    raise CoreMissing("no `hps` command: set Preferences > Add-ons > HPS > 'hps executable' "
-                      "to .venv/bin/hps of your HPS install")
+    checkout = _build_info().get("checkout")
+    if checkout:
+        for candidate in (Path(checkout) / ".venv" / "bin" / "hps", Path(checkout) / ".venv" / "Scripts" / "hps.exe"):
+            if candidate.is_file() and os.access(candidate, os.X_OK):
+                return [str(candidate)]
+    raise EngineMissing(f"no hps engine found: {INSTALL_HINT}")
+
+
+def hps_command() -> list[str]:
+    """The command line that runs the ``hps`` CLI of the engine (module doc);
+    :class:`EngineMissing` saying how to install it when there is none."""
+    prefs = preferences()
+    preference = prefs.hps_executable.strip() if prefs else ""
+    now = time.monotonic()
+    if _cache["key"] == preference and now - _cache["at"] < _CACHE_S:
+        value = _cache["value"]
+    else:
+        try:
+            value = _find_engine(preference)
+        except EngineMissing as exc:
+            value = exc
+        _cache.update(key=preference, at=now, value=value)
+    if isinstance(value, EngineMissing):
+        raise value
+    return list(value)
+
+
+def engine_poll(operator_class) -> bool:
+    """``poll`` of the operators that need the engine: False, with the reason as the
+    greyed-out button's tooltip, when there is none."""
+    try:
+        hps_command()
+        return True
+    except EngineMissing as exc:
+        operator_class.poll_message_set(str(exc))
+        return False
+
+
+def _forget_engine(self, context) -> None:
+    _cache["key"] = None
 
 
 class HPS_AP_preferences(bpy.types.AddonPreferences):
     # Blender matches add-on preferences by the package name (bl_ext.<repo>.hps once installed).
     bl_idname = addon_package()
 
-    core_site_packages: bpy.props.StringProperty(
-        name="HPS site-packages", subtype="DIR_PATH",
-        description="site-packages of the HPS .venv (needed inside a Blender binary, whose Python "
-                    "lacks torch and pycolmap)")
     hps_executable: bpy.props.StringProperty(
-        name="hps executable", subtype="FILE_PATH",
-        description="the hps command that runs fits in the background (default: found automatically)")
+        name="hps executable", subtype="FILE_PATH", update=_forget_engine,
+        description="the engine's hps command (.venv/bin/hps of `make install`), which runs fits and renders "
+                    "in the background (empty: found automatically)")
 
     def draw(self, context):
         layout = self.layout
-        layout.prop(self, "core_site_packages")
         layout.prop(self, "hps_executable")
+        try:
+            layout.label(text="engine: " + " ".join(hps_command()), icon="CHECKMARK")
+        except EngineMissing as exc:
+            layout.label(text=str(exc), icon="ERROR")
 
 
 CLASSES = (HPS_AP_preferences,)

@@ -11,8 +11,10 @@ VERTEX_SET_NAMES = ("left_heel", "left_toe", "right_heel", "right_toe", "hips")
 
 def addon_package() -> str:
     """The add-on's module name: ``hps_blender`` from a checkout, ``bl_ext.<repo>.hps``
-    once installed as an extension."""
-    return __package__
+    once installed as an extension (whose top-level ``__init__.py`` registers this
+    package, ``bl_ext.<repo>.hps.hps_blender``)."""
+    parent, _, leaf = __package__.rpartition(".")
+    return parent if parent and leaf == "hps_blender" else __package__
 
 
 class HPS_PG_settings(bpy.types.PropertyGroup):

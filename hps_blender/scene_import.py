@@ -146,7 +146,7 @@ def read_scan(path, max_points: int = 0, progress=None, should_stop=None) -> tup
     require_file(path)
     props = read_ply_vertices(path)
     if props is None:  # ASCII, or vertices after another element: the core's trimesh reader
-        from hps_core.stages.map import load_scan
+        from hps_core.scene_io import load_scan
 
         points, colors = load_scan(path)
         props = {"x": points[:, 0], "y": points[:, 1], "z": points[:, 2]}

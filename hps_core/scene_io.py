@@ -1,4 +1,4 @@
-"""Scene meshes on disk, in the world frame.
+"""Scene meshes and scans on disk, in the world frame.
 
 glTF (GLB/GLTF) is Y up by its specification, and Blender's importer turns it into
 Blender's (and this product's) Z up. So a GLB stores world point (x, y, z) as
@@ -36,3 +36,23 @@ def export_glb(geometry, path: str | Path) -> None:
     scene.apply_transform(WORLD_TO_GLTF)
     with atomic_path(Path(path)) as tmp:
         scene.export(tmp, file_type="glb")
+
+
+def load_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 3) float32 points and (P, 3) uint8 colours of a coloured point cloud (PLY)."""
+    from hps_core.errors import InputError
+
+    try:
+        cloud = load_scene(path)
+    except Exception as exc:  # trimesh raises many types on a damaged file
+        raise InputError(path, f"cannot read the scan: {exc}") from None
+    vertices = np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))), dtype=np.float32)
+    if len(vertices) == 0:
+        raise InputError(path, "the scan has no points")
+    colors = getattr(cloud, "colors", None)
+    if colors is None or len(colors) != len(vertices):
+        visual = getattr(cloud, "visual", None)
+        colors = getattr(visual, "vertex_colors", None)
+    colors = np.full((len(vertices), 3), 200, np.uint8) if colors is None or len(colors) != len(vertices) \
+        else np.asarray(colors)[:, :3].astype(np.uint8)
+    return vertices, colors

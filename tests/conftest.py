@@ -67,6 +67,18 @@ def hps_extension():
     hps_blender.unregister()
 
 
+@pytest.fixture(scope="session")
+def extension_zip(tmp_path_factory) -> Path:
+    """The extension zip, built as `make extension` builds it (scripts/build_extension.py)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("build_extension", ROOT / "scripts" / "build_extension.py")
+    builder = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(builder)
+    (path,) = builder.build(tmp_path_factory.mktemp("dist"), log=lambda *_: None)
+    return path
+
+
 @pytest.fixture
 def blender(hps_extension):
     """bpy with the extension registered, reset to an empty file."""

@@ -8,8 +8,6 @@ import sys
 import textwrap
 import zipfile
 
-from conftest import ROOT
-from test_layout import _blender_ext_cli
 
 INSTALL_SCRIPT = textwrap.dedent('''
     import sys, bpy
@@ -22,23 +20,24 @@ INSTALL_SCRIPT = textwrap.dedent('''
     import importlib
     installed = importlib.import_module(module)
     assert "extensions/user_default/hps" in installed.__file__, installed.__file__
+    assert importlib.import_module(module + ".hps_blender.properties").addon_package() == module
     assert hasattr(bpy.types, "HPS_PT_body") and hasattr(bpy.context.scene, "hps")
     # The installed copy works: its operators reach hps_core and build the body.
     assert bpy.ops.hps.add_body() == {"FINISHED"}
     assert bpy.context.scene.hps.body_object.type == "ARMATURE"
     print("installed and used")
-    # The preferences: a site-packages of a .venv finds that .venv's hps for background fits.
-    import os, tempfile
-    venv = os.path.realpath(tempfile.mkdtemp())
-    site = os.path.join(venv, "lib", "python3.11", "site-packages")
-    os.makedirs(site)
-    os.makedirs(os.path.join(venv, "bin"))
-    open(os.path.join(venv, "bin", "hps"), "w").close()
+    # The engine: this Python has it (the bpy module in the .venv), or the preference names one.
+    import os, stat, tempfile
+    preferences = importlib.import_module(module + ".hps_blender.preferences")
+    assert preferences.hps_command() == [sys.executable, "-m", "hps_core.cli"]
+    assert bpy.ops.hps.run_fit.poll() and bpy.ops.hps.render_video.poll()
+    hps = os.path.join(os.path.realpath(tempfile.mkdtemp()), "hps")
+    open(hps, "w").close()
+    os.chmod(hps, stat.S_IRWXU)
     prefs = bpy.context.preferences.addons[module].preferences
-    prefs.core_site_packages = site
-    assert importlib.import_module(module + ".preferences").hps_command() == [os.path.join(venv, "bin", "hps")]
-    prefs.hps_executable = "/opt/hps/bin/hps"
-    assert importlib.import_module(module + ".preferences").hps_command() == ["/opt/hps/bin/hps"]
+    prefs.hps_executable = hps
+    assert preferences.hps_command() == [hps]
+    assert not hasattr(prefs, "core_site_packages")
     print("preferences")
     assert bpy.ops.preferences.addon_disable(module=module) == {"FINISHED"}
     assert not hasattr(bpy.types, "HPS_PT_body") and not hasattr(bpy.types.Scene, "hps")
@@ -53,18 +52,10 @@ INSTALL_SCRIPT = textwrap.dedent('''
 ''')
 
 
-def _build(tmp_path):
-    result = subprocess.run([sys.executable, str(_blender_ext_cli()), "build", "--source-dir", str(ROOT / "hps_blender"),
-                             "--output-dir", str(tmp_path)], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stdout + result.stderr
-    (zip_path,) = tmp_path.glob("hps-*.zip")
-    return zip_path
-
-
-def test_extension_builds_installs_enables_disables_and_uninstalls(tmp_path):
-    zip_path = _build(tmp_path)
+def test_extension_builds_installs_enables_disables_and_uninstalls(tmp_path, extension_zip):
+    zip_path = extension_zip
     names = zipfile.ZipFile(zip_path).namelist()
-    assert "blender_manifest.toml" in names and "__init__.py" in names and "rig.py" in names
+    assert "blender_manifest.toml" in names and "__init__.py" in names and "hps_blender/rig.py" in names
     assert not [n for n in names if "__pycache__" in n]
     script = tmp_path / "install.py"
     script.write_text(INSTALL_SCRIPT)

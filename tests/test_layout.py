@@ -35,7 +35,7 @@ def _blender_ext_cli() -> Path:
 
 
 def test_manifest_passes_blenders_validator():
-    result = subprocess.run([sys.executable, str(_blender_ext_cli()), "validate", str(ROOT / "hps_blender")],
+    result = subprocess.run([sys.executable, str(_blender_ext_cli()), "validate", str(ROOT)],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "Success" in result.stdout
@@ -46,7 +46,7 @@ def test_validator_rejects_a_broken_manifest(tmp_path):
     broken = tmp_path / "ext"
     broken.mkdir()
     (broken / "__init__.py").write_text("")
-    text = (ROOT / "hps_blender" / "blender_manifest.toml").read_text()
+    text = (ROOT / "blender_manifest.toml").read_text()
     (broken / "blender_manifest.toml").write_text(text.replace('blender_version_min = "4.2.0"', ""))
     result = subprocess.run([sys.executable, str(_blender_ext_cli()), "validate", str(broken)],
                             capture_output=True, text=True, timeout=120)
@@ -87,3 +87,47 @@ def test_extension_modules_import_only_bpy_at_the_top():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "torch" not in result.stdout and "hps_core" not in result.stdout, result.stdout
+
+
+# What Blender's side imports from the core: it must load in a Blender whose Python has
+# numpy and nothing else (tests/test_blender_zip.py checks the whole extension there).
+BLENDER_FACING = ("hps_core.body", "hps_core.body.anny_model", "hps_core.body.vertex_sets", "hps_core.camera",
+                  "hps_core.capture", "hps_core.config", "hps_core.errors", "hps_core.outputs", "hps_core.playback",
+                  "hps_core.rotations", "hps_core.scene_field", "hps_core.scene_io", "hps_core.stages.evaluate")
+
+
+def test_blender_facing_core_modules_import_with_numpy_only():
+    code = ("import sys, importlib\n"
+            "for name in ('torch', 'roma', 'scipy', 'cv2', 'pycolmap', 'anny', 'h5py', 'av', 'sklearn'):\n"
+            "    sys.modules[name] = None\n"
+            f"for name in {BLENDER_FACING!r}:\n"
+            "    importlib.import_module(name)\n"
+            "print('ok')\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "ok"
+
+
+def _builder():
+    spec = importlib.util.spec_from_file_location("build_extension", ROOT / "scripts" / "build_extension.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_manifest_and_pyproject_agree(tmp_path):
+    import tomllib
+
+    builder = _builder()
+    wheels = builder.manifest_wheels()
+    assert wheels["hps_core"] == tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    manifest = tomllib.loads((ROOT / "blender_manifest.toml").read_text())
+    assert manifest["platforms"] == ["linux-x64"] and "files" in manifest["permissions"]
+    (tmp_path / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text().replace(
+        'version = "0.1.0"', 'version = "0.2.0"'))
+    (tmp_path / "blender_manifest.toml").write_text((ROOT / "blender_manifest.toml").read_text())
+    try:
+        builder.manifest_wheels(tmp_path)
+        raise AssertionError("a version mismatch went through")
+    except builder.BuildError as exc:
+        assert "0.2.0" in str(exc)

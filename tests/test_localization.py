@@ -38,7 +38,7 @@ def _localize_images(db, queries, out, *extra):
 def test_scan_database_points_lie_on_the_scan(mapped):
     from scipy.spatial import cKDTree
 
-    from hps_core.stages.map import load_scan
+    from hps_core.scene_io import load_scan
 
     db = FeatureDatabase.load(mapped / "work" / "database.h5")
     photos = json.loads((mapped / "scene" / "database" / "poses.json").read_text())
@@ -168,7 +168,7 @@ def test_colmap_mode_triangulates_with_the_model_poses(tiny_capture, tmp_path):
     scene's, so the poses compare directly)."""
     from scipy.spatial import cKDTree
 
-    from hps_core.stages.map import load_scan
+    from hps_core.scene_io import load_scan
 
     db_dir = tiny_capture / "scene" / "database"
     write_colmap_text_model(db_dir, tmp_path / "model")

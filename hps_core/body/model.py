@@ -110,8 +110,8 @@ def lbs_numpy(rotations: np.ndarray, trans: np.ndarray, rest_joints: np.ndarray,
     n_verts = len(rest_vertices)
     if vertex_offsets is None:
         homogeneous = np.concatenate([rest_vertices, np.ones((n_verts, 1))], axis=1)
-        basis = (weights[:, :, None] * homogeneous[:, None, :]).reshape(n_verts, -1)  # (N, 96)
-        rows = transforms.transpose(0, 2, 1, 3).reshape(n_frames * 3, -1)  # (3T, 96)
+        basis = (weights[:, :, None] * homogeneous[:, None, :]).reshape(n_verts, 4 * weights.shape[1])  # (N, 96)
+        rows = transforms.transpose(0, 2, 1, 3).reshape(n_frames * 3, 4 * len(parents))  # (3T, 96)
         vertices = (rows @ basis.T).reshape(n_frames, 3, n_verts).transpose(0, 2, 1)
     else:
         blended = np.einsum("nj,tjab->tnab", weights, transforms)

@@ -38,6 +38,7 @@ from hps_core.errors import InputError, read_json, require_file
 from hps_core.feature_db import DbImage, FeatureDatabase
 from hps_core.features import Features, make_extractor, to_gray
 from hps_core.images import list_images, read_rgb
+from hps_core.scene_io import load_scan
 
 def extractor_for(conf: MapSection):
     return make_extractor(conf.extractor, max_keypoints=conf.max_keypoints, contrast_threshold=conf.sift_contrast)
@@ -179,26 +180,6 @@ def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: 
     log(f"wrote {out}: {summary['images']} images ({reused} unchanged), {summary['keypoints_3d']:,} keypoints "
         f"with 3D points (median {summary['median_keypoints_3d']:.0f} per image)")
     return summary
-
-
-def load_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(P, 3) float32 points and (P, 3) uint8 colours of a coloured point cloud (PLY)."""
-    from hps_core.scene_io import load_scene
-
-    try:
-        cloud = load_scene(path)
-    except Exception as exc:  # trimesh raises many types on a damaged file
-        raise InputError(path, f"cannot read the scan: {exc}") from None
-    vertices = np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))), dtype=np.float32)
-    if len(vertices) == 0:
-        raise InputError(path, "the scan has no points")
-    colors = getattr(cloud, "colors", None)
-    if colors is None or len(colors) != len(vertices):
-        visual = getattr(cloud, "visual", None)
-        colors = getattr(visual, "vertex_colors", None)
-    colors = np.full((len(vertices), 3), 200, np.uint8) if colors is None or len(colors) != len(vertices) \
-        else np.asarray(colors)[:, :3].astype(np.uint8)
-    return vertices, colors
 
 
 def _write_side_by_side(path: Path, photo: np.ndarray, rendered: np.ndarray) -> None:
