@@ -6,6 +6,9 @@ it with Workbench, which needs no GPU (about 0.1 s per frame at 320x240).
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +27,79 @@ class MeshSpec:
     vertices: np.ndarray
     faces: np.ndarray
     colors: np.ndarray
+
+
+class BlenderOutput:
+    """While open, what Blender itself prints (the EGL warnings of its GPU start, the glTF
+    importer's lines, ``Saved: ...`` and ``Video append frame N`` for every frame) goes to
+    the file ``log_path`` (appended; /dev/null when None) instead of the terminal, while
+    Python's ``sys.stdout`` and ``sys.stderr`` (the stages' own log lines and progress bars)
+    still reach the terminal. ``HPS_BLENDER_VERBOSE=1`` leaves the output as it is. Blender
+    writes to file descriptors 1 and 2 directly, so they are redirected, and ``sys.stdout``
+    and ``sys.stderr`` are pointed at copies of the original descriptors. Blender's Python add-ons print through
+    ``sys.stdout`` (the glTF importer's logger takes it when an import starts), so calls
+    into them go inside :meth:`python_to_log`. Re-entrant: an inner one does nothing."""
+
+    _depth = 0
+    _log_stream = None  # the open one's log, for python_to_log
+
+    def __init__(self, log_path: str | Path | None = None):
+        self.log_path = None if log_path is None else Path(log_path)
+        self._saved: tuple[int, int] | None = None
+        self._streams = None
+
+    def __enter__(self):
+        BlenderOutput._depth += 1
+        if BlenderOutput._depth > 1 or os.environ.get("HPS_BLENDER_VERBOSE") == "1":
+            return self
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            saved = (os.dup(1), os.dup(2))
+        except (OSError, ValueError):  # no file descriptors to redirect: keep the output as it is
+            return self
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            target = os.open(self.log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        else:
+            target = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(target, 1)
+        os.dup2(target, 2)
+        os.close(target)
+        self._saved, self._streams = saved, (sys.stdout, sys.stderr)
+        sys.stdout, sys.stderr = (os.fdopen(os.dup(fd), "w", buffering=1, errors="backslashreplace",
+                                            encoding=getattr(stream, "encoding", None))
+                                  for fd, stream in zip(saved, self._streams))
+        BlenderOutput._log_stream = os.fdopen(os.dup(1), "w", buffering=1, errors="backslashreplace")
+        return self
+
+    @staticmethod
+    @contextlib.contextmanager
+    def python_to_log():
+        """Python's ``sys.stdout`` and ``sys.stderr`` into the open BlenderOutput's log for
+        the duration (nothing changes when none is open)."""
+        stream = BlenderOutput._log_stream
+        if stream is None:
+            yield
+            return
+        with contextlib.redirect_stdout(stream), contextlib.redirect_stderr(stream):
+            yield
+
+    def __exit__(self, *exc):
+        BlenderOutput._depth -= 1
+        if self._saved is not None:
+            BlenderOutput._log_stream.close()
+            BlenderOutput._log_stream = None
+            for stream in (sys.stdout, sys.stderr):
+                stream.flush()
+                stream.close()
+            sys.stdout, sys.stderr = self._streams
+            os.dup2(self._saved[0], 1)
+            os.dup2(self._saved[1], 2)
+            os.close(self._saved[0])
+            os.close(self._saved[1])
+            self._saved = self._streams = None
+        return False
 
 
 def _reset_scene():
@@ -141,15 +217,16 @@ def import_scene_file(path: str | Path) -> None:
 
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix in (".glb", ".gltf"):
-        addon_utils.enable("io_scene_gltf2", default_set=False)
-        bpy.ops.import_scene.gltf(filepath=str(path))
-    elif suffix == ".ply":
-        bpy.ops.wm.ply_import(filepath=str(path))
-    elif suffix == ".obj":
-        bpy.ops.wm.obj_import(filepath=str(path))
-    else:
-        raise ValueError(f"cannot import {path.suffix} scenes")
+    with BlenderOutput.python_to_log():
+        if suffix in (".glb", ".gltf"):
+            addon_utils.enable("io_scene_gltf2", default_set=False)
+            bpy.ops.import_scene.gltf(filepath=str(path))
+        elif suffix == ".ply":
+            bpy.ops.wm.ply_import(filepath=str(path))
+        elif suffix == ".obj":
+            bpy.ops.wm.obj_import(filepath=str(path))
+        else:
+            raise ValueError(f"cannot import {path.suffix} scenes")
 
 
 # OpenCV camera axes (x right, y down, z forward) to Blender's (x right, y up, -z forward).
@@ -169,13 +246,20 @@ def camera_settings(camera) -> dict:
 
 
 def render_pinhole_views(scene_file: str | Path, cam_to_world: np.ndarray, width: int, height: int, focal_px: float,
-                         shading: str = "TEXTURE", light: str = "STUDIO", clip=(0.02, 200.0)):
+                         shading: str = "TEXTURE", light: str = "STUDIO", clip=(0.02, 200.0),
+                         blender_log: str | Path | None = None):
     """Yield (H, W, 3) uint8 RGB Workbench renders of ``scene_file`` from each (4, 4)
     camera-to-world pose in ``cam_to_world`` (N, 4, 4), OpenCV camera axes, through a
     centred pinhole of ``focal_px`` pixels. ``light`` is Workbench's STUDIO (shaded) or
-    FLAT (the textures' own colours). Starts from an empty factory scene.
+    FLAT (the textures' own colours). Starts from an empty factory scene. Blender's own
+    output goes to ``blender_log`` (:class:`BlenderOutput`).
 
     A GLB is Y up, as glTF requires; Blender's importer turns it into the Z-up world."""
+    with BlenderOutput(blender_log):
+        yield from _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, shading, light, clip)
+
+
+def _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, shading, light, clip):
     import tempfile
 
     import bpy

@@ -16,6 +16,8 @@ Chunks, because the bpy module ignores Ctrl-C and Blender's render loop cannot b
 from Python: a Ctrl-C is honoured after the chunk at hand. Audio is disabled in the bpy
 module, so the head-camera video's sound (trimmed to the rendered frames) is muxed in with
 PyAV. The MP4 is written atomically: nothing is left behind on an error or Ctrl-C.
+Blender's own output (its EGL warnings, ``Saved:`` and ``Video append`` per frame) goes to
+``work/logs/render_blender.log`` (:class:`hps_blender.render.BlenderOutput`).
 
 The extension's operator runs ``hps render`` in a background process
 (:class:`hps_blender.jobs.RenderJob`), so that the open Blender file is left alone and the UI
@@ -24,7 +26,6 @@ never blocks.
 from __future__ import annotations
 
 import os
-import sys
 import tempfile
 import threading
 import time
@@ -467,49 +468,6 @@ def check_output(out_mp4: str | os.PathLike) -> Path:
     return out
 
 
-class _QuietBlender:
-    """Blender's own lines on standard output (``Saved: ...`` and ``Video append frame N``
-    for every frame) go to /dev/null while it renders; ``log`` still reaches the real
-    output through :meth:`log`. ``HPS_BLENDER_VERBOSE=1`` keeps them."""
-
-    def __init__(self, log):
-        self._log = log
-        self._saved = self._null = None
-
-    def __enter__(self):
-        if os.environ.get("HPS_BLENDER_VERBOSE") == "1":
-            return self
-        try:
-            sys.stdout.flush()
-            self._saved = os.dup(1)
-            self._null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(self._null, 1)
-        except OSError:  # no file descriptor 1 to redirect: keep the output as it is
-            self._saved = self._null = None
-        return self
-
-    def log(self, line: str) -> None:
-        if self._saved is None:
-            self._log(line)
-            return
-        sys.stdout.flush()
-        os.dup2(self._saved, 1)
-        try:
-            self._log(line)
-        finally:
-            sys.stdout.flush()
-            os.dup2(self._null, 1)
-
-    def __exit__(self, *exc):
-        if self._saved is not None:
-            sys.stdout.flush()
-            os.dup2(self._saved, 1)
-            os.close(self._saved)
-            os.close(self._null)
-            self._saved = self._null = None
-        return False
-
-
 def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathLike | None = None,
                          source: str = "fit", width: int = 640, height: int = 360,
                          engine: str = "BLENDER_WORKBENCH", split: bool = False, audio: bool = True,
@@ -534,8 +492,10 @@ def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathL
         raise InputError("--width/--height", f"{width}x{height}: H.264 (yuv420p) needs even sizes of 16 or more")
     every = max(1, int(progress_every))
     t0 = time.perf_counter()
-    with _Interrupt() as interrupt, _QuietBlender(log) as quiet:
-        log = quiet.log
+    from .render import BlenderOutput
+
+    blender_log = Path(capture_dir) / "work" / "logs" / "render_blender.log"
+    with _Interrupt() as interrupt, BlenderOutput(blender_log):
         rs = build_render_scene(capture_dir, source, first, last, split=split, log=log, overrides=overrides)
         configure_engine(rs.scene, engine, width, height)
         clip = None

@@ -11,6 +11,34 @@ from conftest import run_hps
 
 pytest.importorskip("bpy")
 
+def test_blender_output_goes_to_its_log_and_python_output_to_the_terminal(tmp_path, capfd, monkeypatch):
+    import os
+
+    from hps_blender.render import BlenderOutput
+
+    monkeypatch.delenv("HPS_BLENDER_VERBOSE", raising=False)
+    log = tmp_path / "logs" / "render_blender.log"
+    with BlenderOutput(log):
+        os.write(1, b"EGL Error (0x3009): from C on stdout\n")
+        os.write(2, b"Saved: from C on stderr\n")
+        print("render: frame 3/10")
+        print("a progress bar", file=sys.stderr)
+        with BlenderOutput(log):  # nested: the outer one holds
+            print("inner python line")
+        with BlenderOutput.python_to_log():  # what an add-on prints during an import
+            print("glTF import finished")
+    print("after")
+    seen = capfd.readouterr()
+    assert seen.out.splitlines() == ["render: frame 3/10", "inner python line", "after"]
+    assert seen.err.splitlines() == ["a progress bar"]
+    assert log.read_text().splitlines() == ["EGL Error (0x3009): from C on stdout", "Saved: from C on stderr",
+                                            "glTF import finished"]
+    monkeypatch.setenv("HPS_BLENDER_VERBOSE", "1")
+    with BlenderOutput(log):
+        os.write(2, b"EGL kept\n")
+    assert "EGL kept" in capfd.readouterr().err
+
+
 FRAMES = (10, 21)  # 12 frames around the clap (about 0.6 s into the tiny capture's video)
 
 

@@ -31,8 +31,10 @@ def room_with_marker(path, marker):
 
 
 @pytest.mark.slow
-def test_distorted_render_puts_points_where_the_camera_model_does(tmp_path):
+def test_distorted_render_puts_points_where_the_camera_model_does(tmp_path, capfd, monkeypatch):
     from hps_blender.render import render_pinhole_views
+
+    monkeypatch.delenv("HPS_BLENDER_VERBOSE", raising=False)
 
     cam = gopro_like(320, 180)
     pinhole = covering_pinhole(cam)
@@ -42,8 +44,13 @@ def test_distorted_render_puts_points_where_the_camera_model_does(tmp_path):
     pose[:3, 3] = [0, 0, 1.5]
     marker = np.array([1.6, 2.0, 0.8])
     room_with_marker(tmp_path / "room.glb", marker)
+    capfd.readouterr()
     (frame,) = list(render_pinhole_views(tmp_path / "room.glb", pose[None], pinhole.width, pinhole.height, pinhole.f,
-                                         light="FLAT"))
+                                         light="FLAT", blender_log=tmp_path / "logs" / "blender.log"))
+    # Blender's own lines (the glTF importer's, `Saved:` per frame) went to the log, not the terminal.
+    seen = capfd.readouterr()
+    assert "Saved:" not in seen.out + seen.err and "glTF" not in seen.out + seen.err, seen
+    assert "Saved:" in (tmp_path / "logs" / "blender.log").read_text()
     image = distort(frame, distortion_maps(cam, pinhole))
     assert image.shape == (180, 320, 3)
     img = image.astype(np.float64)

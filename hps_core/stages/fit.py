@@ -437,7 +437,7 @@ def build_problem(imu_path: Path, localization_path: Path, scan_path: Path, work
 def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path, config: Config,
             algorithm: str | None = None, capture_root: Path | None = None, log=print) -> Path:
     """Fit and write ``work/fit/<algorithm>/result.npz`` (+ json) and ``work/result.npz``."""
-    from tqdm import tqdm
+    from hps_core.progress import Progress
 
     conf = config.fit
     algorithm = algorithm or conf.algorithm
@@ -468,8 +468,7 @@ def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path
     terms = {name: np.zeros(len(pose), np.float32) for name in TERMS}
     prev = None
     resumed = 0
-    bar = tqdm(total=len(bounds) * conf.steps, desc=f"fit {algorithm}", unit="step", dynamic_ncols=True,
-               disable=None)
+    bar = Progress(f"fit {algorithm}", total=len(bounds) * conf.steps, unit="step", log=log)
     t_fit = time.perf_counter()
     for w, (start, stop) in enumerate(bounds):
         ckpt = fit_dir / f"window_{w:04d}.npz"
@@ -485,12 +484,12 @@ def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path
             resumed += 1
             bar.update(conf.steps)
         else:
-            bar.set_postfix_str(f"window {w + 1}/{len(bounds)}")
+            bar.set_postfix(f"window {w + 1}/{len(bounds)}")
             t_window = time.perf_counter()
             result = optimize_window(problem, start, stop, w, prev, progress=lambda: bar.update(1))
             with atomic_path(ckpt) as tmp:
                 np.savez(tmp, fingerprint=np.array(fingerprint), bounds=np.array([start, stop]), **result)
-            if bar.disable:  # no terminal: a line per window instead of the bar
+            if not bar.terminal:  # no terminal: a line per window besides the timed lines
                 log(f"fit {algorithm}: window {w + 1}/{len(bounds)} (frames {start}-{stop - 1}) in "
                     f"{time.perf_counter() - t_window:.1f} s, checkpoint {ckpt.name}")
         pose[start:stop], trans[start:stop] = result["pose"], result["trans"]

@@ -188,7 +188,7 @@ def read_registration(path: Path, rig: rgbd.Rig) -> dict[str, np.ndarray]:
 
 def run_cloud(capture, log=print) -> Path:
     """``work/rgbd/clouds.npz`` (see the module docstring)."""
-    from tqdm import tqdm
+    from hps_core.progress import Progress
 
     conf = capture.config.rgbd
     check_config(conf)
@@ -211,7 +211,7 @@ def run_cloud(capture, log=print) -> Path:
     for name in rig.names:
         rig.cameras[name].rays  # noqa: B018 (the per-pixel rays, computed once before the frames are timed)
     t_total = time.perf_counter()
-    bar = tqdm(total=count, desc="gt cloud", unit="frame", dynamic_ncols=True, disable=None)  # off unless a terminal
+    bar = Progress("gt cloud", total=count, unit="frame", log=log)
     try:
         for k in range(count):
             t_frame = time.perf_counter()

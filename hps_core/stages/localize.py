@@ -194,7 +194,7 @@ def stats_path(out: Path) -> Path:
 def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSection, video: Path | None = None,
                  images: Path | None = None, log=print) -> dict:
     global _WORKER
-    from tqdm import tqdm
+    from hps_core.progress import Progress
 
     if (video is None) == (images is None):
         raise InputError("localize", "give exactly one of --video and --images")
@@ -220,6 +220,16 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
         return i >= conf.first and (conf.last < 0 or i <= conf.last) and (i - conf.first) % conf.every == 0
 
     source = video_frames(video, wanted) if video is not None else image_frames(images, wanted)
+    if video is not None:
+        from hps_core.audio import video_frame_times
+
+        count = len(video_frame_times(video)[0])
+    else:
+        from hps_core.images import list_images
+
+        count = len(list_images(images))
+    total = sum(wanted(i) and str(i) not in results for i in range(count)) if video is not None else \
+        sum(wanted(i) for i in range(count)) - resumed
 
     def todo():
         for key, rgb in source:
@@ -241,7 +251,7 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     done = 0
-    bar = tqdm(desc="localize", unit="frame", dynamic_ncols=True, disable=None)  # None: off unless a terminal
+    bar = Progress("localize", total=max(total, 0), unit="frame", log=log)
     pool = None
     try:
         import torch
@@ -263,8 +273,8 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
             results[key] = None if pose is None else pose_to_json(pose, digits=8)
             frame_stats[key] = stats
             done += 1
+            bar.set_postfix(f"localized {sum(v is not None for v in results.values())}")
             bar.update()
-            bar.set_postfix(localized=sum(v is not None for v in results.values()), refresh=False)
             if done % FLUSH_EVERY == 0:
                 flush()
         if pool is not None:  # a clean exit: terminate() would make pycolmap's signal handler print traces
@@ -274,7 +284,7 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
     finally:
         # Keep what was done (an interrupted run resumes from it); a run that failed before
         # its first frame leaves no output.
-        bar.close()
+        bar.close(finished=done > 0)
         if pool is not None:
             pool.terminate()  # on success the pool is already closed and joined
         if done:

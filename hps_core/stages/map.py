@@ -53,10 +53,10 @@ def _stamp(*parts) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
-def _progress(total: int, desc: str):
-    from tqdm import tqdm
+def _progress(total: int, desc: str, log=print):
+    from hps_core.progress import Progress
 
-    return tqdm(total=total, desc=desc, unit="img", leave=False, dynamic_ncols=True, disable=None)  # off unless a terminal
+    return Progress(desc, total=total, unit="photo", log=log)
 
 
 # ---------------------------------------------------------------- scan mode
@@ -142,7 +142,7 @@ def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: 
     targets = {k: perspective_target(c, fisheye_fov_deg=conf.fisheye_fov_deg) for k, c in cameras.items()}
     maps = {k: undistortion_maps(c, targets[k]) for k, c in cameras.items()}
     images, reused = [], 0
-    bar = _progress(len(poses), "map (scan)")
+    bar = _progress(len(poses), "map (scan)", log)
     for name in sorted(poses):
         cam_name, cam_to_world = poses[name]
         stamp = _stamp(_file_stamp(Path(images_dir) / name), cameras_json[cam_name], cam_to_world.tolist(),
@@ -206,7 +206,7 @@ def _previous(out: Path, mode: str) -> FeatureDatabase | None:
 
 def _extract_all(images_dir: Path, names: list[str], extractor, log) -> dict[str, Features]:
     feats = {}
-    bar = _progress(len(names), "features")
+    bar = _progress(len(names), "features", log)
     for name in names:
         feats[name] = extractor(to_gray(read_rgb(Path(images_dir) / name)))
         bar.update()

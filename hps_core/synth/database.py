@@ -87,6 +87,7 @@ def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int
                    max_stations: int | None = None, quality: int = 92, log=print) -> dict:
     """Render the rig's photos at every station into ``root/scene/database``."""
     from hps_blender.render import render_pinhole_views
+    from hps_core.progress import Progress
 
     root = Path(root)
     db = root / "scene" / "database"
@@ -104,8 +105,9 @@ def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int
             m[:3, :3] = Rotation.from_euler("z", yaw).as_matrix() @ rig_to_cam
             m[:3, 3] = position
             cam_to_world.append(m)
-        log(f"rendering {len(stations)} {camera.model} photos of the {name} camera")
-        views = render_pinhole_views(mesh_glb, np.stack(cam_to_world), pinhole.width, pinhole.height, pinhole.f)
+        views = render_pinhole_views(mesh_glb, np.stack(cam_to_world), pinhole.width, pinhole.height, pinhole.f,
+                                     blender_log=root / "work" / "logs" / "synth_blender.log")
+        bar = Progress(f"synth database ({name}, {camera.model})", total=len(stations), unit="photo", log=log)
         for k, (view, m) in enumerate(zip(views, cam_to_world)):
             image_name = f"{name}_{k:04d}.jpg"
             photo = distort(view, maps)
@@ -113,6 +115,8 @@ def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int
             assert ok
             write_atomic(db / "images" / image_name, jpg.tobytes())
             poses[image_name] = {"camera": name, **pose_to_json(m)}
+            bar.update()
+        bar.close()
     write_atomic(db / "cameras.json", json.dumps(cameras, indent=2) + "\n")
     write_atomic(db / "poses.json", json.dumps(poses, indent=1, sort_keys=True) + "\n")
     return {"stations": len(stations), "images": len(poses), "cameras": list(cameras)}

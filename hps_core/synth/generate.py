@@ -164,7 +164,7 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     step("database")
     if render:
         write_database(out, glb, layout, seed=seeds["database"], width=p.database_width,
-                       max_stations=p.database_stations, log=lambda *_: None)
+                       max_stations=p.database_stations, log=log)
     done("database")
 
     step("motion")
@@ -199,10 +199,19 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
 
         pinhole = covering_pinhole(camera, oversample=p.render_oversample)
         maps = distortion_maps(camera, pinhole)
-        views = render_pinhole_views(glb, cam_poses, pinhole.width, pinhole.height, pinhole.f)
+        from hps_core.progress import Progress
+
+        views = render_pinhole_views(glb, cam_poses, pinhole.width, pinhole.height, pinhole.f,
+                                     blender_log=out / "work" / "logs" / "synth_blender.log")
         audio_rate = 48000
         audio = clap_sound(audio_rate, len(cam_poses) / fps, clap_video, np.random.default_rng(seeds["audio"]))
-        write_video(out / "sensors" / "headcam.mp4", (distort(v, maps) for v in views), p.fps, audio, audio_rate)
+        with Progress("synth headcam", total=len(cam_poses), unit="frame", log=log) as bar:
+            def frames():
+                for view in views:
+                    yield distort(view, maps)
+                    bar.update()
+
+            write_video(out / "sensors" / "headcam.mp4", frames(), p.fps, audio, audio_rate)
     done("headcam")
 
     step("calibration")

@@ -543,7 +543,8 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
 
             t = time.perf_counter()
             background = next(iter(render_pinhole_views(files["glb"], c2w[None], ccam.width, ccam.height,
-                                                        float(ccam.params[0]))))
+                                                        float(ccam.params[0]),
+                                                        blender_log=root / "work" / "logs" / "synth_blender.log")))
             _write_png(out / "empty" / "colour.png", cv2.cvtColor(background, cv2.COLOR_RGB2BGR))
             t_render += time.perf_counter() - t
 

@@ -26,7 +26,8 @@ def write_queries(capture: Path, out: Path, keys: list[str], poses: np.ndarray, 
     pinhole = covering_pinhole(camera)
     maps = distortion_maps(camera, pinhole)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    views = render_pinhole_views(Path(capture) / "scene" / "mesh.glb", poses, pinhole.width, pinhole.height, pinhole.f)
+    views = render_pinhole_views(Path(capture) / "scene" / "mesh.glb", poses, pinhole.width, pinhole.height, pinhole.f,
+                                 blender_log=Path(capture) / "work" / "logs" / "synth_blender.log")
     for key, view in zip(keys, views):
         ok, png = cv2.imencode(".png", cv2.cvtColor(distort(view, maps), cv2.COLOR_RGB2BGR))
         write_atomic(out / "images" / f"{key}.png", png.tobytes())
