@@ -100,6 +100,8 @@ def build_core_wheel(root: Path, wheels: Path, log=print) -> Path:
         stage = Path(tmp) / "hps-core"
         shutil.copytree(root / "hps_core", stage / "hps_core", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         (stage / "pyproject.toml").write_text(_staging_pyproject(root))
+        for name in ("LICENSE", "NOTICE"):  # setuptools puts them into the wheel's metadata
+            shutil.copy2(root / name, stage / name)
         log(f"building the hps_core wheel from {root / 'hps_core'}")
         _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--wheel-dir", str(wheels), str(stage)])
     version = tomllib.loads((root / "pyproject.toml").read_text())["project"]["version"]

@@ -59,13 +59,14 @@ def test_the_zip_holds_the_extension_and_its_wheels_only(extension_zip):
     code = {n for n in names if n.startswith("hps_blender/")}
     assert code == {f"hps_blender/{p.name}" for p in (ROOT / "hps_blender").glob("*.py")} | {
         "hps_blender/build_info.json"}
-    assert names == {"blender_manifest.toml", "__init__.py"} | wheels | code
+    assert names == {"blender_manifest.toml", "__init__.py", "LICENSE", "NOTICE"} | wheels | code
     with zipfile.ZipFile(extension_zip) as z, zipfile.ZipFile(z.open("wheels/hps_core-0.1.0-py3-none-any.whl")) as w:
         core = set(w.namelist())
     for data in ("hps_core/body/data/anny_default.npz", "hps_core/synth/data/cmu_walk.npz",
                  "hps_core/body/vertex_sets/anny.json", "hps_core/io/schema/mvnx.xsd"):
         assert data in core
     assert not [n for n in core if n.startswith("hps_blender")]
+    assert "hps_core-0.1.0.dist-info/licenses/NOTICE" in core
 
 
 def _capture(root: Path, anny_body) -> tuple[Path, dict]:
