@@ -247,19 +247,23 @@ def camera_settings(camera) -> dict:
 
 def render_pinhole_views(scene_file: str | Path, cam_to_world: np.ndarray, width: int, height: int, focal_px: float,
                          shading: str = "TEXTURE", light: str = "STUDIO", clip=(0.02, 200.0),
-                         blender_log: str | Path | None = None):
+                         antialias: str = "FXAA", blender_log: str | Path | None = None):
     """Yield (H, W, 3) uint8 RGB Workbench renders of ``scene_file`` from each (4, 4)
     camera-to-world pose in ``cam_to_world`` (N, 4, 4), OpenCV camera axes, through a
     centred pinhole of ``focal_px`` pixels. ``light`` is Workbench's STUDIO (shaded) or
-    FLAT (the textures' own colours). Starts from an empty factory scene. Blender's own
-    output goes to ``blender_log`` (:class:`BlenderOutput`).
+    FLAT (the textures' own colours). ``antialias`` is Workbench's ``render_aa``: FXAA
+    (default) smooths edges at 104 ms a 631x361 frame of the demo scene on a CPU, against
+    51 ms for OFF and 257 ms for 8 samples (``scripts/bench_headcam_render.py``). Starts
+    from an empty factory scene. Blender's own output goes to ``blender_log``
+    (:class:`BlenderOutput`).
 
     A GLB is Y up, as glTF requires; Blender's importer turns it into the Z-up world."""
     with BlenderOutput(blender_log):
-        yield from _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, shading, light, clip)
+        yield from _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, shading, light, clip,
+                                         antialias)
 
 
-def _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, shading, light, clip):
+def _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, shading, light, clip, antialias):
     import tempfile
 
     import bpy
@@ -279,11 +283,14 @@ def _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, sha
     scene.display.shading.light = light
     scene.display.shading.color_type = shading
     scene.display.shading.show_cavity = False
+    scene.display.render_aa = antialias
     scene.view_settings.view_transform = "Standard"
     scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
     scene.render.image_settings.compression = 0  # the file only carries the pixels back: no time on zlib
+    # One render call per view: keying the camera and rendering chunks as an animation was
+    # measured no faster (102 against 100 ms a 631x361 frame).
     with tempfile.TemporaryDirectory() as tmp:
         scene.render.filepath = str(Path(tmp) / "view.png")
         for pose in np.asarray(cam_to_world, dtype=np.float64):

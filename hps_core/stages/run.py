@@ -64,7 +64,7 @@ def run_pipeline(capture, log=print) -> dict:
     return report
 
 
-def render_result(capture, overrides=(), last: int = -1, log=print) -> Path:
+def render_result(capture, overrides=(), last: int = -1, width: int = 640, height: int = 360, log=print) -> Path:
     """``work/render_fit.mp4``: the fit's video through Blender (``hps render``), split
     screen when the capture has its head-camera video; skipped when it is newer than
     ``work/result.npz`` and was made with the same settings. ``overrides``: the config
@@ -74,14 +74,14 @@ def render_result(capture, overrides=(), last: int = -1, log=print) -> Path:
         raise InputError(result, "no fit to render (run `hps fit` first)")
     split = capture.find_input("headcam") is not None
     out = capture.work / "render_fit.mp4"
-    digest = capture.config.digest("body") + f"render split={split} last={last}"
+    digest = capture.config.digest("body") + f"render split={split} last={last} size={width}x{height}"
     if capture.is_up_to_date(out, [result], digest):
         log(f"{out} is up to date")
         return out
     from hps_blender.video import render_capture_video  # Blender's side, imported only here
 
-    render_capture_video(capture.root, out, source="fit", split=split, last=last, log=log,
-                         overrides=tuple(overrides))
+    render_capture_video(capture.root, out, source="fit", split=split, last=last, width=width, height=height,
+                         log=log, overrides=tuple(overrides))
     capture.mark_done(out, digest)
     return out
 
@@ -95,6 +95,8 @@ def run_demo(out: Path, seed: int = 0, overrides=(), log=print) -> dict:
     from hps_core.synth.generate import synthesize
 
     out = Path(out)
+    t_start = time.perf_counter()
+    report: dict = {}
     seeds = out / "gt" / "seeds.json"
     if seeds.exists():
         made = json.loads(seeds.read_text())
@@ -107,14 +109,16 @@ def run_demo(out: Path, seed: int = 0, overrides=(), log=print) -> dict:
         own = {"scene", "sensors", "gt", "work", "capture.toml"}
         if out.exists() and any(p.name not in own for p in out.iterdir()):
             raise InputError(out, "is not empty and holds no synthetic capture; choose another --out")
-        log(f"== synth: the demo capture into {out} (about 10 minutes) ==")
-        synthesize(out, preset="demo", seed=seed, log=log)
+        log(f"== synth: the demo capture into {out} ==")
+        report["synth"] = {k: round(v, 2) for k, v in synthesize(out, preset="demo", seed=seed, log=log).items()}
     # Two localization processes: the demo's 1,800 frames are most of its run time.
     overrides = ["localize.workers=2", *overrides]
     capture = Capture.open(out, overrides)
-    report = run_pipeline(capture, log=log)
+    report.update(run_pipeline(capture, log=log))
     log("== render ==")
     t0 = time.perf_counter()
-    render_result(capture, overrides, log=log)
+    # 480x270 a panel (1440x270 split screen): 0.62 of the time of 640x360 (README, the demo).
+    render_result(capture, overrides, width=480, height=270, log=log)
     report["render"] = round(time.perf_counter() - t0, 2)
+    report["total"] = round(time.perf_counter() - t_start, 2)
     return report

@@ -51,6 +51,8 @@ class SynthPreset:
     # Pinhole render density relative to the lens centre's: below 1 the video is a little
     # softer (like a compressed action-camera video) and renders faster.
     render_oversample: float = 1.0
+    # Written into capture.toml as [localize] top_k when set: database images retrieved per frame.
+    localize_top_k: int | None = None
 
 
 PRESETS = {
@@ -58,7 +60,11 @@ PRESETS = {
     # room too (8 would not: its Kinects could not be localized).
     "tiny": SynthPreset(10.0, (320, 180), Fraction(30000, 1001), 0.01, 320, 16, 12),
     # demo: every station (44 for seed 0); its first 20 were mostly in a room the subject never enters.
-    "demo": SynthPreset(60.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15, render_oversample=0.75),
+    # 36 s hold one round of the motion: a walk to a seat, sitting, the walk into the other
+    # room, the stairs up and down. Of its 132 database photos, the 10 that retrieval ranks
+    # first localize a frame as well as the paper's 40, 2.3 times as fast (README, the demo).
+    "demo": SynthPreset(36.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15, render_oversample=0.75,
+                        localize_top_k=10),
     "bench": SynthPreset(180.0, None, Fraction(30, 1), 0.01, 480, None, 15),
 }
 
@@ -246,7 +252,8 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
                                        f'subject = "synthetic-{seed}"\n\n[body]\nmodel = "{model.name}"\n\n'
                                        '[inputs]\nimu = "sensors/imu.mvnx"\n'
                                        + ('headcam = "sensors/headcam.mp4"\n' if p.video and render else "")
-                                       + 'calibration = "sensors/calibration"\n')
+                                       + 'calibration = "sensors/calibration"\n'
+                                       + (f"\n[localize]\ntop_k = {p.localize_top_k}\n" if p.localize_top_k else ""))
     done("gt")
 
     if kinects:
