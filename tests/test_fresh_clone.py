@@ -39,8 +39,8 @@ def test_a_fresh_clone_runs_the_demo_chain_on_its_own(tmp_path):
     _clone(clone)
     home.mkdir()
     assert sorted(p.name for p in site.iterdir()) == ["hps"] and not (site / "shared").exists()
-    env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("HPS_", "ANNY_", "PYTHON", "VIRTUAL_ENV", "PIP_"))}
+    # The machine's pip settings stay (PIP_FIND_LINKS may be where its CPU torch wheel lies).
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("HPS_", "ANNY_", "PYTHON", "VIRTUAL_ENV"))}
     base_python = str(Path(sys._base_executable).resolve())
     env.update(HOME=str(home), PIP_CACHE_DIR=_pip_cache(), OMP_NUM_THREADS="1")
     env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if ".venv" not in p)
@@ -51,6 +51,8 @@ def test_a_fresh_clone_runs_the_demo_chain_on_its_own(tmp_path):
         return result
 
     run("make", "install", f"PYTHON={base_python}", timeout=1800)
+    freeze = run(str(clone / ".venv" / "bin" / "python"), "-m", "pip", "freeze", timeout=120).stdout
+    assert "torch==2.13.0" in freeze and "nvidia-" not in freeze, "a CUDA build of torch was installed"
     hps = str(clone / ".venv" / "bin" / "hps")
     synth = run(hps, "synth", "--preset", "tiny", "--seed", "2", "--out", str(capture), timeout=900)
     pipeline = run(hps, "run", str(capture), timeout=1800)
