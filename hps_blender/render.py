@@ -247,14 +247,16 @@ def camera_settings(camera) -> dict:
 
 def render_pinhole_views(scene_file: str | Path, cam_to_world: np.ndarray, width: int, height: int, focal_px: float,
                          shading: str = "TEXTURE", light: str = "STUDIO", clip=(0.02, 200.0),
-                         antialias: str = "FXAA", blender_log: str | Path | None = None):
+                         antialias: str = "5", blender_log: str | Path | None = None):
     """Yield (H, W, 3) uint8 RGB Workbench renders of ``scene_file`` from each (4, 4)
     camera-to-world pose in ``cam_to_world`` (N, 4, 4), OpenCV camera axes, through a
     centred pinhole of ``focal_px`` pixels. ``light`` is Workbench's STUDIO (shaded) or
-    FLAT (the textures' own colours). ``antialias`` is Workbench's ``render_aa``: FXAA
-    (default) smooths edges at 104 ms a 631x361 frame of the demo scene on a CPU, against
-    51 ms for OFF and 257 ms for 8 samples (``scripts/bench_headcam_render.py``). Starts
-    from an empty factory scene. Blender's own output goes to ``blender_log``
+    FLAT (the textures' own colours). ``antialias`` is Workbench's ``render_aa``, the
+    main cost of a view: 5 samples (default) take 199 ms a 631x361 frame of the demo scene
+    on a CPU, 8 samples 321 ms, FXAA 115 ms and OFF 54 ms
+    (``scripts/bench_headcam_render.py``). FXAA's and OFF's frames made the localizer go
+    wrong on 15 of 180 demo frames, against 8 with 8 samples and 9 with 5. Starts from an
+    empty factory scene. Blender's own output goes to ``blender_log``
     (:class:`BlenderOutput`).
 
     A GLB is Y up, as glTF requires; Blender's importer turns it into the Z-up world."""

@@ -143,6 +143,9 @@ class FitSection:
     # than eta is inconsistent; the filter iterates until the camera's top speed is below eps.
     filter_eta: float = 2.0  # m/s: about 4 sigma of the speed noise of 1 cm localization noise at 30 fps
     filter_eps: float = 4.0  # m/s
+    # The longest run of wrong localizations the filter rejects in one piece. 1 s missed the
+    # demo's 2 s of frames snapped onto the wrong wall at the top of its stairs.
+    filter_max_run_s: float = 2.0
     mount_segment_s: float = 5.0  # the camera mount is fitted with a free IMU alignment per segment this long
     # Energy weights.
     w_self: float = 1.0

@@ -36,6 +36,7 @@ def main(argv=None) -> int:
     poses = np.stack([pose_from_json(gt[str(k)]) for k in range(0, len(gt), step)][:args.frames])
     pinhole = covering_pinhole(Camera.load(args.capture / "gt" / "camera.json"), oversample=args.oversample)
     times = {}
+    next(iter(render_pinhole_views(args.capture / "scene" / "mesh.glb", poses[:1], 64, 36, 40.0)))  # Blender's start-up
     for aa in ("8", "5", "FXAA", "OFF"):
         t0 = time.perf_counter()
         n = sum(1 for _ in render_pinhole_views(args.capture / "scene" / "mesh.glb", poses, pinhole.width,

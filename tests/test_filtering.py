@@ -65,6 +65,22 @@ def test_bursts_of_consecutive_outliers_are_found_whole():
     assert np.linalg.norm(res.t_f - truth, axis=1)[sorted(expected)].max() < 0.05
 
 
+def test_a_two_second_snap_onto_one_wrong_place_goes_whole():
+    # The demo's failure: 2 s of frames snapped onto the same wrong wall, 2 m off, each with
+    # its own noise.
+    from hps_core.config import FitSection
+
+    truth, imu, cam, rng = walk(seed=7)
+    snap = np.arange(400, 460)
+    cam[snap] += np.array([1.6, -1.2, 0.3])
+    res = filter_localization(cam, imu, FPS, max_outlier_run_s=FitSection().filter_max_run_s)
+    assert removed_set(res) == set(snap.tolist()) and res.iterations < 10
+    assert np.linalg.norm(res.t_f - truth, axis=1)[snap].max() < 0.1
+    # A one-second run length cannot take it in one piece: good frames go, or wrong ones stay.
+    short = filter_localization(cam, imu, FPS, max_outlier_run_s=1.0)
+    assert removed_set(short) != set(snap.tolist())
+
+
 def test_outliers_next_to_and_between_gaps():
     truth, imu, cam, rng = walk(seed=3)
     gaps = [np.arange(100, 101), np.arange(200, 205), np.arange(400, 420), np.arange(600, 640)]

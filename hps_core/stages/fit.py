@@ -48,6 +48,8 @@ from hps_core.capture import atomic_path, write_atomic
 from hps_core.config import Config, FitSection
 from hps_core.errors import InputError, read_json
 from hps_core.outputs import read_localization
+
+FILTER_ROUNDS = 100  # Algorithm 1's rounds of rejection at most
 from hps_core import energies as E
 
 ALGORITHMS = ("main", "modified")
@@ -137,11 +139,16 @@ def filter_and_init(model: BodyModel, inputs: FitInputs, conf: FitSection, scene
     from hps_core.filtering import filter_localization
 
     head_rot, head_pos = head_track(model, inputs.imu_pose, inputs.imu_trans)
-    filt = filter_localization(inputs.loc_pos, head_pos, inputs.fps, eta=conf.filter_eta, eps=conf.filter_eps)
+    filt = filter_localization(inputs.loc_pos, head_pos, inputs.fps, eta=conf.filter_eta, eps=conf.filter_eps,
+                               max_outlier_run_s=conf.filter_max_run_s, max_iterations=FILTER_ROUNDS)
     localized = np.isfinite(inputs.loc_pos[:, 0])
     valid = ~filt.invalid
     log(f"filter: {int(localized.sum())} of {len(localized)} frames localized, {int(filt.removed.sum())} "
         f"rejected as outliers in {filt.iterations} iteration(s), {int(filt.invalid.sum())} bridged by the IMU")
+    if filt.iterations >= FILTER_ROUNDS:
+        log(f"filter: warning: stopped at its cap of {FILTER_ROUNDS} rounds with camera and IMU still disagreeing; "
+            "a run of wrong localizations longer than fit.filter_max_run_s "
+            f"({conf.filter_max_run_s} s) may remain")
     if valid.sum() < 3:
         raise InputError("localization", f"only {int(valid.sum())} localized frames survive the filter; "
                                          "the alignment needs at least 3")
