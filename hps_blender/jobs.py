@@ -14,7 +14,8 @@ Off a terminal the fit logs one line per window once it is done
     fitting 299 frames in 4 window(s) of 100, 300 Adam steps each, algorithm modified
     fit modified: window 1/4 (frames 0-99) in 7.9 s, checkpoint window_0000.npz
 
-and its checkpoints in ``work/fit/<algorithm>/`` make the next run resume. The renderer
+besides a timed progress line every 10 s (``hps_core.progress``), and its checkpoints in
+``work/fit/<algorithm>/`` make the next run resume. The renderer
 logs ``render: <what> NN%`` lines (``hps_blender/video.py``).
 """
 from __future__ import annotations
@@ -32,7 +33,9 @@ from pathlib import Path
 RUNNING, DONE, FAILED, CANCELLED = "running", "done", "failed", "cancelled"
 GRACE_S = 5.0
 _WINDOWS = re.compile(r"fitting \d+ frames in (\d+) window")
-_WINDOW_DONE = re.compile(r"\bwindow (\d+)/(\d+)\b")
+# "fit main: window 2/4 (frames 99-198) in 3.0 s, ...": a window is done. The timed progress
+# lines ("fit main: 450/1200 steps (38%), ... [window 2/4]") name the window under way.
+_WINDOW_DONE = re.compile(r"^fit \w+: window (\d+)/(\d+) \(frames")
 _PERCENT = re.compile(r"^render: (.*?)\s(\d+)%$")
 _ERROR_PREFIXES = ("hps: error: ", "hps: internal error: ", "hps: interrupted")
 _EOF = None
@@ -41,8 +44,8 @@ _EOF = None
 def parse_progress(line: str, windows: int | None) -> tuple[int | None, int | None]:
     """(windows finished, windows in all) that a fit's log line tells, (None, windows) when
     it tells nothing new. ``windows``: the count known so far."""
-    m = _WINDOW_DONE.search(line)
-    if m and line.lstrip().startswith("fit "):
+    m = _WINDOW_DONE.search(line.strip())
+    if m:
         return int(m.group(1)), int(m.group(2))
     m = _WINDOWS.search(line)
     if m:

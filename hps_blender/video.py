@@ -494,7 +494,8 @@ def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathL
     t0 = time.perf_counter()
     from .render import BlenderOutput
 
-    blender_log = Path(capture_dir) / "work" / "logs" / "render_blender.log"
+    # Nothing is written into a folder that is not a capture (the scene's check names it).
+    blender_log = Path(capture_dir) / "work" / "logs" / "render_blender.log" if Path(capture_dir).is_dir() else None
     with _Interrupt() as interrupt, BlenderOutput(blender_log):
         rs = build_render_scene(capture_dir, source, first, last, split=split, log=log, overrides=overrides)
         configure_engine(rs.scene, engine, width, height)

@@ -77,6 +77,8 @@ def test_parse_progress_reads_the_fits_lines():
     assert parse_progress(line, 19) == (3, 19)
     assert parse_progress("resumed 2 window(s) from /x/work/fit/main", 4) == (None, 4)
     assert parse_progress("filter: 284 of 299 frames localized", None) == (None, None)
+    # The timed progress line names the window under way, not a finished one.
+    assert parse_progress("fit main: 450/1200 steps (38%), 31.2 steps/s, about 24 s left [window 2/4]", 4) == (None, 4)
 
 
 def test_a_capture_without_inputs_fails_with_the_cli_error(start_job, tmp_path):
