@@ -29,6 +29,7 @@ import numpy as np
 from hps_core.camera import PARAM_COUNT, Camera
 from hps_core.errors import InputError
 from hps_core.images import IMAGE_SUFFIXES
+from hps_core.progress import EVERY_S
 from hps_core.synth.checkerboard import board_corners
 
 CALIBRATION_MODELS = ("OPENCV", "FULL_OPENCV", "PINHOLE")
@@ -374,12 +375,19 @@ def make_camera(views: list[View], rejected: list[tuple[str, str]], size: tuple[
 # --- inputs ---------------------------------------------------------------------------------------
 
 
+_last_plain = [0.0]
+
+
 def tty_progress(message: str) -> None:
-    """One status line on stderr, rewritten in place, and only on a terminal: an error must
-    stay the one line on stderr that scripts see. An empty message clears the line."""
+    """A running status: on a terminal one line on stderr, rewritten in place (an empty
+    message clears it); off a terminal (a log, a pipe) the message as a plain line on stdout
+    at most every 10 s, so that stderr keeps only an error, the one line scripts look for."""
     if sys.stderr.isatty():
         sys.stderr.write("\r\033[K" + message[:150])
         sys.stderr.flush()
+    elif message and time.monotonic() - _last_plain[0] >= EVERY_S:
+        _last_plain[0] = time.monotonic()
+        print(message, flush=True)
 
 
 def image_views(folder: Path, cols: int, rows: int, conf: dict, progress: Callable[[str], None] = tty_progress,

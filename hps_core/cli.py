@@ -435,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.set_defaults(func=_cmd_gt)
 
     p = add("demo", help="the synthetic demo end to end: hps synth --preset demo, then hps run",
-            description="Write the synthetic demo capture (36 s of video; once) and run every stage on it, then "
+            description="Write the synthetic demo capture (30 s of video; once) and run every stage on it, then "
                         "render the fit's video: about 13 minutes on 2 cores. Prints where the outputs are and the "
                         "seconds of every step; a rerun resumes where it stopped.")
     p.add_argument("--out", default="demo_out", help="the demo capture folder (default demo_out)")

@@ -653,13 +653,16 @@ class SceneSurface:
         self.normals = np.asarray(normals, np.float32)
         self.tree = cKDTree(self.points)
 
-    def signed_distance(self, query: np.ndarray) -> np.ndarray:
+    def signed_distance(self, query: np.ndarray, max_distance: float = np.inf) -> np.ndarray:
         """(M,) float64 distance from each (M, 3) query to its nearest scan point, negative
-        where the query lies behind that point's normal (inside the scene)."""
+        where the query lies behind that point's normal (inside the scene); +inf for queries
+        with no scan point within ``max_distance`` (a bounded search gives up early)."""
         query = np.asarray(query, np.float64).reshape(-1, 3)
-        dist, idx = self.tree.query(query, workers=-1)
+        dist, idx = self.tree.query(query, distance_upper_bound=max_distance, workers=-1)
+        found = np.isfinite(dist)
+        idx = np.where(found, idx, 0)
         side = np.einsum("ij,ij->i", query - self.points[idx], self.normals[idx])
-        return np.where(side < 0, -dist, dist)
+        return np.where(found, np.where(side < 0, -dist, dist), np.inf)
 
 
 def signed_distance(points: np.ndarray, normals: np.ndarray, query: np.ndarray) -> np.ndarray:

@@ -43,3 +43,14 @@ def test_a_terminal_gets_the_bar_and_no_lines(capsys):
         assert bar.terminal
         bar.update(5)
     assert lines == [] and "map" in capsys.readouterr().err
+
+
+def test_calibrations_status_line_off_a_terminal(capsys, monkeypatch):
+    import hps_core.calibrate as calibrate
+
+    monkeypatch.setattr(calibrate, "_last_plain", [0.0])
+    calibrate.tty_progress("calibrate: frame 10/900, board in 3 of 10 sampled")
+    calibrate.tty_progress("calibrate: frame 20/900, board in 5 of 20 sampled")  # within 10 s: not shown
+    calibrate.tty_progress("")
+    seen = capsys.readouterr()
+    assert seen.out.splitlines() == ["calibrate: frame 10/900, board in 3 of 10 sampled"] and seen.err == ""

@@ -218,6 +218,9 @@ def test_signed_distance_known_values():
     surface = SceneSurface(points, normals)
     np.testing.assert_allclose(surface.signed_distance(query), expected, atol=1e-6)
     np.testing.assert_allclose(signed_distance(points, normals, query[:2]), expected[:2], atol=1e-6)
+    # A bounded search: the same within the bound, +inf beyond it.
+    bounded = surface.signed_distance(query, max_distance=0.15)
+    np.testing.assert_allclose(bounded, [np.inf, -0.05, np.inf, -0.1, 0.1], atol=1e-6)
 
 
 def test_save_load_round_trip(scene, tmp_path):

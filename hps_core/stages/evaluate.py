@@ -271,7 +271,7 @@ class ScanDistance:
         sd = np.full(len(query), np.inf)
         near = np.flatnonzero(dist < reach)
         if len(near):
-            exact = np.asarray(self.surface.signed_distance(query[near]), np.float64)
+            exact = np.asarray(self.surface.signed_distance(query[near], max_distance=NEAR_M), np.float64)
             sd[near] = np.where(np.abs(exact) <= NEAR_M, exact, np.inf)
         return sd
 

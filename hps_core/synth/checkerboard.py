@@ -5,6 +5,8 @@ anti-aliasing. No GL, no Blender: the distortion is the camera model's own.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -18,6 +20,16 @@ def board_corners(cols: int, rows: int, square: float) -> np.ndarray:
     return np.stack([x.ravel() * square, y.ravel() * square, np.zeros(x.size)], axis=1)
 
 
+@functools.lru_cache(maxsize=2)
+def _subpixel_rays(model: str, width: int, height: int, params: tuple, s: int) -> np.ndarray:
+    """(N, 3) camera-frame rays of the s x s subpixels of every pixel: the same for every
+    photo of one camera, and most of a photo's time (the lens is undistorted iteratively)."""
+    u, v = np.meshgrid((np.arange(width * s) + 0.5) / s - 0.5, (np.arange(height * s) + 0.5) / s - 0.5)
+    rays = Camera(model, width, height, np.asarray(params)).pixel_rays(np.stack([u.ravel(), v.ravel()], axis=1))
+    rays.setflags(write=False)
+    return rays
+
+
 def render_checkerboard(camera: Camera, rvec: np.ndarray, tvec: np.ndarray, cols: int, rows: int,
                         square: float, supersample: int = 3, rng: np.random.Generator | None = None,
                         noise: float = 2.0) -> np.ndarray:
@@ -26,8 +38,7 @@ def render_checkerboard(camera: Camera, rvec: np.ndarray, tvec: np.ndarray, cols
     background, with a white margin of one square around the pattern."""
     s = supersample
     w, h = camera.width, camera.height
-    u, v = np.meshgrid((np.arange(w * s) + 0.5) / s - 0.5, (np.arange(h * s) + 0.5) / s - 0.5)
-    rays = camera.pixel_rays(np.stack([u.ravel(), v.ravel()], axis=1))  # (N, 3) camera frame
+    rays = _subpixel_rays(camera.model, w, h, tuple(np.asarray(camera.params, float).tolist()), s)
     r = Rotation.from_rotvec(rvec).as_matrix()
     # Board plane: points r @ [x, y, 0] + t. Ray origin at 0: lambda ray = r @ p + t.
     normal = r[:, 2]

@@ -60,10 +60,12 @@ PRESETS = {
     # room too (8 would not: its Kinects could not be localized).
     "tiny": SynthPreset(10.0, (320, 180), Fraction(30000, 1001), 0.01, 320, 16, 12),
     # demo: every station (44 for seed 0); its first 20 were mostly in a room the subject never enters.
-    # 36 s hold one round of the motion: a walk to a seat, sitting, the walk into the other
-    # room, the stairs up and down. Of its 132 database photos, the 10 that retrieval ranks
-    # first localize a frame as well as the paper's 40, 2.3 times as fast (README, the demo).
-    "demo": SynthPreset(36.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15, render_oversample=0.75,
+    # 30 s: a walk to a seat, sitting down and standing up, the walk into the other room and
+    # up the stairs to the landing. Of its 132 database photos, the 10 that retrieval ranks
+    # first localize a frame as well as the paper's 40, 2.3 times as fast; rendering at 0.6
+    # of the lens centre's density takes 0.81 of the time of 0.75, with the same accuracy
+    # (README, the demo).
+    "demo": SynthPreset(30.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15, render_oversample=0.6,
                         localize_top_k=10),
     "bench": SynthPreset(180.0, None, Fraction(30, 1), 0.01, 480, None, 15),
 }
