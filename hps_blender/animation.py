@@ -74,7 +74,7 @@ def bone_channels(arm, pose: np.ndarray, trans: np.ndarray):
     """The F-curve channels that pose the HPS armature ``arm`` with a (T, 24, 3) axis-angle
     ``pose`` and (T, 3) pelvis positions ``trans`` (world; the armature at the origin)."""
     from hps_core.body.skeleton import JOINT_NAMES
-    from hps_core.rotations import matrix_to_wxyz, rotvec_to_matrix
+    from hps_core.geometry.rotations import matrix_to_wxyz, rotvec_to_matrix
 
     from .rig import bone_rest_rotations
 
@@ -103,7 +103,7 @@ def animate_body(arm, pose: np.ndarray, trans: np.ndarray, first_frame: int = 0,
 def set_camera_intrinsics(cam_data, camera) -> None:
     """Field of view and principal point of a camera (an hps_core Camera or its camera.json
     entry); distortion is not modelled."""
-    from hps_core.camera import Camera
+    from hps_core.geometry.camera import Camera
 
     from .render import camera_settings
 
@@ -117,7 +117,7 @@ def set_camera_intrinsics(cam_data, camera) -> None:
 def camera_channels(cam_to_world: np.ndarray):
     """Location and quaternion channels of a Blender camera object following (T, 4, 4)
     camera-to-world poses in OpenCV camera axes."""
-    from hps_core.rotations import matrix_to_wxyz
+    from hps_core.geometry.rotations import matrix_to_wxyz
 
     poses = np.asarray(cam_to_world, np.float64)
     quats = continuous_quaternions(matrix_to_wxyz(poses[:, :3, :3] @ CV_TO_BLENDER))
@@ -196,7 +196,7 @@ def replace_collection(name: str, parent=None):
 
 def import_playback(playback, arm, tracks: dict | None = None, camera: dict | None = None, scene=None,
                     first_frame: int = 0):
-    """Show a :class:`hps_core.playback.Playback` in Blender: key the body armature ``arm``
+    """Show a :class:`hps_core.render.playback.Playback` in Blender: key the body armature ``arm``
     on every frame, add the head camera (when the motion has one) and the trajectories
     ``tracks`` (name -> (T, 3), NaN gaps) with the contact frames marked on the body's
     contact points. Sets the scene's frame rate and range. Returns the created objects."""

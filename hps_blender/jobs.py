@@ -250,7 +250,8 @@ class FitJob(CliJob):
         self.command = list(command) if command else default_cli()
         self.extra_args = list(extra_args)
         if log_path is None and self.capture.is_dir():
-            log_path = self.capture / "work" / "logs" / f"fit_{algorithm}.log"
+            from hps_core.outputs import log_file
+            log_path = log_file(self.capture, f"fit_{algorithm}")
         super().__init__(self.argv, log_path, cwd=str(self.capture) if self.capture.is_dir() else None,
                          grace_s=grace_s)
         self.windows: int | None = None

@@ -30,7 +30,8 @@ def _import_result(scene, job) -> str:
     kwargs = {}
     try:
         if "filepath" in op.get_rna_type().properties.keys():
-            kwargs["filepath"] = str(job.capture / "work" / "fit" / job.algorithm / "result.npz")
+            from hps_core.outputs import fit_result
+            kwargs["filepath"] = str(fit_result(job.capture, job.algorithm))
     except KeyError:
         return ""
     override = {"scene": scene}

@@ -30,9 +30,9 @@ def render_request(settings, blend_path: str = ""):
     from pathlib import Path
 
     from hps_core.errors import InputError
-    from hps_core.playback import SOURCE_FILES
+    from hps_core.outputs import SOURCE_FILES
 
-    from .video import check_output, default_output
+    from hps_core.outputs import check_mp4, render_output
 
     if not settings.capture_dir.strip():
         raise InputError("Capture", "no capture folder set (HPS panel > Capture)")
@@ -47,10 +47,10 @@ def render_request(settings, blend_path: str = ""):
         raise InputError(capture / "scene", "no scene to render: neither scene/mesh.* nor scene/scan.ply")
     out_text = settings.render_out.strip()
     if not out_text or (out_text.startswith("//") and not blend_path):
-        out = default_output(capture, source)  # "//" means beside the .blend file: there is none yet
+        out = render_output(capture, source)  # "//" means beside the .blend file: there is none yet
     else:
         out = Path(bpy.path.abspath(out_text)).expanduser()
-    out = check_output(out).resolve()
+    out = check_mp4(out).resolve()
     width, height = settings.render_width, settings.render_height
     if width % 2 or height % 2:
         raise InputError("Render size", f"{width}x{height}: H.264 needs even sizes")
@@ -145,7 +145,8 @@ class HPS_OT_render_video(bpy.types.Operator):
         except InputError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        log_path = capture / "work" / "logs" / f"render_{context.scene.hps.result_source}.log"
+        from hps_core.outputs import log_file
+        log_path = log_file(capture, f"render_{context.scene.hps.result_source}")
         try:
             job = RenderJob([*command, *args], log_path, out).start()
         except OSError as exc:

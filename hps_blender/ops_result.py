@@ -6,14 +6,11 @@ import bpy
 
 def camera_entry(capture):
     """The head camera's camera.json entry: the calibrated one, else the ground truth's."""
-    for rel in ("work/camera.json", "gt/camera.json"):
-        path = capture / rel
-        if path.exists():
-            from hps_core.errors import read_json
+    from hps_core.outputs import capture_camera
 
-            data = read_json(path, "camera")
-            if isinstance(data, dict) and {"model", "width", "height", "params"} <= set(data):
-                return data
+    data, _ = capture_camera(capture)
+    if isinstance(data, dict) and {"model", "width", "height", "params"} <= set(data):
+        return data
     return None  # no camera file: the head camera keeps Blender's default lens
 
 
@@ -24,7 +21,7 @@ def import_result(context, settings):
     from pathlib import Path
 
     from hps_core.errors import InputError
-    from hps_core.playback import load_playback, trajectories
+    from hps_core.render.playback import load_playback, trajectories
 
     from .animation import import_playback
     from .ops_body import load_model

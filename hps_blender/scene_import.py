@@ -71,7 +71,7 @@ class SceneData:
     colors: np.ndarray | None = None  # (N, 3) uint8 sRGB, None when the file has none
     scan_total: int = 0  # points in the file (before max_points)
     views: list[DatabaseView] = field(default_factory=list)
-    cameras: dict = field(default_factory=dict)  # name -> hps_core.camera.Camera
+    cameras: dict = field(default_factory=dict)  # name -> hps_core.geometry.camera.Camera
 
 
 # --------------------------------------------------------------------------- sources
@@ -137,16 +137,16 @@ def read_scan(path, max_points: int = 0, progress=None, should_stop=None) -> tup
     at most ``max_points`` of them (0: all) spread evenly over the file, and the file's
     point count. Points with a non-finite coordinate are dropped.
 
-    A binary PLY is read straight from the file (``hps_core.scene_field.read_ply_vertices``)
+    A binary PLY is read straight from the file (``hps_core.geometry.scene_field.read_ply_vertices``)
     in chunks of :data:`CHUNK` points: ``progress(fraction)`` after each, and
     :class:`LoadCancelled` when ``should_stop()`` turns true. Other PLYs go through trimesh."""
-    from hps_core.scene_field import read_ply_vertices
+    from hps_core.geometry.scene_field import read_ply_vertices
 
     path = Path(path)
     require_file(path)
     props = read_ply_vertices(path)
     if props is None:  # ASCII, or vertices after another element: the core's trimesh reader
-        from hps_core.scene_io import load_scan
+        from hps_core.geometry.scene_io import load_scan
 
         points, colors = load_scan(path)
         props = {"x": points[:, 0], "y": points[:, 1], "z": points[:, 2]}
@@ -186,7 +186,7 @@ def read_database(poses_path, cameras_path) -> tuple[list[DatabaseView], dict]:
     """The posed photos of ``poses.json`` ({image: {camera, position, quaternion}},
     camera-to-world, OpenCV axes) sorted by name, and the cameras of ``cameras.json``
     ({name: camera.json entry}) they use."""
-    from hps_core.camera import Camera, pose_from_json
+    from hps_core.geometry.camera import Camera, pose_from_json
 
     poses_json = read_json(poses_path, "poses")
     cameras_json = read_json(cameras_path, "cameras")

@@ -2,7 +2,7 @@
 
 :func:`render_capture_video` starts from an empty file, imports the scene (the mesh with
 its textures, or the scan as coloured splats), builds the body, keys it with a
-:class:`hps_core.playback.Playback`, adds a third-person follow camera and renders frames
+:class:`hps_core.render.playback.Playback`, adds a third-person follow camera and renders frames
 ``first..last``:
 
 - plain: Blender renders straight to H.264, in chunks of frames (no Python per frame);
@@ -53,51 +53,30 @@ def engine_id(name: str) -> str:
     raise InputError("--engine", f"unknown render engine {name!r} (known: {', '.join(ENGINES)})")
 
 
-def default_output(capture_dir: str | os.PathLike, source: str) -> Path:
-    return Path(capture_dir) / "work" / f"render_{source}.mp4"
-
-
-def capture_camera(capture_dir: str | os.PathLike) -> tuple[dict | None, Path | None]:
-    """The head camera's camera.json entry and its path: ``work/camera.json`` (from ``hps
-    calibrate``), else ``gt/camera.json``; (None, None) when there is neither."""
-    from hps_core.errors import read_json
-
-    for rel in ("work/camera.json", "gt/camera.json"):
-        path = Path(capture_dir) / rel
-        if path.exists():
-            return read_json(path, "camera"), path
-    return None, None
-
-
-def look_at_quaternions(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+def look_at_quaternions(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     """(T, 4) w, x, y, z rotations of a Blender camera (looking down its -Z, +Y up) at
-    ``eye`` (T, 3) looking at ``target`` (T, 3), its horizon level."""
-    from hps_core.rotations import matrix_to_wxyz
+    ``eye`` (T, 3) looking at ``target`` (T, 3), its horizon level: the OpenCV camera of
+    :func:`hps_core.geometry.camera.look_at` turned onto Blender's camera axes."""
+    from hps_core.geometry.camera import look_at
+    from hps_core.geometry.rotations import matrix_to_wxyz
 
     from .animation import continuous_quaternions
+    from .render import _CV_TO_BLENDER
 
-    forward = np.asarray(target, np.float64) - np.asarray(eye, np.float64)
-    forward /= np.maximum(np.linalg.norm(forward, axis=1, keepdims=True), 1e-9)
-    right = np.cross(forward, np.asarray(up, np.float64))
-    # Looking straight up or down: any horizontal right vector will do.
-    degenerate = np.linalg.norm(right, axis=1) < 1e-6
-    right[degenerate] = (1.0, 0.0, 0.0)
-    right /= np.linalg.norm(right, axis=1, keepdims=True)
-    cam_up = np.cross(right, forward)
-    rot = np.stack([right, cam_up, -forward], axis=2)  # columns: camera x, y, z in the world
+    rot = look_at(eye, target)[:, :3, :3] @ np.asarray(_CV_TO_BLENDER, np.float64)
     return continuous_quaternions(matrix_to_wxyz(rot))
 
 
 def add_follow_camera(playback, collection, name: str = "HPS_follow_cam", fov_deg: float = FOLLOW_FOV_DEG,
                       margin_m: float = 0.25):
     """A camera object keyed on every frame of ``playback`` that follows its pelvis from
-    behind (:func:`hps_core.playback.follow_camera`).
+    behind (:func:`hps_core.render.playback.follow_camera`).
 
     Indoors the eye is often behind a wall, so the near clip plane is keyed too: it cuts
     everything nearer than ``margin_m`` in front of the body's nearest joint (a dollhouse
     cut; the floor in view lies farther away)."""
     import bpy
-    from hps_core.playback import body_facing, follow_camera
+    from hps_core.render.playback import body_facing, follow_camera
 
     from .animation import keyframe_channels
 
@@ -164,7 +143,7 @@ def _scene_objects_added(before: set) -> list:
 def read_scan_splats(path: Path, max_points: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """(N, 3) float32 points, (N, 3) uint8 sRGB colours or None, and (N, 3) unit normals or
     None, of at most ``max_points`` scan points spread evenly over the file."""
-    from hps_core.scene_field import read_ply_vertices
+    from hps_core.geometry.scene_field import read_ply_vertices
 
     from .scene_import import even_indices, read_scan
 
@@ -263,7 +242,8 @@ def build_render_scene(capture_dir: str | os.PathLike, source: str = "fit", firs
     from hps_core.body import load_body_model
     from hps_core.capture import Capture
     from hps_core.errors import InputError
-    from hps_core.playback import SOURCES, load_playback
+    from hps_core.outputs import CAMERA_FILES, capture_camera
+    from hps_core.render.playback import SOURCES, load_playback
 
     from .animation import colour_material, import_playback
     from .rig import build_body
@@ -280,7 +260,7 @@ def build_render_scene(capture_dir: str | os.PathLike, source: str = "fit", firs
         if playback.cam_poses is None:
             raise InputError(playback.path, "has no head camera (camera mount) for the split screen")
         if camera is None:
-            raise InputError(capture.root / "work" / "camera.json",
+            raise InputError(capture.root / CAMERA_FILES[0],
                              "the split screen needs the head camera's intrinsics (run `hps calibrate`)")
         if headcam is None:
             raise InputError(capture.root / "sensors", "the split screen needs the head-camera video")
@@ -457,17 +437,6 @@ def _render_chunks(rs: RenderScene, phase: str, target, phases: _Phases, interru
     scene.frame_start, scene.frame_end = rs.first, rs.last
 
 
-def check_output(out_mp4: str | os.PathLike) -> Path:
-    from hps_core.errors import InputError
-
-    out = Path(out_mp4).expanduser()
-    if out.suffix.lower() != ".mp4":
-        raise InputError(out, f"the output must be an .mp4 file, not {out.suffix or 'a name without a suffix'!r}")
-    if out.is_dir():
-        raise InputError(out, "the output is a folder, not an .mp4 file")
-    return out
-
-
 def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathLike | None = None,
                          source: str = "fit", width: int = 640, height: int = 360,
                          engine: str = "BLENDER_WORKBENCH", split: bool = False, audio: bool = True,
@@ -484,8 +453,10 @@ def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathL
     for that source, no scene, a bad output suffix, an empty frame range."""
     from hps_core.capture import atomic_path
     from hps_core.errors import InputError
+    from hps_core.media.video import audio_clip, write_mp4
+    from hps_core.outputs import check_mp4, log_file, render_output
 
-    out = check_output(out_mp4 or default_output(capture_dir, source))
+    out = check_mp4(out_mp4 or render_output(capture_dir, source))
     engine = engine_id(engine)
     width, height = int(width), int(height)
     if width < 16 or height < 16 or width % 2 or height % 2:
@@ -495,7 +466,7 @@ def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathL
     from .render import BlenderOutput
 
     # Nothing is written into a folder that is not a capture (the scene's check names it).
-    blender_log = Path(capture_dir) / "work" / "logs" / "render_blender.log" if Path(capture_dir).is_dir() else None
+    blender_log = log_file(capture_dir, "render_blender") if Path(capture_dir).is_dir() else None
     with _Interrupt() as interrupt, BlenderOutput(blender_log):
         rs = build_render_scene(capture_dir, source, first, last, split=split, log=log, overrides=overrides)
         configure_engine(rs.scene, engine, width, height)
@@ -528,61 +499,11 @@ def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathL
 
 # -- split screen ------------------------------------------------------------------------
 
-def undistort_maps(camera: dict, size: tuple[int, int] | None = None):
-    """cv2.remap maps that undistort a frame of the camera.json entry ``camera`` onto the
-    pinhole of the same K and size (the one the virtual view uses), or None for a model
-    without distortion. ``size``: the frames' (width, height) when they differ from the
-    calibration's (K is scaled to them)."""
-    import cv2
-
-    model, params = camera["model"], np.asarray(camera["params"], np.float64)
-    w0, h0 = int(camera["width"]), int(camera["height"])
-    w, h = size or (w0, h0)
-    if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
-        fx = fy = params[0]
-        cx, cy = params[1], params[2]
-        k = list(params[3:5]) + [0.0] * (2 - len(params[3:5]))
-        dist = np.array([k[0], k[1], 0.0, 0.0])
-    else:
-        fx, fy, cx, cy = params[:4]
-        dist = params[4:]
-    sx, sy = w / w0, h / h0
-    K = np.array([[fx * sx, 0, (cx + 0.5) * sx - 0.5], [0, fy * sy, (cy + 0.5) * sy - 0.5], [0, 0, 1.0]])
-    if not np.any(dist):
-        return None
-    if model == "OPENCV_FISHEYE":
-        return cv2.fisheye.initUndistortRectifyMap(K, dist[:4], np.eye(3), K, (w, h), cv2.CV_16SC2)
-    return cv2.initUndistortRectifyMap(K, dist, None, K, (w, h), cv2.CV_16SC2)
-
-
-def _video_frames(video: Path, first: int, count: int):
-    """Yield ``count`` RGB frames (H, W, 3) uint8 of ``video`` from frame ``first`` on,
-    then None past its end."""
-    import av
-
-    container = av.open(str(video))
-    try:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        index = 0
-        for frame in container.decode(stream):
-            if count == 0:
-                return
-            if index >= first:
-                yield frame.to_ndarray(format="rgb24")
-                count -= 1
-            index += 1
-    finally:
-        container.close()
-    for _ in range(count):
-        yield None
-
-
 def _render_split(rs: RenderScene, width: int, height: int, work: Path, log, every: int,
                   interrupt: _Interrupt) -> Path:
     """The split-screen video (no audio) of ``rs``: follow view | real frame | virtual view."""
-    import av
-    import cv2
+    from hps_core.geometry.camera import Camera
+    from hps_core.media.video import compose_split
 
     scene = rs.scene
     phases = _Phases({"follow": rs.frames, "head camera": rs.frames, "compose": rs.frames}, log, every)
@@ -605,178 +526,10 @@ def _render_split(rs: RenderScene, width: int, height: int, work: Path, log, eve
         scene.render.resolution_y = height
 
     out = work / "split.mp4"
-    maps = False  # not yet known
-    t0 = time.perf_counter()
-    container = av.open(str(out), mode="w")
-    try:
-        stream = container.add_stream("libx264", rate=fps_fraction(rs.playback.fps))
-        stream.width, stream.height, stream.pix_fmt = 3 * width, height, "yuv420p"
-        stream.options = {"preset": "veryfast", "crf": "20", "bf": "0"}
-        canvas = np.zeros((height, 3 * width, 3), np.uint8)
-        for i, real in enumerate(_video_frames(rs.headcam_video, rs.first, rs.frames)):
-            k = rs.first + i
-            canvas[:, :width] = _read_png(work / f"follow_{k:04d}.png", (width, height))
-            if real is None:  # the video is shorter than the motion
-                canvas[:, width:2 * width] = 0
-            else:
-                if maps is False:
-                    maps = undistort_maps(rs.camera, (real.shape[1], real.shape[0]))
-                if maps is not None:
-                    real = cv2.remap(real, maps[0], maps[1], cv2.INTER_LINEAR)
-                canvas[:, width:2 * width] = cv2.resize(real, (width, height), interpolation=cv2.INTER_AREA)
-            canvas[:, 2 * width:] = _read_png(work / f"head_{k:04d}.png", (width, height))
-            _label_panels(canvas, width, height)
-            for packet in stream.encode(av.VideoFrame.from_ndarray(canvas, format="rgb24")):
-                container.mux(packet)
-            phases.report("compose", i + 1, t0)
-            interrupt.check()
-        for packet in stream.encode():
-            container.mux(packet)
-    finally:
-        container.close()
+    compose_split(out, rs.headcam_video, rs.first, rs.frames, rs.playback.fps, width, height,
+                  lambda k: work / f"follow_{k:04d}.png", lambda k: work / f"head_{k:04d}.png",
+                  undistort=None if rs.camera is None else Camera.from_json(rs.camera),
+                  done=lambda i, t0: (phases.report("compose", i, t0), interrupt.check()))
     return out
 
 
-SPLIT_LABELS = ("follow camera", "head camera (undistorted)", "scene from the estimated camera")
-
-
-def _label_panels(canvas: np.ndarray, width: int, height: int) -> None:
-    """Name the three views in their top-left corners (panels under 200 px high stay bare)."""
-    import cv2
-
-    if height < 200:
-        return
-    scale = height / 720.0
-    for i, text in enumerate(SPLIT_LABELS):
-        org = (i * width + int(12 * scale) + 4, int(30 * scale) + 8)
-        for colour, thick in (((0, 0, 0), 4), ((255, 255, 255), 1)):
-            cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, thick, cv2.LINE_AA)
-
-
-def _read_png(path: Path, size: tuple[int, int]) -> np.ndarray:
-    import cv2
-
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise RuntimeError(f"Blender did not write {path}")
-    if (image.shape[1], image.shape[0]) != size:
-        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-def fps_fraction(fps: float):
-    """A frame rate as a Fraction: 30000/1001 for 29.97..., 30 for 30.0."""
-    from fractions import Fraction
-
-    for den in (1, 1001):
-        num = fps * den
-        if abs(num - round(num)) < 1e-3 * den:
-            return Fraction(int(round(num)), den)
-    return Fraction(fps).limit_denominator(100000)
-
-
-# -- audio and the MP4 ---------------------------------------------------------------------
-
-@dataclass
-class AudioClip:
-    """(C, N) float32 planar samples at ``rate`` Hz in the channel ``layout``."""
-
-    samples: np.ndarray
-    rate: int
-    layout: str
-
-    @property
-    def seconds(self) -> float:
-        return self.samples.shape[1] / self.rate
-
-
-def audio_clip(video: Path, first: int, last: int, fps: float) -> AudioClip | None:
-    """The sound of ``video`` under its frames ``first..last``, from the first frame's
-    time to one frame past the last (silence where the track has none); None when the
-    file has no audio stream."""
-    import av
-    from hps_core.audio import _origin_s, video_frame_times
-
-    times, _ = video_frame_times(video)
-    t0 = float(times[first]) if first < len(times) else first / fps
-    t1 = t0 + (last - first + 1) / fps
-    container = av.open(str(video))
-    try:
-        if not container.streams.audio:
-            return None
-        stream = container.streams.audio[0]
-        rate = int(stream.codec_context.sample_rate or stream.rate)
-        layout = stream.codec_context.layout.name
-        resampler = av.AudioResampler(format="fltp", layout=layout, rate=rate)
-        origin = _origin_s(container)
-        chunks, start, count = [], None, 0
-        for frame in container.decode(stream):
-            if start is None:
-                start = float(frame.time) - origin if frame.time is not None else 0.0
-            if start + count / rate > t1 + 0.1:
-                break
-            frame.pts = None  # one continuous stream for the resampler
-            for out in resampler.resample(frame):
-                chunks.append(out.to_ndarray())
-                count += chunks[-1].shape[1]
-        for out in resampler.resample(None):
-            chunks.append(out.to_ndarray())
-    finally:
-        container.close()
-    if not chunks:
-        return None
-    samples = np.concatenate(chunks, axis=1).astype(np.float32)
-    a, b = int(round((t0 - start) * rate)), int(round((t1 - start) * rate))
-    clip = np.zeros((samples.shape[0], max(0, b - a)), np.float32)
-    lo, hi = max(a, 0), min(b, samples.shape[1])
-    if hi > lo:
-        clip[:, lo - a:hi - a] = samples[:, lo:hi]
-    return AudioClip(clip, rate, layout)
-
-
-def write_mp4(segments: list[Path], out: Path, audio: AudioClip | None = None) -> None:
-    """``out``: the video streams of the MP4 ``segments`` one after another (copied, not
-    re-encoded; they share their codec settings and have no B-frames) and ``audio``
-    encoded as AAC."""
-    import av
-    from fractions import Fraction
-
-    dst = av.open(str(out), mode="w", format="mp4", options={"movflags": "+faststart"})
-    try:
-        with av.open(str(segments[0])) as src:  # every stream before the first packet
-            vout = dst.add_stream_from_template(src.streams.video[0])
-        aout = None
-        if audio is not None and audio.samples.shape[1]:
-            aout = dst.add_stream("aac", rate=audio.rate, layout=audio.layout)
-        offset_s = 0.0
-        for seg in segments:
-            with av.open(str(seg)) as src:
-                vin = src.streams.video[0]
-                tb = vin.time_base
-                shift = int(round(offset_s / tb))
-                end = shift
-                for packet in src.demux(vin):
-                    if packet.dts is None:  # the demuxer's end-of-stream flush
-                        continue
-                    packet.pts += shift
-                    packet.dts += shift
-                    end = max(end, packet.pts + (packet.duration or 0))
-                    packet.stream = vout
-                    dst.mux(packet)
-                offset_s = float(end * tb)
-        if aout is not None:
-            step = 1024
-            for i in range(0, audio.samples.shape[1], step):
-                frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(audio.samples[:, i:i + step]),
-                                                   format="fltp", layout=audio.layout)
-                frame.sample_rate = audio.rate
-                frame.pts, frame.time_base = i, Fraction(1, audio.rate)
-                for packet in aout.encode(frame):
-                    dst.mux(packet)
-            for packet in aout.encode():
-                dst.mux(packet)
-    finally:
-        dst.close()
-
-
-# -- background job (the extension's operator) ---------------------------------------------

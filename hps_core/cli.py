@@ -15,7 +15,8 @@ from hps_core.errors import InputError
 
 def _inspectors() -> dict[str, tuple[Callable, Callable]]:
     """File suffix -> (summarize, format) for ``hps inspect``."""
-    from hps_core import scene_summary, video_summary
+    from hps_core.geometry import scene_summary
+    from hps_core.media import video_summary
     from hps_core.io import bvh, mvnx
 
     scene = (scene_summary.summarize_scene, scene_summary.format_summary)
@@ -161,7 +162,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from hps_core.stages.run import run_pipeline
+    from hps_core.workflows.run import run_pipeline
 
     capture, _ = _stage_config(args)
     report = run_pipeline(capture)
@@ -172,7 +173,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from hps_core.stages.run import run_demo
+    from hps_core.workflows.run import run_demo
 
     out = Path(args.out)
     report = run_demo(out, seed=args.seed, overrides=args.overrides)
@@ -202,7 +203,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from hps_core.stages.bench import BenchOptions, run_bench
+    from hps_core.workflows.bench import BenchOptions, run_bench
 
     out = Path(args.out)
     opts = BenchOptions(out=out, root=Path(args.root) if args.root else out / "captures", preset=args.preset,
@@ -233,12 +234,13 @@ def _cmd_gt(args: argparse.Namespace) -> int:
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from hps_core.calibrate import options, run_calibrate
+    from hps_core.calibration.checkerboard import options
+    from hps_core.stages.calibrate import run_calibrate
 
     if args.capture is not None:
         if args.images or args.video or args.out:
             raise InputError("calibrate", "give a CAPTURE folder or --images/--video with --out, not both")
-        from hps_core.calibrate import run_capture
+        from hps_core.stages.calibrate import run_capture
 
         capture, _ = _stage_config(args)
         run_capture(capture, board=args.board, square=args.square)
@@ -256,14 +258,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 def _cmd_render(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    try:  # the renderer is Blender's side: the bpy module (or a Blender binary's Python)
-        from hps_blender.video import default_output, render_capture_video
-    except ImportError as exc:
-        raise InputError("bpy", f"`hps render` needs Blender's Python module (pip install bpy): {exc}") from None
-    out = Path(args.out) if args.out else default_output(args.capture, args.source)
-    render_capture_video(args.capture, out, source=args.source, width=args.width, height=args.height,
-                         engine=args.engine, split=args.split, audio=not args.no_audio, first=args.first,
-                         last=args.last, log=lambda line: print(line, flush=True), overrides=args.overrides)
+    from hps_core.stages.render import render_video
+
+    render_video(args.capture, Path(args.out) if args.out else None, source=args.source, width=args.width,
+                 height=args.height, engine=args.engine, split=args.split, audio=not args.no_audio,
+                 first=args.first, last=args.last, log=lambda line: print(line, flush=True),
+                 overrides=args.overrides)
     return 0
 
 

@@ -95,14 +95,14 @@ class CalibrateSection:
 class MapSection:
     """The localization database (``hps map``)."""
 
-    extractor: str = "sift"  # local features (hps_core.features.EXTRACTORS)
+    extractor: str = "sift"  # local features (hps_core.localization.features.EXTRACTORS)
     max_keypoints: int = 4096  # per database image
     sift_contrast: float = 0.02  # SIFT contrast threshold (OpenCV's default is 0.04)
     codebook_size: int = 64  # VLAD words for retrieval
     fisheye_fov_deg: float = 110.0  # field of view of the perspective camera fisheye photos are undistorted onto
     point_size_m: float = 0.015  # splat width of a scan point: about 1.5x the scan spacing closes the lattice gaps
     depth_tolerance: float = 0.03  # a keypoint whose 3x3 depths spread more than this fraction is on an edge
-    matcher: str = "mutual_ratio"  # colmap and sfm modes (hps_core.matching.MATCHERS)
+    matcher: str = "mutual_ratio"  # colmap and sfm modes (hps_core.localization.matching.MATCHERS)
     ratio: float = 0.8  # Lowe's ratio test (colmap and sfm modes)
     exhaustive_below: int = 60  # colmap/sfm: match every pair below this many images, else by retrieval
     sfm_pairs: int = 20  # colmap/sfm: retrieval neighbours matched per image
@@ -116,7 +116,7 @@ class LocalizeSection:
     max_side: int = 1024  # frames are shrunk to this longer side before feature extraction
     max_keypoints: int = 4096
     top_k: int = 40  # database images retrieved per frame (as in the paper)
-    matcher: str = "mutual_ratio"  # hps_core.matching.MATCHERS
+    matcher: str = "mutual_ratio"  # hps_core.localization.matching.MATCHERS
     match_precision: str = "auto"  # auto (bfloat16 where the CPU has it natively) | float32 | bfloat16
     ratio: float = 0.8  # Lowe's ratio test
     max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)

@@ -59,7 +59,7 @@ def main() -> None:
 
     import hps_blender
     from hps_core.body.anny_model import load_anny
-    from hps_core.playback import load_playback
+    from hps_core.render.playback import load_playback
 
     hps_blender.register()
     bpy.ops.wm.read_homefile(use_empty=True)

@@ -54,7 +54,7 @@ def main(argv=None) -> int:
 
     from hps_core.capture import Capture
     from hps_core.stages import evaluate, fit
-    from hps_core.stages.bench import clear_fits, step_time
+    from hps_core.workflows.bench import clear_fits, step_time
 
     overrides = list(args.overrides) + ([f"fit.steps={args.steps}"] if args.steps else [])
     log = lambda *a: print(*a, flush=True)  # noqa: E731

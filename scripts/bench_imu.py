@@ -58,9 +58,9 @@ def main(argv=None) -> int:
         return 0
 
     from hps_core.body.anny_model import load_anny
-    from hps_core.imu_source import load_mvnx
+    from hps_core.imu.source import load_mvnx
     from hps_core.io.mvnx import read_mvnx
-    from hps_core.resample import resample_motion
+    from hps_core.imu.resample import resample_motion
 
     model = load_anny()
     tmpdir = tempfile.TemporaryDirectory()

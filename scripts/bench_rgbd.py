@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     parser.add_argument("--plain-frames", type=int, default=2, help="frames for plain DBSCAN on every point")
     args = parser.parse_args(argv)
 
-    from hps_core import rgbd
+    from hps_core.evaluation import rgbd
     from hps_core.capture import Capture
     from hps_core.cli import main as hps
     from hps_core.stages import gt

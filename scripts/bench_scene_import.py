@@ -11,7 +11,7 @@ Times, in one run (median of ``--repeats``), with the bpy module or a Blender bi
   attribute, the geometry-nodes point display), the only time the UI waits;
 - operator: ``bpy.ops.hps.import_scene()`` end to end (execute, synchronous), re-importing
   over the previous import as an artist would;
-- baseline: the same scan through ``hps_core.scene_io.load_scan`` (trimesh), the core's
+- baseline: the same scan through ``hps_core.geometry.scene_io.load_scan`` (trimesh), the core's
   other PLY reader, for the ratio;
 - cameras: ``--cameras`` posed database cameras built into ``HPS_database``.
 
@@ -107,7 +107,7 @@ def run(args, tmp: Path, parser) -> int:
 
     import hps_blender
     from hps_blender import scene_import
-    from hps_core.scene_io import load_scan
+    from hps_core.geometry.scene_io import load_scan
 
     scan = args.scan
     if args.points:

@@ -1,4 +1,4 @@
-"""Benchmark of point-cloud splatting (hps_core.splat.render_splats): a 2M-point textured
+"""Benchmark of point-cloud splatting (hps_core.geometry.splat.render_splats): a 2M-point textured
 room rendered into 1000 x 1000 index maps from its middle, by a pinhole, a wide OPENCV, a
 fisheye and an OCAM camera. Prints seconds per render (median of --runs, with the stage
 split) and the ratio against the 0.5 s target for 2 CPU cores.
@@ -20,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from hps_core.camera import Camera, equidistant_ocam  # noqa: E402
-from hps_core.splat import render_splats  # noqa: E402
+from hps_core.geometry.camera import Camera, equidistant_ocam  # noqa: E402
+from hps_core.geometry.splat import render_splats  # noqa: E402
 
 TARGET_S = 0.5
 

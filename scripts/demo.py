@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     from hps_core.body import load_body_model
     from hps_core.capture import atomic_path
     from hps_core.config import load_config
-    from hps_core.demo_scene import build_demo_scene, merged
+    from hps_core.synth.demo_scene import build_demo_scene, merged
     from hps_core.errors import InputError
 
     try:

@@ -240,15 +240,11 @@ def run_one(args: argparse.Namespace) -> int:
             out = fit.run_capture(Capture.open(capture, overrides), algorithm=args.algorithm,
                                   log=lambda line: print(line, flush=True))
         else:
-            try:
-                from hps_blender.video import render_capture_video
-            except ImportError as exc:
-                raise InputError("bpy", f"render needs Blender's Python module (pip install bpy) or a Blender "
-                                        f"binary: {exc}") from None
-            out = render_capture_video(capture, args.out, source=args.source, width=args.width, height=args.height,
-                                       engine=args.engine, split=args.split, audio=not args.no_audio,
-                                       first=args.first, last=args.last, log=lambda line: print(line, flush=True),
-                                       overrides=args.overrides)
+            from hps_core.stages.render import render_video
+
+            out = render_video(capture, args.out, source=args.source, width=args.width, height=args.height,
+                               engine=args.engine, split=args.split, audio=not args.no_audio, first=args.first,
+                               last=args.last, log=lambda line: print(line, flush=True), overrides=args.overrides)
         print(f"hps_batch: done: {out}", flush=True)
         return 0
     except InputError as exc:

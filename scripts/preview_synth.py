@@ -26,8 +26,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from hps_blender.render import render_pinhole_views
-    from hps_core.camera import gopro_like, look_at
-    from hps_core.scene_io import export_glb
+    from hps_core.geometry.camera import gopro_like, look_at
+    from hps_core.geometry.scene_io import export_glb
     from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
     from hps_core.synth.scene import generate_scene
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from hps_core.alignment import (Alignment, align_imu_to_scene, apply_alignment, initial_motion, rot_z,
+from hps_core.fusion.alignment import (Alignment, align_imu_to_scene, apply_alignment, initial_motion, rot_z,
                                 start_alignment)
 from hps_core.body.skeleton import JOINT_INDEX
 from hps_core.errors import InputError

@@ -36,7 +36,7 @@ ROOT_CM = {"imu_only": 18.0, "camera_only": 2.4, "hps_main": 1.7, "hps_modified"
 
 
 def test_summary_is_the_mean_over_seeds_and_the_table_shows_it(tmp_path):
-    from hps_core.stages.bench import BenchOptions, summarize, summary_table, write_report
+    from hps_core.workflows.bench import BenchOptions, summarize, summary_table, write_report
 
     runs = [_run(0, ROOT_CM, {"imu_only": 9.0, "camera_only": 3.0, "hps_main": 2.0, "hps_modified": 1.5, "gt": 0.5}),
             _run(1, {k: 2 * v for k, v in ROOT_CM.items()},
@@ -69,7 +69,7 @@ def test_summary_is_the_mean_over_seeds_and_the_table_shows_it(tmp_path):
 
 
 def test_without_rgbd_the_report_has_no_chamfer(tmp_path):
-    from hps_core.stages.bench import BenchOptions, summarize, summary_table, write_report
+    from hps_core.workflows.bench import BenchOptions, summarize, summary_table, write_report
 
     runs = [_run(3, ROOT_CM, None)]
     assert "Chamfer" not in summary_table(summarize(runs))

@@ -52,7 +52,7 @@ def _probe(path: Path) -> dict:
                 "height": v.codec_context.height, "frames": frames, "rate": float(v.average_rate),
                 "audio": bool(c.streams.audio)}
     if info["audio"]:
-        from hps_core.audio import read_audio
+        from hps_core.media.audio import read_audio
 
         info["samples"], info["sample_rate"] = read_audio(path)
     return info
@@ -104,7 +104,7 @@ def test_mp4_has_the_frames_size_and_codec(renders):
 
 
 def test_audio_is_the_source_sound_under_the_rendered_frames(renders, tiny_capture):
-    from hps_core.audio import read_audio, video_frame_times
+    from hps_core.media.audio import read_audio, video_frame_times
 
     videos, _, _ = renders
     assert not videos["silent"]["audio"]
@@ -166,7 +166,7 @@ def test_follow_camera_keeps_the_body_in_view(blender, tiny_capture):
 
 
 def test_scan_only_capture_renders_coloured_splats(blender, tiny_capture, tmp_path):
-    from hps_core.scene_field import read_ply_vertices
+    from hps_core.geometry.scene_field import read_ply_vertices
 
     from hps_blender.scene_import import even_indices, linear_rgba
     from hps_blender.video import SCAN_MAX_POINTS, build_render_scene, configure_engine, render_capture_video

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from conftest import real_file, run_hps
-from hps_core import calibrate as cal
-from hps_core.camera import PARAM_COUNT, Camera, gopro_like
+from hps_core.calibration import checkerboard as cal
+from hps_core.stages.calibrate import run_calibrate
+from hps_core.geometry.camera import PARAM_COUNT, Camera, gopro_like
 from hps_core.errors import InputError
 from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
 from hps_core.synth.headcam import write_video
@@ -94,7 +95,7 @@ def test_default_refinement_fits_the_real_set_twice_as_well(reference):
 def test_default_opencv_model_on_the_real_set(reference, tmp_path):
     folder, ref = reference
     out = tmp_path / "camera.json"
-    camera = cal.run_calibrate(out, images=folder, board="9x6", square=0.025, **QUIET)
+    camera = run_calibrate(out, images=folder, board="9x6", square=0.025, **QUIET)
     back = Camera.load(out)
     assert (back.model, back.width, back.height) == ("OPENCV", 640, 480) and len(back.params) == 8
     np.testing.assert_array_equal(back.params, camera.params)
@@ -113,7 +114,7 @@ def test_default_opencv_model_on_the_real_set(reference, tmp_path):
 def test_full_opencv_output(reference, tmp_path):
     folder, ref = reference
     out = tmp_path / "camera.json"
-    cal.run_calibrate(out, images=folder, board="9x6", square=0.025,
+    run_calibrate(out, images=folder, board="9x6", square=0.025,
                       conf=cal.options(model="FULL_OPENCV", fix_aspect_ratio=True), **QUIET)
     data = json.loads(out.read_text())
     assert data["model"] == "FULL_OPENCV" and len(data["params"]) == 12

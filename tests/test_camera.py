@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hps_core.camera import Camera, equidistant_ocam, gopro_like, ocam_from_calib_results, remap_maps
+from hps_core.geometry.camera import Camera, equidistant_ocam, gopro_like, ocam_from_calib_results, remap_maps
 from hps_core.errors import InputError
 
 

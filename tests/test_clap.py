@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from hps_core.audio import read_audio, video_frame_times
-from hps_core.clap import (Clap, ClockFit, SyncError, detect_audio_claps, detect_imu_claps, fit_clock,
+from hps_core.media.audio import read_audio, video_frame_times
+from hps_core.sync.clap import (Clap, ClockFit, SyncError, detect_audio_claps, detect_imu_claps, fit_clock,
                            manual_clap)
 from hps_core.errors import InputError
 

@@ -21,7 +21,7 @@ def scenes(tmp_path_factory):
     box.export(d / "box.obj")
     coloured = trimesh.creation.icosphere(subdivisions=2)
     coloured.visual.vertex_colors = np.tile([200, 10, 10, 255], (len(coloured.vertices), 1))
-    from hps_core.scene_io import export_glb
+    from hps_core.geometry.scene_io import export_glb
 
     export_glb(trimesh.Scene([box, coloured]), d / "room.glb")
     return d, points
@@ -97,7 +97,7 @@ def test_debug_shows_the_traceback(tmp_path):
 
 
 def test_internal_failure_exits_1(monkeypatch, capsys):
-    import hps_core.scene_summary as summary
+    import hps_core.geometry.scene_summary as summary
 
     def broken(path):
         raise RuntimeError("bug")

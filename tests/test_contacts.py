@@ -1,8 +1,8 @@
 import numpy as np
 
 from hps_core.body.skeleton import JOINT_INDEX as J
-from hps_core.contacts import ContactConfig, detect_foot_contacts, detect_sitting
-from hps_core.demo_scene import seated_pose
+from hps_core.imu.contacts import ContactConfig, detect_foot_contacts, detect_sitting
+from hps_core.synth.demo_scene import seated_pose
 
 
 def stance_and_swing(frames=60):

@@ -9,7 +9,7 @@ import pytest
 from scipy import signal
 
 from conftest import run_hps
-from hps_core.drift import drift_report
+from hps_core.sync.drift import drift_report
 from hps_core.errors import InputError
 from hps_core.synth.xsens_export import clap_spikes
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from hps_core import energies as E
+from hps_core.fusion import energies as E
 
 
 def rot(rotvec):

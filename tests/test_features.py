@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from hps_core.features import SiftExtractor, resize_max_side
-from hps_core.pose_error import apply_similarity, pose_errors, umeyama
-from hps_core.retrieval import top_k, train_codebook, vlad
+from hps_core.localization.features import SiftExtractor, resize_max_side
+from hps_core.geometry.pose_error import apply_similarity, pose_errors, umeyama
+from hps_core.localization.retrieval import top_k, train_codebook, vlad
 
 
 def _unit(x):
@@ -13,7 +13,7 @@ def _unit(x):
 
 @pytest.mark.parametrize("precision", ["float32", "bfloat16"])
 def test_mutual_ratio_matches_known_answer(precision):
-    from hps_core.matching import make_matcher
+    from hps_core.localization.matching import make_matcher
 
     mutual_ratio_matches = make_matcher("mutual_ratio", 0.8, precision)
     rng = np.random.default_rng(0)
@@ -67,9 +67,9 @@ def test_resize_never_enlarges():
 
 
 def test_lift_keypoints_on_a_plane_and_at_an_edge():
-    from hps_core.camera import Camera
-    from hps_core.splat import render_splats
-    from hps_core.stages.map import lift_keypoints
+    from hps_core.geometry.camera import Camera
+    from hps_core.geometry.splat import render_splats
+    from hps_core.localization.lifting import lift_keypoints
 
     # A wall 2 m ahead, and a box 1 m ahead covering the left half of the view.
     g = np.arange(-2, 2, 0.005)

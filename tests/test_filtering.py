@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from hps_core.alignment import best_yaw, rot_z
+from hps_core.fusion.alignment import best_yaw, rot_z
 from hps_core.errors import InputError
-from hps_core.filtering import filter_localization
+from hps_core.fusion.filtering import filter_localization
 
 FPS = 30.0
 IMU_YAW, IMU_ORIGIN = 0.7, np.array([5.0, -3.0, 0.1])

@@ -5,9 +5,9 @@ import torch
 
 from conftest import real_file
 from hps_core.body.skeleton import JOINT_INDEX as J
-from hps_core.contacts import detect_foot_contacts, posed_vertices
+from hps_core.imu.contacts import detect_foot_contacts, posed_vertices
 from hps_core.errors import InputError
-from hps_core.imu_source import load_imu
+from hps_core.imu.source import load_imu
 
 SOLES = ("left_heel", "left_toe", "right_heel", "right_toe")
 
@@ -67,7 +67,7 @@ def test_xsens_bvh_round_trip(capsule_body, tmp_path):
     from hps_core.body import tpose_pose
     from hps_core.body.smpl_model import Y_TO_Z
     from hps_core.io.bvh import BvhMotion, write_bvh
-    from hps_core.retarget import global_joint_rotations
+    from hps_core.imu.retarget import global_joint_rotations
 
     m = capsule_body
     rng = np.random.default_rng(3)

@@ -91,9 +91,9 @@ def test_extension_modules_import_only_bpy_at_the_top():
 
 # What Blender's side imports from the core: it must load in a Blender whose Python has
 # numpy and nothing else (tests/test_blender_zip.py checks the whole extension there).
-BLENDER_FACING = ("hps_core.body", "hps_core.body.anny_model", "hps_core.body.vertex_sets", "hps_core.camera",
-                  "hps_core.capture", "hps_core.config", "hps_core.errors", "hps_core.outputs", "hps_core.playback",
-                  "hps_core.rotations", "hps_core.scene_field", "hps_core.scene_io", "hps_core.stages.evaluate")
+BLENDER_FACING = ("hps_core.body", "hps_core.body.anny_model", "hps_core.body.vertex_sets", "hps_core.geometry.camera",
+                  "hps_core.capture", "hps_core.config", "hps_core.errors", "hps_core.outputs", "hps_core.render.playback",
+                  "hps_core.geometry.rotations", "hps_core.geometry.scene_field", "hps_core.geometry.scene_io")
 
 
 def test_blender_facing_core_modules_import_with_numpy_only():
@@ -131,3 +131,101 @@ def test_manifest_and_pyproject_agree(tmp_path):
         raise AssertionError("a version mismatch went through")
     except builder.BuildError as exc:
         assert "0.2.0" in str(exc)
+
+
+# ---------------------------------------------------------------- the core's own structure
+
+def _core_modules() -> dict[str, Path]:
+    modules = {}
+    for path in (ROOT / "hps_core").rglob("*.py"):
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        modules[".".join(parts)] = path
+    return modules
+
+
+def _imported_core_modules(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
+    """Every hps_core module that ``name`` imports, function-local imports included (an
+    ``from a import b`` counts as a.b when that is a module, else as a)."""
+    import ast
+
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(up + ([base] if base else []))
+            targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base for alias in node.names]
+        else:
+            continue
+        found.update(t for t in targets if t in modules and t != name)
+    return found
+
+
+def _import_graph() -> dict[str, set[str]]:
+    modules = _core_modules()
+    return {name: _imported_core_modules(name, path, modules) for name, path in modules.items()}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_core_never_names_the_blender_package():
+    offenders = [str(p.relative_to(ROOT)) for p in (ROOT / "hps_core").rglob("*.py")
+                 if "hps_blender" in p.read_text(encoding="utf-8")]
+    assert offenders == []
+
+
+def test_no_import_cycle_in_the_core():
+    graph = _import_graph()
+    # A package's __init__ importing its own modules is not a cycle of concern; the
+    # packages here keep their __init__ free of imports except body's public API.
+    assert _cycles(graph) == []
+
+
+def test_the_cycle_check_can_fail():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_stages_are_leaves():
+    graph = _import_graph()
+    offenders = {name: sorted(d for d in deps if d.startswith("hps_core.stages."))
+                 for name, deps in graph.items() if name.startswith("hps_core.stages.")}
+    assert {k: v for k, v in offenders.items() if v} == {}
+    # Only the CLI and the workflows that chain stages import them.
+    users = sorted(name for name, deps in graph.items() if any(d.startswith("hps_core.stages.") for d in deps)
+                   and not name.startswith(("hps_core.stages", "hps_core.workflows")) and name != "hps_core.cli")
+    assert users == []

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from conftest import run_hps
-from hps_core.camera import Camera, pose_from_json
-from hps_core.feature_db import FeatureDatabase
-from hps_core.rotations import matrix_to_wxyz
+from hps_core.geometry.camera import Camera, pose_from_json
+from hps_core.localization.database import FeatureDatabase
+from hps_core.geometry.rotations import matrix_to_wxyz
 from hps_core.synth.queries import localization_errors, near_database_queries
 
 pytestmark = pytest.mark.slow
@@ -38,7 +38,7 @@ def _localize_images(db, queries, out, *extra):
 def test_scan_database_points_lie_on_the_scan(mapped):
     from scipy.spatial import cKDTree
 
-    from hps_core.scene_io import load_scan
+    from hps_core.geometry.scene_io import load_scan
 
     db = FeatureDatabase.load(mapped / "work" / "database.h5")
     photos = json.loads((mapped / "scene" / "database" / "poses.json").read_text())
@@ -168,7 +168,7 @@ def test_colmap_mode_triangulates_with_the_model_poses(tiny_capture, tmp_path):
     scene's, so the poses compare directly)."""
     from scipy.spatial import cKDTree
 
-    from hps_core.scene_io import load_scan
+    from hps_core.geometry.scene_io import load_scan
 
     db_dir = tiny_capture / "scene" / "database"
     write_colmap_text_model(db_dir, tmp_path / "model")
@@ -205,7 +205,7 @@ def test_sfm_mode_matches_the_true_poses_up_to_a_similarity(tiny_capture, tmp_pa
     it, are within 2 % of the room's size and 1 degree of the true poses. (The SfM is seeded;
     over other RANSAC seeds its median stays within 0.1 % and 0.2 degrees here. A broken reconstruction, as the room's repeated
     wall textures caused with COLMAP's unscaled 4-pixel filter, is off by tens of degrees.)"""
-    from hps_core.pose_error import apply_similarity, pose_errors, umeyama
+    from hps_core.geometry.pose_error import apply_similarity, pose_errors, umeyama
     from hps_core.synth.queries import orbit_views
 
     orbit_views(tiny_capture, tmp_path / "db", 40)

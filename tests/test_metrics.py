@@ -1,4 +1,4 @@
-"""The evaluation metrics (hps_core.metrics) on constructed motions with known answers,
+"""The evaluation metrics (hps_core.evaluation.metrics) on constructed motions with known answers,
 and `hps evaluate` (hps_core.stages.evaluate) on a small constructed capture."""
 import json
 import math
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hps_core import metrics
+from hps_core.evaluation import metrics
 
 
 # -- the metric functions ------------------------------------------------------------------
@@ -148,7 +148,7 @@ def _write_result(path, pose, trans, offset_rotation, offset_translation, body_m
 
 
 def _make_capture(root, body, gt=True, main=False, modified_frames=FRAMES, modified_model="capsule"):
-    from hps_core.camera import pose_to_json
+    from hps_core.geometry.camera import pose_to_json
     from hps_core.synth.generate import MOUNT_OFFSET, headcam_poses, mount_rotation
     from hps_core.synth.scene import ply_bytes
 
@@ -300,7 +300,7 @@ def test_evaluate_bad_input_names_the_file_and_writes_nothing(tmp_path, body, ca
 
 
 def test_scan_distance_is_exact_near_the_scan_and_outside_beyond(tmp_path, body):
-    from hps_core.scene_field import load_scan_with_normals
+    from hps_core.geometry.scene_field import load_scan_with_normals
     from hps_core.stages.evaluate import NEAR_M, ScanDistance
 
     root = _make_capture(tmp_path / "capture", body)

@@ -1,11 +1,11 @@
-"""hps_core.playback: what Blender shows, without bpy."""
+"""hps_core.render.playback: what Blender shows, without bpy."""
 import json
 
 import numpy as np
 import pytest
 
 from hps_core.errors import InputError
-from hps_core.playback import follow_camera, load_playback, trajectories
+from hps_core.render.playback import follow_camera, load_playback, trajectories
 
 
 def test_follow_camera_stays_behind_and_above_a_walk():
@@ -68,7 +68,7 @@ def test_bad_motion_files_are_named(tmp_path, capsule_body):
 
 
 def test_follow_camera_starts_behind_a_still_body_facing_its_way(anny_body):
-    from hps_core.playback import body_facing
+    from hps_core.render.playback import body_facing
 
     frames = 90
     pose = np.zeros((frames, 24, 3))
@@ -88,7 +88,7 @@ def test_the_demo_render_step_renders_once(fitted_capture, tmp_path):
     import av
 
     from hps_core.capture import Capture
-    from hps_core.stages.run import render_result
+    from hps_core.workflows.run import render_result
 
     cap, _, _ = fitted_capture
     clone = tmp_path / "capture"

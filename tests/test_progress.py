@@ -46,7 +46,7 @@ def test_a_terminal_gets_the_bar_and_no_lines(capsys):
 
 
 def test_calibrations_status_line_off_a_terminal(capsys, monkeypatch):
-    import hps_core.calibrate as calibrate
+    import hps_core.calibration.checkerboard as calibrate
 
     monkeypatch.setattr(calibrate, "_last_plain", [0.0])
     calibrate.tty_progress("calibrate: frame 10/900, board in 3 of 10 sampled")

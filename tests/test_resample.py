@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from hps_core.resample import resample_motion
+from hps_core.imu.resample import resample_motion
 
 
 @pytest.mark.parametrize("imu_rate, fps", [(60, 30), (100, 29.97), (120, 30000 / 1001), (240, 30)])

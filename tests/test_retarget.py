@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from hps_core.body import tpose_pose
 from hps_core.body.skeleton import JOINT_INDEX as J, JOINT_NAMES
-from hps_core.retarget import XSENS_SEGMENTS, SourceMotion, global_joint_rotations, retarget
+from hps_core.imu.retarget import XSENS_SEGMENTS, SourceMotion, global_joint_rotations, retarget
 
 XSENS_NAMES = ["Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head", "RightShoulder", "RightUpperArm", "RightForeArm",
                "RightHand", "LeftShoulder", "LeftUpperArm", "LeftForeArm", "LeftHand", "RightUpperLeg",

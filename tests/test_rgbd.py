@@ -1,4 +1,4 @@
-"""The RGB-D ground truth (hps_core.rgbd, `hps gt`): known answers on hand-made inputs, then
+"""The RGB-D ground truth (hps_core.evaluation.rgbd, `hps gt`): known answers on hand-made inputs, then
 end to end on the synthetic Kinect capture (the `rgbd_capture` fixture)."""
 import json
 import math
@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hps_core import rgbd
-from hps_core.camera import Camera, look_at
+from hps_core.evaluation import rgbd
+from hps_core.geometry.camera import Camera, look_at
 from hps_core.config import RgbdSection
 from hps_core.errors import InputError
 from conftest import run_hps

@@ -1,9 +1,9 @@
-"""The numpy rotation conversions (hps_core.rotations) against scipy's Rotation."""
+"""The numpy rotation conversions (hps_core.geometry.rotations) against scipy's Rotation."""
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from hps_core.rotations import matrix_to_rotvec, matrix_to_wxyz, rotvec_to_matrix, wxyz_to_matrix
+from hps_core.geometry.rotations import matrix_to_rotvec, matrix_to_wxyz, rotvec_to_matrix, wxyz_to_matrix
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from hps_core import scene_field as sf
+from hps_core.geometry import scene_field as sf
 from hps_core.errors import InputError
-from hps_core.scene_field import (SceneField, SceneSurface, build_scene_field, estimate_normals, flat_mask,
+from hps_core.geometry.scene_field import (SceneField, SceneSurface, build_scene_field, estimate_normals, flat_mask,
                                   load_scan_with_normals, scene_field_for, signed_distance)
 from hps_core.synth.scene import ply_bytes
 

@@ -4,9 +4,9 @@ renders, and fisheye images and index maps undistort onto a perspective camera."
 import numpy as np
 import pytest
 
-import hps_core.splat as splat
-from hps_core.camera import Camera, equidistant_ocam, gopro_like
-from hps_core.splat import (perspective_camera, render_splats, splat_radius, undistort_image, undistort_index_map,
+import hps_core.geometry.splat as splat
+from hps_core.geometry.camera import Camera, equidistant_ocam, gopro_like
+from hps_core.geometry.splat import (perspective_camera, render_splats, splat_radius, undistort_image, undistort_index_map,
                             undistortion_maps)
 
 PINHOLE = Camera("PINHOLE", 64, 48, [60.0, 61.0, 31.5, 23.5])

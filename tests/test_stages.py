@@ -14,7 +14,7 @@ from test_retarget import XSENS_NAMES, export_xsens
 
 from hps_core.body.capsule import make_capsule_body
 from hps_core.io.mvnx import MvnxPose, MvnxRecording, write_mvnx
-from hps_core.rotations import matrix_to_wxyz
+from hps_core.geometry.rotations import matrix_to_wxyz
 
 IMU_RATE = 60.0
 IMU_SECONDS = 20.0

@@ -38,9 +38,9 @@ def test_mvnx_validates_and_reads_back(tiny):
 
 
 def test_video_frames_and_clap(tiny):
-    from hps_core.audio import read_audio
-    from hps_core.clap import detect_audio_claps
-    from hps_core.video_summary import summarize_video
+    from hps_core.media.audio import read_audio
+    from hps_core.sync.clap import detect_audio_claps
+    from hps_core.media.video_summary import summarize_video
 
     gt = np.load(tiny / "gt" / "motion.npz")
     summary = summarize_video(tiny / "sensors" / "headcam.mp4")

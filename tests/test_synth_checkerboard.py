@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hps_core.camera import Camera, gopro_like
+from hps_core.geometry.camera import Camera, gopro_like
 from hps_core.errors import InputError
 from hps_core.synth.checkerboard import board_corners, random_board_poses, render_checkerboard
 

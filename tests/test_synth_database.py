@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hps_core.scene_io import export_glb
+from hps_core.geometry.scene_io import export_glb
 from hps_core.synth.database import load_database_poses, scanner_rig, scanner_stations, write_database
 from hps_core.synth.scene import generate_scene
 

@@ -7,9 +7,9 @@ import pytest
 import trimesh
 from PIL import Image
 
-from hps_core.camera import gopro_like
-from hps_core.clap import detect_audio_claps
-from hps_core.scene_io import export_glb
+from hps_core.geometry.camera import gopro_like
+from hps_core.sync.clap import detect_audio_claps
+from hps_core.geometry.scene_io import export_glb
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps, write_video
 
 
@@ -68,7 +68,7 @@ def test_distorted_render_puts_points_where_the_camera_model_does(tmp_path, capf
 
 
 def test_video_has_its_frames_and_the_clap(tmp_path):
-    from hps_core.video_summary import summarize_video
+    from hps_core.media.video_summary import summarize_video
 
     fps = Fraction(30000, 1001)
     frames = [np.full((90, 160, 3), (7 * i) % 255, np.uint8) for i in range(45)]
@@ -82,7 +82,7 @@ def test_video_has_its_frames_and_the_clap(tmp_path):
     summary = summarize_video(path)
     assert (summary["codec"], summary["width"], summary["height"], summary["frames"]) == ("h264", 160, 90, 45)
     assert summary["fps"] == pytest.approx(29.97, abs=0.01) and summary["audio"]
-    from hps_core.audio import read_audio
+    from hps_core.media.audio import read_audio
 
     samples, sr = read_audio(path)
     claps = detect_audio_claps(samples, sr)

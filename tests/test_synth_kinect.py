@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hps_core.camera import Camera
+from hps_core.geometry.camera import Camera
 from hps_core.errors import InputError
 
 CAMS = ("kinect_0", "kinect_1", "kinect_2")
@@ -51,7 +51,7 @@ def truth(rgbd_capture):
     import trimesh
     from trimesh.ray.ray_pyembree import RayMeshIntersector
 
-    from hps_core.scene_io import load_scene
+    from hps_core.geometry.scene_io import load_scene
 
     root = rgbd_capture
     rig = _json(root / "sensors" / "rgbd" / "rig.json")
@@ -85,7 +85,7 @@ def truth(rgbd_capture):
 def scan(rgbd_capture):
     from scipy.spatial import cKDTree
 
-    from hps_core.scene_field import read_ply_vertices
+    from hps_core.geometry.scene_field import read_ply_vertices
 
     props = read_ply_vertices(rgbd_capture / "scene" / "scan.ply")
     points = np.stack([props[k] for k in "xyz"], 1).astype(np.float64)
@@ -96,7 +96,7 @@ def scan(rgbd_capture):
 @pytest.fixture(scope="module")
 def bodies(rgbd_capture, anny_body, truth):
     """(N, V, 3) true posed body vertices at the depth frames' times."""
-    from hps_core.resample import resample_motion
+    from hps_core.imu.resample import resample_motion
 
     with np.load(rgbd_capture / "gt" / "motion.npz") as z:
         res = resample_motion(z["frame_times"], z["pose"].astype(np.float64), z["trans"].astype(np.float64),

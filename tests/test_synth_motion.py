@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hps_core.body.skeleton import VERTEX_SET_NAMES
-from hps_core.contacts import posed_vertices
+from hps_core.imu.contacts import posed_vertices
 from hps_core.errors import InputError
 from hps_core.synth.motion import GtMotion, _Grid, load_gait, make_motion
 from hps_core.synth.scene import generate_scene

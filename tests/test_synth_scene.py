@@ -7,8 +7,8 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from hps_core.scene_io import load_scene
-from hps_core.scene_summary import summarize_scene
+from hps_core.geometry.scene_io import load_scene
+from hps_core.geometry.scene_summary import summarize_scene
 from hps_core.synth.scene import PRESETS, SceneLayout, _layout, generate_scene, sample_scan, write_scene
 
 SEED = 11

@@ -5,8 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from hps_core.body.skeleton import JOINT_INDEX as J
-from hps_core.clap import detect_imu_claps
-from hps_core.imu_source import load_mvnx
+from hps_core.sync.clap import detect_imu_claps
+from hps_core.imu.source import load_mvnx
 from hps_core.io.mvnx import read_mvnx, write_mvnx
 from hps_core.io.mvnx_schema import validate_mvnx
 from hps_core.synth.xsens_export import ImuErrors, export_xsens

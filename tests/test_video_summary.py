@@ -1,4 +1,4 @@
-"""hps_core.video_summary: what `hps inspect` says about a video file."""
+"""hps_core.media.video_summary: what `hps inspect` says about a video file."""
 from __future__ import annotations
 
 import json
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hps_core.errors import InputError
-from hps_core.video_summary import VIDEO_SUFFIXES, format_video_summary, summarize_video
+from hps_core.media.video_summary import VIDEO_SUFFIXES, format_video_summary, summarize_video
 
 av = pytest.importorskip("av")
 

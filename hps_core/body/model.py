@@ -252,7 +252,7 @@ class BodyModel:
             coordinates of tens of metres add no noise that differentiating three times
             (jitter) would turn into m/s^3.
         """
-        from hps_core.rotations import rotvec_to_matrix
+        from hps_core.geometry.rotations import rotvec_to_matrix
 
         pose = np.asarray(pose, np.float64)
         trans = np.asarray(trans, np.float64)

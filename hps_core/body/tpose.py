@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from hps_core.body.skeleton import JOINT_INDEX as J, NUM_JOINTS, PARENTS
-from hps_core.rotations import matrix_to_rotvec, rotvec_to_matrix
+from hps_core.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 
 # The limb links a calibration pose sets, as (joint, child joint) pairs.
 LIMB_LINKS: tuple[tuple[str, str], ...] = tuple(

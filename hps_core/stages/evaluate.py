@@ -18,7 +18,7 @@ is evaluated on the frames all of them have, and ``frames`` says how many.
 Ground truth: ``gt/motion.npz`` (pose, trans, contacts, fps, body_model) and
 ``gt/headcam_poses.json``; the scene: ``scene/scan.ply`` with normals.
 
-Per method (definitions in :mod:`hps_core.metrics`): root error, root-relative MPJPE,
+Per method (definitions in :mod:`hps_core.evaluation.metrics`): root error, root-relative MPJPE,
 head-camera position and rotation error (the camera is the method's head joint composed
 with the method's own camera offset), foot skate of the 4 foot vertex sets under the
 ground-truth contact labels, penetration of the full mesh into the scan (its vertices
@@ -47,72 +47,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core import metrics
+from hps_core.evaluation import metrics
 from hps_core.body.skeleton import JOINT_INDEX, NUM_JOINTS, VERTEX_SET_NAMES
 from hps_core.capture import write_atomic
 from hps_core.errors import InputError, read_json
-from hps_core.playback import mounted_camera
-
-# method -> (file under work/, pose key, trans key)
-METHODS: dict[str, tuple[str, str, str]] = {
-    "imu_only": ("init.npz", "imu_only_pose", "imu_only_trans"),
-    "camera_only": ("init.npz", "pose", "trans"),
-    "hps_main": ("fit/main/result.npz", "pose", "trans"),
-    "hps_modified": ("fit/modified/result.npz", "pose", "trans"),
-}
-METRICS = ("root_error_m", "mpjpe_mm", "head_pos_error_m", "head_rot_error_deg", "foot_skate_m", "penetration_m",
-           "jitter")
-UNITS = {"root_error_m": "m", "mpjpe_mm": "mm", "head_pos_error_m": "m", "head_rot_error_deg": "deg",
-         "foot_skate_m": "m per contact frame", "penetration_m": "m", "jitter": "m/s^3"}
-# Decimals kept in metrics.json: 0.1 mm for positions, 0.01 mm for the per-frame ones.
-DIGITS = {"root_error_m": 4, "mpjpe_mm": 2, "head_pos_error_m": 4, "head_rot_error_deg": 3, "foot_skate_m": 5,
-          "penetration_m": 5, "jitter": 3}
-TITLES = {"root_error_m": "root error (m)", "mpjpe_mm": "MPJPE (mm)", "head_pos_error_m": "head cam. position (m)",
-          "head_rot_error_deg": "head cam. rotation (deg)", "foot_skate_m": "foot skate (m/frame)",
-          "penetration_m": "penetration (m)", "jitter": "jitter (m/s³)"}
-DEFINITIONS = {
-    "root_error_m": "mean distance between the method's pelvis positions and the ground truth's",
-    "mpjpe_mm": "mean per-joint position error over the 24 joints after subtracting each frame's pelvis joint "
-                "from both (root-relative; no rotation alignment)",
-    "head_pos_error_m": "mean position error of the head camera (head joint composed with the method's camera "
-                        "offset) against gt/headcam_poses.json",
-    "head_rot_error_deg": "mean geodesic rotation error of that head camera against gt/headcam_poses.json",
-    "foot_skate_m": "mean horizontal (XY) displacement between consecutive frames of a foot vertex set (left/right "
-                    "heel/toe, averaged over the set's vertices), over the frame pairs where the ground truth "
-                    "labels that set in contact in both frames",
-    "penetration_m": "per evaluated frame, the mean depth (-signed distance to the nearest scan sample, negative "
-                     "behind its normal) of the full-mesh vertices inside the scene within 10 cm of the scan (0 "
-                     "when none), averaged over the evaluated frames; vertices farther than 10 cm from every scan "
-                     "sample count as outside",
-    "jitter": "mean norm of the third finite difference of the joint positions times fps^3 (m/s^3)",
-}
-MAX_PENETRATION_FRAMES = 200
-CHUNK_FRAMES = 512  # frames per body forward (joints and foot vertices)
-CHUNK_POINTS = 1_000_000  # full-mesh vertices per body forward and signed-distance query
-NEAR_M = 0.1  # penetration counts vertices inside the scene this close to the scan (see ScanDistance)
-COARSE_VOXEL_M = 0.1  # the voxel of the coarse scan that picks the vertices near enough to query exactly
-VERSION = 1  # part of the up-to-date digest: bump when a metric's definition changes
-FOOT_SETS = VERTEX_SET_NAMES[:4]
+from hps_core.outputs import FOOT_SETS, METHODS, GroundTruth, MethodMotion, load_ground_truth, load_method, method_paths
+from hps_core.render.playback import mounted_camera
 
 
-@dataclass
-class GroundTruth:
-    pose: np.ndarray  # (F, 24, 3)
-    trans: np.ndarray  # (F, 3)
-    contacts: np.ndarray  # (F, 4) bool, the foot sets
-    fps: float
-    times: np.ndarray  # (F,) seconds
-    body_model: str
-    cam_poses: np.ndarray  # (F, 4, 4) camera-to-world
-
-
-@dataclass
-class MethodMotion:
-    path: Path
-    pose: np.ndarray  # (F, 24, 3)
-    trans: np.ndarray  # (F, 3)
-    offset_rotation: np.ndarray  # (3, 3) R_off: head joint <- camera
-    offset_translation: np.ndarray  # (3,) p_off, in the head joint's frame
 
 
 @dataclass
@@ -121,99 +63,6 @@ class Evaluation:
     times: np.ndarray  # (F,)
     gt_trans: np.ndarray  # (F, 3)
     trans: dict[str, np.ndarray]  # method -> (F, 3), the methods that were evaluated
-
-
-def _load_npz(path: Path, keys: tuple[str, ...], optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
-    """The named arrays of ``path`` (and those of ``optional`` it has); an input error
-    naming the file when it is unreadable or lacks one of ``keys``."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in keys if k not in z.files]
-            if missing:
-                raise InputError(path, f"missing array(s) {', '.join(missing)}")
-            return {k: z[k] for k in (*keys, *optional) if k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise InputError(path, f"not a readable .npz file: {exc}") from None
-
-
-def _check_shape(path: Path, name: str, array: np.ndarray, shape: tuple) -> np.ndarray:
-    if array.shape != shape:
-        raise InputError(path, f"{name} has shape {array.shape}, expected {shape}")
-    if array.dtype.kind in "fc" and not np.isfinite(array).all():
-        raise InputError(path, f"{name} has non-finite values")
-    return array
-
-
-def load_ground_truth(gt_dir: Path) -> GroundTruth:
-    motion_path, cams_path = gt_dir / "motion.npz", gt_dir / "headcam_poses.json"
-    if not motion_path.exists():
-        raise InputError(motion_path, "no ground truth: hps evaluate needs gt/motion.npz and gt/headcam_poses.json "
-                                      "(synthetic captures have them)")
-    z = _load_npz(motion_path, ("pose", "trans", "contacts", "fps", "body_model"), optional=("frame_times",))
-    frames = len(z["trans"])
-    pose = _check_shape(motion_path, "pose", z["pose"], (frames, NUM_JOINTS, 3))
-    trans = _check_shape(motion_path, "trans", z["trans"], (frames, 3))
-    contacts = z["contacts"]
-    if contacts.ndim != 2 or contacts.shape[0] != frames or contacts.shape[1] < len(FOOT_SETS):
-        raise InputError(motion_path, f"contacts has shape {contacts.shape}, expected ({frames}, 5)")
-    fps = float(z["fps"])
-    if not fps > 0:
-        raise InputError(motion_path, f"fps must be positive, got {fps}")
-    times = z.get("frame_times")
-    if times is None or times.shape != (frames,):
-        times = np.arange(frames) / fps
-
-    data = read_json(cams_path, "ground-truth head-camera poses")
-    if not isinstance(data, dict):
-        raise InputError(cams_path, "expected {\"<frame>\": pose}")
-    absent = [k for k in range(frames) if not isinstance(data.get(str(k)), dict)]
-    if absent:
-        raise InputError(cams_path, f"no pose for {len(absent)} of the {frames} frames (first: {absent[0]})")
-    try:
-        positions = np.array([data[str(k)]["position"] for k in range(frames)], dtype=np.float64)
-        quats = np.array([data[str(k)]["quaternion"] for k in range(frames)], dtype=np.float64)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(cams_path, f"not an HPS pose file (position, quaternion per frame): {exc}") from None
-    if positions.shape != (frames, 3) or quats.shape != (frames, 4):
-        raise InputError(cams_path, "every pose needs a 3-vector position and a w, x, y, z quaternion")
-    from hps_core.rotations import wxyz_to_matrix
-
-    cam_poses = np.tile(np.eye(4), (frames, 1, 1))
-    cam_poses[:, :3, :3] = wxyz_to_matrix(quats)
-    cam_poses[:, :3, 3] = positions
-    return GroundTruth(pose=pose, trans=trans, contacts=contacts[:, :len(FOOT_SETS)].astype(bool), fps=fps,
-                       times=np.asarray(times, np.float64), body_model=str(z["body_model"]), cam_poses=cam_poses)
-
-
-def load_method(path: Path, pose_key: str, trans_key: str, gt_times: np.ndarray, fps: float,
-                body_model: str) -> MethodMotion:
-    """One method's motion; an input error naming ``path`` unless it was made with
-    ``body_model`` and has the ground truth's frames (F = len(gt_times)).
-
-    A result may stop short of the ground truth when its ``frame_times`` are the ground
-    truth's first ones (within 1% of a frame): the IMU recording of a capture without
-    video ends a little before the ground truth's last frame, so ``hps imu`` makes fewer
-    frames. Any other count is an error."""
-    z = _load_npz(path, (pose_key, trans_key, "body_model", "camera_offset_rotation", "camera_offset_translation"),
-                  optional=("frame_times",))
-    if str(z["body_model"]) != body_model:
-        raise InputError(path, f"made with body model {str(z['body_model'])!r}, but this capture's is "
-                               f"{body_model!r} (capture.toml [body] model)")
-    frames, total = len(z[trans_key]), len(gt_times)
-    if frames != total:
-        times = z.get("frame_times")
-        prefix = (times is not None and 0 < frames < total and times.shape == (frames,)
-                  and np.allclose(times, gt_times[:frames], rtol=0.0, atol=0.01 / fps))
-        if not prefix:
-            why = "" if times is None else " and its frame_times are not the ground truth's first ones"
-            raise InputError(path, f"{frames} frames, but the ground truth has {total}{why}")
-    return MethodMotion(
-        path=path,
-        pose=_check_shape(path, pose_key, z[pose_key], (frames, NUM_JOINTS, 3)),
-        trans=_check_shape(path, trans_key, z[trans_key], (frames, 3)),
-        offset_rotation=_check_shape(path, "camera_offset_rotation", z["camera_offset_rotation"], (3, 3)),
-        offset_translation=_check_shape(path, "camera_offset_translation", z["camera_offset_translation"], (3,)),
-    )
 
 
 def _forward(model, pose: np.ndarray, trans: np.ndarray, vertex_ids: np.ndarray | None,
@@ -233,7 +82,7 @@ def penetration_step(frames: int, limit: int | None = None) -> int:
 class ScanDistance:
     """Signed distance of body vertices to the scan within ``NEAR_M`` of it, +inf beyond.
 
-    Within ``NEAR_M`` it is :class:`hps_core.scene_field.SceneSurface`'s: the distance to
+    Within ``NEAR_M`` it is :class:`hps_core.geometry.scene_field.SceneSurface`'s: the distance to
     the nearest scan sample, negative behind that sample's normal. Farther from every
     sample a vertex counts as outside (+inf): penetration measures contact-scale errors
     (a foot in the floor, hips in a seat, a hand in a wall), and far from every surface
@@ -252,7 +101,7 @@ class ScanDistance:
     def __init__(self, points: np.ndarray, normals: np.ndarray):
         from scipy.spatial import cKDTree
 
-        from hps_core.scene_field import SceneSurface
+        from hps_core.geometry.scene_field import SceneSurface
 
         points = np.asarray(points, np.float32)
         self.surface = SceneSurface(points, normals)
@@ -299,10 +148,6 @@ def _first_frames(motion, frames: int):
                            for k, v in vars(motion).items()})
 
 
-def method_paths(work: Path) -> dict[str, Path]:
-    return {name: Path(work) / rel for name, (rel, _, _) in METHODS.items()}
-
-
 def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluation:
     from hps_core.body import load_body_model
 
@@ -330,7 +175,7 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
     absent_sets = [s for s in FOOT_SETS if len(model.vertex_sets.get(s, ())) == 0]
     if absent_sets:
         raise InputError("body.vertex_sets", f"the {model.name} body has no vertices in {', '.join(absent_sets)}")
-    from hps_core.scene_field import load_scan_with_normals
+    from hps_core.geometry.scene_field import load_scan_with_normals
 
     log(f"evaluating {', '.join(methods) or 'no method'} on {frames} frames"
         + (f" ({', '.join(missing)} missing)" if missing else ""))

@@ -2,17 +2,17 @@
 head-camera localizations (``work/localization.json``) and the scene (``scene/scan.ply``)
 into one body motion in the scan.
 
-1. **Filter** (Algorithm 1 of the supplementary, :mod:`hps_core.filtering`): localizations
+1. **Filter** (Algorithm 1 of the supplementary, :mod:`hps_core.fusion.filtering`): localizations
    whose speed disagrees with the IMU's are dropped, and every gap is bridged with the
    IMU's displacement turned onto the direction between its valid neighbours:
    ``work/filter.npz``.
-2. **Initialize** (:mod:`hps_core.alignment`): the yaw and translation that bring the IMU
+2. **Initialize** (:mod:`hps_core.fusion.alignment`): the yaw and translation that bring the IMU
    into the scene and the camera's mount on the head (rotation and translation), then the
    main paper's eq. 11: the IMU's body pose, the aligned global orientation, and the
    translation that puts the head camera on the filtered track: ``work/init.npz``. The same
    file holds the IMU-only motion (aligned once, at the start) for the evaluation.
 3. **Fit** windows of ``fit.window`` frames with Adam over pose θ and translation t
-   (:mod:`hps_core.energies`): E_self + E_scene (contact, slide) + E_prior + E_sm, plus E_int
+   (:mod:`hps_core.fusion.energies`): E_self + E_scene (contact, slide) + E_prior + E_sm, plus E_int
    for ``--algorithm modified``. Consecutive windows share a frame: the first frame of a
    window is tied to the previous window's result (translation, global orientation and
    the contact vertices). Each window is checkpointed in ``work/fit/<algorithm>/``; a
@@ -50,7 +50,7 @@ from hps_core.errors import InputError, read_json
 from hps_core.outputs import read_localization
 
 FILTER_ROUNDS = 100  # Algorithm 1's rounds of rejection at most
-from hps_core import energies as E
+from hps_core.fusion import energies as E
 
 ALGORITHMS = ("main", "modified")
 TERMS = ("self", "contact", "slide", "prior", "smooth", "interpenetration")
@@ -107,7 +107,7 @@ def floor_gap(model: BodyModel, pose: np.ndarray, trans: np.ndarray, contacts: n
     """The median height (m) of the foot contact vertices above the scene surface under
     them, over the frames where their set is labelled in contact (at most ``max_frames``
     of them, evenly spread)."""
-    from hps_core.contacts import posed_vertices
+    from hps_core.imu.contacts import posed_vertices
 
     sets = VERTEX_SET_NAMES[:4]
     ids = model.vertex_set_ids(sets)
@@ -134,9 +134,9 @@ def filter_and_init(model: BodyModel, inputs: FitInputs, conf: FitSection, scene
     are one unknown (their sum is what the camera sees), so the mount's height is chosen to
     put the feet on the floor in their contact frames.
     """
-    from hps_core.alignment import (Alignment, align_imu_to_scene, apply_alignment, initial_motion, refine_mount,
+    from hps_core.fusion.alignment import (Alignment, align_imu_to_scene, apply_alignment, initial_motion, refine_mount,
                                     start_alignment)
-    from hps_core.filtering import filter_localization
+    from hps_core.fusion.filtering import filter_localization
 
     head_rot, head_pos = head_track(model, inputs.imu_pose, inputs.imu_trans)
     filt = filter_localization(inputs.loc_pos, head_pos, inputs.fps, eta=conf.filter_eta, eps=conf.filter_eps,
@@ -212,7 +212,7 @@ class Problem:
     """The constants of the whole sequence, as tensors."""
 
     model: BodyModel
-    field: object  # hps_core.scene_field.SceneField
+    field: object  # hps_core.geometry.scene_field.SceneField
     conf: FitSection
     algorithm: str
     imu_trans: torch.Tensor  # (F, 3), the IMU's turned into the scene by the global alignment
@@ -389,7 +389,7 @@ def build_problem(imu_path: Path, localization_path: Path, scan_path: Path, work
                   algorithm: str, capture_root: Path | None = None, log=print) -> Problem:
     """Read the inputs, filter and initialize (writing ``work/filter.npz`` and
     ``work/init.npz``), load the scene field, and set up the tensors of the fit."""
-    from hps_core.scene_field import scene_field_for
+    from hps_core.geometry.scene_field import scene_field_for
 
     conf = config.fit
     if algorithm not in ALGORITHMS:

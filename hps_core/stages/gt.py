@@ -2,7 +2,7 @@
 
 - ``hps gt register CAPTURE [--corrections FILE]`` -> ``work/rgbd/registration.json``: each
   depth camera's depth_to_world in the scan, from its empty-scene recording
-  (:func:`hps_core.rgbd.register_camera`: the localizer on ``empty/colour.png`` against
+  (:func:`hps_core.evaluation.rgbd.register_camera`: the localizer on ``empty/colour.png`` against
   ``work/database.h5``, point-to-plane ICP to ``scene/scan.ply``, the user's corrections,
   a final ICP). Default corrections: ``sensors/rgbd/corrections.json`` when present.
 - ``hps gt cloud CAPTURE`` -> ``work/rgbd/clouds.npz``: per synchronized frame, the
@@ -15,7 +15,7 @@
   ``dbscan_ms`` (N,) the clustering time of each frame and ``frame_ms`` (N,) its whole time
   (reading the PNGs to the kept points).
 - ``hps gt chamfer CAPTURE`` -> ``work/rgbd/chamfer.json``: per method result present
-  (:data:`hps_core.stages.evaluate.METHODS`) and, for a synthetic capture, the ground-truth
+  (:data:`hps_core.outputs.METHODS`) and, for a synthetic capture, the ground-truth
   motion (``gt``, the floor set by the sensor noise and the body's unseen side):
   ``{method: {"gt_to_body_cm", "body_to_gt_cm", "chamfer_cm", "frames", "per_frame":
   {"times_s", "gt_to_body_cm", "body_to_gt_cm", "chamfer_cm"}}}``, the body posed by
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core import rgbd
+from hps_core.evaluation import rgbd
 from hps_core.capture import atomic_path
 from hps_core.errors import InputError, read_json
 
@@ -104,7 +104,7 @@ def _rig(capture) -> rgbd.Rig:
 
 def run_register(capture, corrections: Path | None = None, log=print) -> Path:
     """``work/rgbd/registration.json`` (see the module docstring)."""
-    from hps_core.scene_field import _read_scan
+    from hps_core.geometry.scene_field import _read_scan
 
     conf = capture.config.rgbd
     check_config(conf)
@@ -137,8 +137,8 @@ def run_register(capture, corrections: Path | None = None, log=print) -> Path:
     scan_points = _read_scan(scan)[0].astype(np.float64)
     localizers = {}
     if need_db:
-        from hps_core.feature_db import FeatureDatabase
-        from hps_core.stages.localize import Localizer
+        from hps_core.localization.database import FeatureDatabase
+        from hps_core.localization.localizer import Localizer
 
         db = FeatureDatabase.load(db_path)
         for name in need_db:
@@ -253,9 +253,9 @@ def load_clouds(path: Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no RGB-D clouds: run `hps gt cloud CAPTURE` first")
-    from hps_core.stages.evaluate import _load_npz
+    from hps_core.outputs import load_npz
 
-    z = _load_npz(path, ("points", "offsets", "times_s", "camera"))
+    z = load_npz(path, ("points", "offsets", "times_s", "camera"))
     n = len(z["times_s"])
     if z["offsets"].shape != (n + 1,) or z["points"].ndim != 2 or z["offsets"][-1] != len(z["points"]):
         raise InputError(path, "offsets do not match the points and frames")
@@ -267,19 +267,19 @@ def load_clouds(path: Path) -> dict[str, np.ndarray]:
 def _motion(path: Path, pose_key: str, trans_key: str, body_model: str, fps: float):
     """(times (F,), pose (F, 24, 3), trans (F, 3)) of a method or ground-truth motion."""
     from hps_core.body.skeleton import NUM_JOINTS
-    from hps_core.stages.evaluate import _check_shape, _load_npz
+    from hps_core.outputs import check_shape, load_npz
 
-    z = _load_npz(path, (pose_key, trans_key, "body_model"), optional=("frame_times", "fps"))
+    z = load_npz(path, (pose_key, trans_key, "body_model"), optional=("frame_times", "fps"))
     if str(z["body_model"]) != body_model:
         raise InputError(path, f"made with body model {str(z['body_model'])!r}, but this capture's is "
                                f"{body_model!r} (capture.toml [body] model)")
     frames = len(z[trans_key])
-    pose = _check_shape(path, pose_key, z[pose_key], (frames, NUM_JOINTS, 3))
-    trans = _check_shape(path, trans_key, z[trans_key], (frames, 3))
+    pose = check_shape(path, pose_key, z[pose_key], (frames, NUM_JOINTS, 3))
+    trans = check_shape(path, trans_key, z[trans_key], (frames, 3))
     times = z.get("frame_times")
     if times is None:
         times = np.arange(frames) / float(z.get("fps", fps))
-    times = _check_shape(path, "frame_times", np.asarray(times, np.float64), (frames,))
+    times = check_shape(path, "frame_times", np.asarray(times, np.float64), (frames,))
     if frames < 2 or np.any(np.diff(times) <= 0):
         raise InputError(path, "needs at least two frames with increasing frame_times")
     return times, pose, trans
@@ -287,7 +287,7 @@ def _motion(path: Path, pose_key: str, trans_key: str, body_model: str, fps: flo
 
 def method_motions(capture) -> dict[str, tuple[Path, str, str]]:
     """The motions to score: every method result present, and ``gt`` for a synthetic capture."""
-    from hps_core.stages.evaluate import METHODS, method_paths
+    from hps_core.outputs import METHODS, method_paths
 
     found = {name: (path, METHODS[name][1], METHODS[name][2]) for name, path in method_paths(capture.work).items()
              if path.exists()}
@@ -299,7 +299,7 @@ def method_motions(capture) -> dict[str, tuple[Path, str, str]]:
 
 def score_motion(model, clouds: dict, times, pose, trans) -> dict:
     """The chamfer.json entry of one motion against the clouds."""
-    from hps_core.resample import resample_motion
+    from hps_core.imu.resample import resample_motion
 
     depth_times = np.asarray(clouds["times_s"], np.float64)
     res = resample_motion(times, pose, trans, depth_times)

@@ -21,10 +21,10 @@ import numpy as np
 from hps_core.body import load_body_model
 from hps_core.capture import atomic_path
 from hps_core.config import Config
-from hps_core.contacts import ContactConfig, contact_labels, detect_foot_contacts, detect_sitting
+from hps_core.imu.contacts import ContactConfig, contact_labels, detect_foot_contacts, detect_sitting
 from hps_core.errors import InputError, read_json
-from hps_core.imu_source import load_imu
-from hps_core.resample import resample_motion
+from hps_core.imu.source import load_imu
+from hps_core.imu.resample import resample_motion
 
 
 def read_sync(path: Path | None) -> tuple[float, float]:
@@ -46,7 +46,7 @@ def video_times(video: Path | None, fps: float, imu_span: tuple[float, float], o
     """(F,) video frame times and the frame rate: the video's own frames when there is
     a video, else frames at ``fps`` over the part of the IMU recording after video time 0."""
     if video is not None:
-        from hps_core.audio import video_frame_times
+        from hps_core.media.audio import video_frame_times
 
         return video_frame_times(video)
     end = (imu_span[1] - offset) / scale

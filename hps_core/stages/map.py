@@ -1,10 +1,10 @@
-"""``hps map``: the localization database (:mod:`hps_core.feature_db`) of a scene.
+"""``hps map``: the localization database (:mod:`hps_core.localization.database`) of a scene.
 
 Three ways to get the 3D point of each database keypoint:
 
 - **scan** (the paper's way): the database photos have known intrinsics
   (``cameras.json``) and poses (``poses.json``) in the scan's frame. Each photo and the
-  scan's splat rendering from the same camera (:mod:`hps_core.splat`, a point-index
+  scan's splat rendering from the same camera (:mod:`hps_core.geometry.splat`, a point-index
   map) are undistorted onto one perspective camera (images bilinearly, index maps by
   nearest neighbour); keypoints are detected on the undistorted photo, and each is
   lifted onto its keypoint ray at the depth of the scan point seen at that pixel.
@@ -32,13 +32,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.camera import Camera, pose_from_json
+from hps_core.geometry.camera import Camera, pose_from_json
 from hps_core.config import MapSection
 from hps_core.errors import InputError, read_json, require_file
-from hps_core.feature_db import DbImage, FeatureDatabase
-from hps_core.features import Features, make_extractor, to_gray
-from hps_core.images import list_images, read_rgb
-from hps_core.scene_io import load_scan
+from hps_core.localization.database import DbImage, FeatureDatabase
+from hps_core.localization.features import Features, make_extractor, to_gray
+from hps_core.media.images import list_images, read_rgb
+from hps_core.geometry.scene_io import load_scan
+from hps_core.localization.lifting import lift_keypoints, perspective_target
 
 def extractor_for(conf: MapSection):
     return make_extractor(conf.extractor, max_keypoints=conf.max_keypoints, contrast_threshold=conf.sift_contrast)
@@ -61,54 +62,9 @@ def _progress(total: int, desc: str, log=print):
 
 # ---------------------------------------------------------------- scan mode
 
-def lift_keypoints(keypoints: np.ndarray, index: np.ndarray, points: np.ndarray, camera: Camera,
-                   cam_to_world: np.ndarray, depth_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
-    """(N,) keep mask and (N, 3) world points of (N, 2) keypoints of a perspective
-    ``camera`` (PINHOLE) through its (H, W) point-index map of the (P, 3) scan."""
-    h, w = index.shape
-    u = np.clip(np.rint(keypoints[:, 0]).astype(np.int64), 0, w - 1)
-    v = np.clip(np.rint(keypoints[:, 1]).astype(np.int64), 0, h - 1)
-    d = np.array([-1, 0, 1])
-    nv = np.clip(v[:, None, None] + d[None, :, None], 0, h - 1)
-    nu = np.clip(u[:, None, None] + d[None, None, :], 0, w - 1)
-    neigh = index[nv, nu].reshape(len(keypoints), 9)  # (N, 9), centre at 4
-    valid = (neigh >= 0).all(axis=1)
-    rot, centre = cam_to_world[:3, :3], cam_to_world[:3, 3]
-    local = (points[np.maximum(neigh, 0)] - centre) @ rot  # (N, 9, 3) camera frame
-    z = local[..., 2]
-    zc = z[:, 4]
-    keep = valid & (zc > 0) & ((z.max(axis=1) - z.min(axis=1)) <= depth_tolerance * np.maximum(zc, 1e-9))
-    # The keypoint's ray meets the surface through its 3x3 scan points (a least-squares plane),
-    # not the visible point itself, which may sit up to half a splat to the side.
-    mean = local.mean(axis=1)
-    normal = np.linalg.svd(local - mean[:, None], full_matrices=False)[2][:, 2]  # (N, 3)
-    fx, fy, cx, cy = camera.params[:4]
-    rays = np.stack([(keypoints[:, 0] - cx) / fx, (keypoints[:, 1] - cy) / fy, np.ones(len(keypoints))], axis=1)
-    facing = np.einsum("ij,ij->i", normal, rays)
-    grazing = np.abs(facing) < 0.1 * np.linalg.norm(rays, axis=1)
-    depth = np.where(grazing, zc, np.einsum("ij,ij->i", normal, mean) / np.where(grazing, 1.0, facing))
-    keep &= ~grazing & (np.abs(depth - zc) <= depth_tolerance * np.maximum(zc, 1e-9))
-    world = (rays * depth[:, None]) @ rot.T + centre
-    return keep, world
-
-
-def perspective_target(camera: Camera, fov_deg: float = 0.0, fisheye_fov_deg: float = 110.0) -> Camera:
-    """The fixed perspective camera an image of ``camera`` is undistorted onto: a pinhole of
-    ``fov_deg`` at its central focal length when ``fov_deg`` is given; otherwise one of
-    ``fisheye_fov_deg`` for a fisheye (or OCam) camera, and for the others the same
-    intrinsics without the distortion."""
-    from hps_core.splat import perspective_camera
-
-    if fov_deg > 0:
-        return perspective_camera(camera, fov_deg)
-    if camera.model in ("OPENCV_FISHEYE", "OCAM"):
-        return perspective_camera(camera, fisheye_fov_deg)
-    return Camera("PINHOLE", camera.width, camera.height, camera.params[:4])
-
-
 def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: Path, out: Path,
              conf: MapSection, figure_dir: Path | None = None, log=print) -> dict:
-    from hps_core.splat import render_splats, undistort_image, undistort_index_map, undistortion_maps
+    from hps_core.geometry.splat import render_splats, undistort_image, undistort_index_map, undistortion_maps
 
     started = time.perf_counter()
     require_file(scan_path)
@@ -215,7 +171,7 @@ def _extract_all(images_dir: Path, names: list[str], extractor, log) -> dict[str
 
 
 def _retrieval_pairs(names: list[str], feats: dict[str, Features], per_image: int, codebook_size: int) -> set:
-    from hps_core.retrieval import top_k, train_codebook, vlad
+    from hps_core.localization.retrieval import top_k, train_codebook, vlad
 
     desc = np.concatenate([feats[n].descriptors for n in names])
     codebook = train_codebook(desc, min(codebook_size, max(2, len(desc) // 20)))
@@ -234,8 +190,8 @@ def _match_into(db_path: Path, pairs_path: Path, names: list[str], feats: dict[s
     COLMAP database whose images already exist; returns the number of matches."""
     import pycolmap
 
-    from hps_core.features import to_colmap_pixels
-    from hps_core.matching import make_matcher
+    from hps_core.localization.features import to_colmap_pixels
+    from hps_core.localization.matching import make_matcher
 
     match = make_matcher(matcher, ratio)
     total = 0

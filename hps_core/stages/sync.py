@@ -18,10 +18,10 @@ from pathlib import Path
 
 from hps_core.body import load_body_model
 from hps_core.capture import write_atomic
-from hps_core.clap import detect_audio_claps, detect_imu_claps, fit_clock, manual_clap
+from hps_core.sync.clap import detect_audio_claps, detect_imu_claps, fit_clock, manual_clap
 from hps_core.config import Config
 from hps_core.errors import InputError
-from hps_core.imu_source import hand_accelerations, load_imu
+from hps_core.imu.source import hand_accelerations, load_imu
 
 
 def _strengths(claps) -> list[float | None]:
@@ -29,7 +29,7 @@ def _strengths(claps) -> list[float | None]:
 
 
 def run_sync(video_path: Path, imu_path: Path, out_path: Path, config: Config, log=print) -> dict:
-    from hps_core.audio import read_audio
+    from hps_core.media.audio import read_audio
 
     sync = config.sync
     if sync.video_time >= 0:
@@ -99,8 +99,8 @@ def read_hand_accelerations(path: Path):
 
 def write_drift_report(sync_path: Path, log=print) -> Path:
     """``drift_report.json`` and ``.png`` beside ``sync_path``, from its matched claps
-    (:mod:`hps_core.drift`): the drift after a sync on the first clap, and its rate."""
-    from hps_core import drift
+    (:mod:`hps_core.sync.drift`): the drift after a sync on the first clap, and its rate."""
+    from hps_core.sync import drift
     from hps_core.errors import read_json
 
     data = read_json(sync_path, "sync")

@@ -10,14 +10,10 @@ import functools
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.camera import Camera
+from hps_core.calibration.board import board_corners
+from hps_core.geometry.camera import Camera
 
 
-def board_corners(cols: int, rows: int, square: float) -> np.ndarray:
-    """(cols * rows, 3) inner corners on the board plane z = 0, row by row, as OpenCV
-    orders them for a (cols, rows) pattern."""
-    x, y = np.meshgrid(np.arange(cols), np.arange(rows))
-    return np.stack([x.ravel() * square, y.ravel() * square, np.zeros(x.size)], axis=1)
 
 
 @functools.lru_cache(maxsize=2)

@@ -28,9 +28,11 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.camera import Camera, pose_from_json, pose_to_json
+from hps_core.geometry.camera import Camera, pose_from_json, pose_to_json
 from hps_core.capture import atomic_path, write_atomic
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
+from hps_core.outputs import log_file
+from hps_core.render.renderer import Renderer, find_renderer
 
 
 def scanner_rig(width: int = 640) -> dict[str, tuple[Camera, np.ndarray]]:
@@ -84,9 +86,11 @@ def scanner_stations(layout, spacing: float = 1.5, height: float = 1.5, seed: in
 
 
 def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int = 640, spacing: float = 1.5,
-                   max_stations: int | None = None, quality: int = 92, log=print) -> dict:
-    """Render the rig's photos at every station into ``root/scene/database``."""
-    from hps_blender.render import render_pinhole_views
+                   max_stations: int | None = None, quality: int = 92, log=print,
+                   renderer: Renderer | None = None) -> dict:
+    """Render the rig's photos at every station into ``root/scene/database`` with ``renderer``
+    (default: :func:`find_renderer`)."""
+    renderer = renderer or find_renderer()
     from hps_core.progress import Progress
 
     root = Path(root)
@@ -105,8 +109,8 @@ def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int
             m[:3, :3] = Rotation.from_euler("z", yaw).as_matrix() @ rig_to_cam
             m[:3, 3] = position
             cam_to_world.append(m)
-        views = render_pinhole_views(mesh_glb, np.stack(cam_to_world), pinhole.width, pinhole.height, pinhole.f,
-                                     blender_log=root / "work" / "logs" / "synth_blender.log")
+        views = renderer.pinhole_views(mesh_glb, np.stack(cam_to_world), pinhole.width, pinhole.height, pinhole.f,
+                                       log_path=log_file(root, "synth_blender"))
         bar = Progress(f"synth database ({name}, {camera.model})", total=len(stations), unit="photo", log=log)
         for k, (view, m) in enumerate(zip(views, cam_to_world)):
             image_name = f"{name}_{k:04d}.jpg"

@@ -36,6 +36,8 @@ from scipy.spatial.transform import Rotation
 
 from hps_core.capture import atomic_path, write_atomic
 from hps_core.errors import InputError
+from hps_core.outputs import log_file
+from hps_core.render.renderer import Renderer, find_renderer
 
 
 @dataclass(frozen=True)
@@ -116,17 +118,19 @@ def clap_sound(rate: int, seconds: float, clap_s: float, rng: np.random.Generato
 
 
 def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = True, scan_spacing: float | None = None,
-               drift_ms_per_hour: float | None = None, kinects: bool = False, log=print) -> dict:
+               drift_ms_per_hour: float | None = None, kinects: bool = False, log=print,
+               renderer: Renderer | None = None) -> dict:
     """Write a synthetic capture into ``out``; returns the seconds each step took.
     ``render=False`` skips the Blender renders (database photos and head-camera video).
     ``kinects=True`` adds three synthetic RGB-D cameras as a last step (their colour is
-    rendered, so it needs ``render``)."""
+    rendered, so it needs ``render``). ``renderer`` draws the views (default:
+    :func:`find_renderer`, only when ``render``)."""
     from hps_core.body import load_body_model
-    from hps_core.camera import gopro_like, pose_to_json
+    from hps_core.geometry.camera import gopro_like, pose_to_json
     from hps_core.config import load_config
     from hps_core.io.mvnx import write_mvnx
     from hps_core.io.mvnx_schema import validate_mvnx
-    from hps_core.resample import resample_motion
+    from hps_core.imu.resample import resample_motion
     from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
     from hps_core.synth.database import write_database
     from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps, write_video
@@ -139,6 +143,8 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
         raise InputError("--kinects", "the Kinects' colour is rendered with Blender: it cannot go with --no-render")
     if preset not in PRESETS:
         raise InputError("--preset", f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    if render:
+        renderer = renderer or find_renderer()
     p = PRESETS[preset]
     if scan_spacing is not None:
         if not 0.005 <= scan_spacing <= 0.02:
@@ -172,7 +178,7 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     step("database")
     if render:
         write_database(out, glb, layout, seed=seeds["database"], width=p.database_width,
-                       max_stations=p.database_stations, log=log)
+                       max_stations=p.database_stations, log=log, renderer=renderer)
     done("database")
 
     step("motion")
@@ -203,14 +209,12 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     cam_poses = headcam_poses(model, motion.pose, motion.trans)
     step("headcam")
     if p.video is not None and render:
-        from hps_blender.render import render_pinhole_views
-
         pinhole = covering_pinhole(camera, oversample=p.render_oversample)
         maps = distortion_maps(camera, pinhole)
         from hps_core.progress import Progress
 
-        views = render_pinhole_views(glb, cam_poses, pinhole.width, pinhole.height, pinhole.f,
-                                     blender_log=out / "work" / "logs" / "synth_blender.log")
+        views = renderer.pinhole_views(glb, cam_poses, pinhole.width, pinhole.height, pinhole.f,
+                                       log_path=log_file(out, "synth_blender"))
         audio_rate = 48000
         audio = clap_sound(audio_rate, len(cam_poses) / fps, clap_video, np.random.default_rng(seeds["audio"]))
         with Progress("synth headcam", total=len(cam_poses), unit="frame", log=log) as bar:
@@ -262,6 +266,6 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
         from hps_core.synth.kinect import write_kinects
 
         step("kinects")
-        write_kinects(out, seeds["kinects"], model=model, log=log)
+        write_kinects(out, seeds["kinects"], model=model, log=log, renderer=renderer)
         done("kinects")
     return timings

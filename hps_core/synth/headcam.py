@@ -5,7 +5,7 @@ Blender renders pinhole images only. :func:`covering_pinhole` picks the pinhole
 camera, with the same centre of projection and axes, whose view covers every ray of
 the distorted camera at no less than its central sampling density;
 :func:`distortion_maps` then gives, for each pixel of the distorted image, where to
-sample the pinhole render (``cv2.remap``). Any model of :mod:`hps_core.camera` works
+sample the pinhole render (``cv2.remap``). Any model of :mod:`hps_core.geometry.camera` works
 this way, fisheye included, up to a 170-degree field of view.
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.camera import Camera, remap_maps
+from hps_core.geometry.camera import Camera, remap_maps
 
 
 @dataclass
@@ -54,7 +54,7 @@ def covering_pinhole(camera: Camera, oversample: float = 1.0, max_side: int = 40
 
 def distortion_maps(camera: Camera, pinhole: Pinhole) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) float32 maps for ``cv2.remap``: the pinhole pixel each camera pixel sees
-    (the inverse direction is :func:`hps_core.splat.undistortion_maps`)."""
+    (the inverse direction is :func:`hps_core.geometry.splat.undistortion_maps`)."""
     return remap_maps(camera, pinhole.camera)
 
 

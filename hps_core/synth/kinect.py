@@ -48,7 +48,7 @@ The body mask is True where the body was the nearer hit, the pixel is valid in t
 it is not a flying pixel.
 
 **Colour**: the empty scene rendered once per camera by Blender Workbench
-(:func:`hps_blender.render.render_pinhole_views`, bpy imported only there), saved as
+(the :class:`hps_core.render.renderer.Renderer` it is handed), saved as
 ``empty/colour.png``; each video frame composites the body over it where the body is nearer
 than the scene (rays of the body's bounding box only), in flat clothing and skin colours
 shaded by the normal.
@@ -66,9 +66,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.camera import Camera, look_at
+from hps_core.geometry.camera import Camera, look_at
 from hps_core.capture import _current_umask, write_atomic
 from hps_core.errors import InputError, require_file
+from hps_core.outputs import log_file
+from hps_core.render.renderer import Renderer, find_renderer
 
 CAMERA_NAMES = ("kinect_0", "kinect_1", "kinect_2")
 FPS = 30.0
@@ -248,7 +250,7 @@ def measure(z: np.ndarray, cos_inc: np.ndarray, rng: np.random.Generator) -> tup
 # --------------------------------------------------------------------------- inputs
 
 def _load_inputs(root: Path) -> dict:
-    from hps_core.scene_io import load_scene
+    from hps_core.geometry.scene_io import load_scene
     from hps_core.synth.scene import SceneLayout
 
     files = {k: root / p for k, p in (("glb", "scene/mesh.glb"), ("scan", "scene/scan.ply"),
@@ -457,14 +459,16 @@ def _matrix(m: np.ndarray) -> list:
 
 
 def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int = 10, start_s: float | None = None,
-                  model=None, log=print) -> dict:
+                  model=None, log=print, renderer: Renderer | None = None) -> dict:
     """Write three synthetic Kinects' recordings (``sensors/rgbd``) and their ground truth
     (``gt/rgbd.json``, ``gt/rgbd/``) into the synthetic capture ``root``; deterministic per
     ``seed``. ``seconds`` at 30 fps from video time ``start_s`` (None: centred in the capture),
     plus ``empty_frames`` frames of the empty scene. ``model``: the body model of
     ``gt/motion.npz`` (None: loaded as the capture's configuration says). Returns a summary
-    with the seconds each part took."""
-    from hps_core.resample import resample_motion
+    with the seconds each part took. ``renderer`` draws the empty scene's colour (default:
+    :func:`find_renderer`)."""
+    renderer = renderer or find_renderer()
+    from hps_core.imu.resample import resample_motion
 
     root = Path(root)
     timings: dict[str, float] = {}
@@ -522,7 +526,6 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
     tmp_s = Path(tempfile.mkdtemp(prefix=".rgbd.", suffix=".tmp", dir=sensors))
     tmp_g = Path(tempfile.mkdtemp(prefix=".rgbd.", suffix=".tmp", dir=gt))
     face_colours = _body_colours(model)
-    from hps_blender.render import render_pinhole_views  # bpy: only for the colour renders
     from hps_core.synth.headcam import write_video
 
     rig_cams, gt_cams, counts = {}, {}, {}
@@ -542,9 +545,9 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
             (out / "empty" / "depth").mkdir(parents=True)
 
             t = time.perf_counter()
-            background = next(iter(render_pinhole_views(files["glb"], c2w[None], ccam.width, ccam.height,
-                                                        float(ccam.params[0]),
-                                                        blender_log=root / "work" / "logs" / "synth_blender.log")))
+            background = next(iter(renderer.pinhole_views(files["glb"], c2w[None], ccam.width, ccam.height,
+                                                          float(ccam.params[0]),
+                                                          log_path=log_file(root, "synth_blender"))))
             _write_png(out / "empty" / "colour.png", cv2.cvtColor(background, cv2.COLOR_RGB2BGR))
             t_render += time.perf_counter() - t
 

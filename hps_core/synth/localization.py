@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.camera import pose_to_json
+from hps_core.geometry.camera import pose_to_json
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ def simulate_capture_localization(capture_root, seed: int = 0, errors: Localizat
     import shutil
     from pathlib import Path
 
-    from hps_core.camera import pose_from_json
+    from hps_core.geometry.camera import pose_from_json
     from hps_core.capture import write_atomic
 
     root = Path(capture_root)

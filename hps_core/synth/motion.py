@@ -40,9 +40,9 @@ from scipy.spatial.transform import Rotation
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J, NUM_JOINTS, VERTEX_SET_NAMES
 from hps_core.body.tpose import limb_pose
-from hps_core.contacts import posed_vertices
+from hps_core.imu.contacts import posed_vertices
 from hps_core.errors import InputError
-from hps_core.resample import slerp
+from hps_core.imu.resample import slerp
 
 FOOT_SETS = VERTEX_SET_NAMES[:4]
 LEG_JOINTS = np.array([J[f"{s}_{n}"] for n in ("hip", "knee", "ankle", "foot") for s in ("left", "right")])
@@ -158,8 +158,8 @@ def load_gait(model: BodyModel, walk: Path | None = None, rate: float = 60.0) ->
     """One clean gait cycle of a walk (a BVH or a walk clip; default: the shipped CMU walk,
     :func:`hps_core.synth.walk_clip.default_walk`), retargeted onto ``model``, resampled to
     ``rate``."""
-    from hps_core.contacts import detect_foot_contacts
-    from hps_core.resample import resample_motion
+    from hps_core.imu.contacts import detect_foot_contacts
+    from hps_core.imu.resample import resample_motion
     from hps_core.synth.walk_clip import load_walk
 
     rec = load_walk(model, walk)
@@ -229,7 +229,7 @@ def seated_pose_for(model: BodyModel, seat_height: float) -> tuple[np.ndarray, f
     set's lowest vertex on it, and the (2,) horizontal offset (heading frame) from
     the hips set's centre to the root.
     """
-    from hps_core.demo_scene import seated_pose
+    from hps_core.synth.demo_scene import seated_pose
 
     knees = np.radians(np.linspace(20.0, 120.0, 41))
     base = seated_pose(model.rest_joints)

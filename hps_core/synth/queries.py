@@ -1,6 +1,6 @@
 """Query images with known poses for testing and benchmarking localization: frames along
 a capture's ground-truth head-camera path, or photos near its database stations, each
-rendered from the scene mesh through a GoPro-like lens (:func:`hps_core.camera.gopro_like`).
+rendered from the scene mesh through a GoPro-like lens (:func:`hps_core.geometry.camera.gopro_like`).
 
 Files: ``<out>/images/<key>.png``, ``<out>/query_poses.json`` (HPS format: key ->
 camera-to-world pose) and ``<out>/query_camera.json``.
@@ -14,20 +14,24 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.camera import Camera, gopro_like, look_at, pose_from_json, pose_to_json
+from hps_core.geometry.camera import Camera, gopro_like, look_at, pose_from_json, pose_to_json
+from hps_core.outputs import log_file
+from hps_core.render.renderer import Renderer, find_renderer
 
 
-def write_queries(capture: Path, out: Path, keys: list[str], poses: np.ndarray, camera: Camera) -> None:
-    """Render (N, 4, 4) camera-to-world ``poses`` of ``camera`` into ``out``."""
-    from hps_blender.render import render_pinhole_views
+def write_queries(capture: Path, out: Path, keys: list[str], poses: np.ndarray, camera: Camera,
+                  renderer: Renderer | None = None) -> None:
+    """Render (N, 4, 4) camera-to-world ``poses`` of ``camera`` into ``out`` with ``renderer``
+    (default: :func:`find_renderer`)."""
+    renderer = renderer or find_renderer()
     from hps_core.capture import write_atomic
     from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
 
     pinhole = covering_pinhole(camera)
     maps = distortion_maps(camera, pinhole)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    views = render_pinhole_views(Path(capture) / "scene" / "mesh.glb", poses, pinhole.width, pinhole.height, pinhole.f,
-                                 blender_log=Path(capture) / "work" / "logs" / "synth_blender.log")
+    views = renderer.pinhole_views(Path(capture) / "scene" / "mesh.glb", poses, pinhole.width, pinhole.height,
+                                   pinhole.f, log_path=log_file(capture, "synth_blender"))
     for key, view in zip(keys, views):
         ok, png = cv2.imencode(".png", cv2.cvtColor(distort(view, maps), cv2.COLOR_RGB2BGR))
         write_atomic(out / "images" / f"{key}.png", png.tobytes())
@@ -68,7 +72,7 @@ def near_database_queries(capture: Path, out: Path, count: int, width: int = 320
 def frame_errors(localization: dict, reference: dict) -> tuple[list[str], np.ndarray, np.ndarray]:
     """The keys of the reference frames that were localized, and their (N,) position and (N,)
     rotation (degrees) errors."""
-    from hps_core.pose_error import pose_errors
+    from hps_core.geometry.pose_error import pose_errors
 
     found = [k for k in reference if localization.get(k) is not None]
     if not found:

@@ -67,7 +67,7 @@ from pathlib import Path
 import numpy as np
 
 from hps_core.capture import atomic_path, write_atomic
-from hps_core.scene_io import export_glb
+from hps_core.geometry.scene_io import export_glb
 
 MAX_STEP = 0.2  # m; the highest riser a person steps up without climbing
 SPACING_RANGE = (0.005, 0.02)

@@ -39,8 +39,8 @@ _KEYS = ("format", "names", "root", "joint_map", "rotations", "root_positions", 
 
 def clip_from_bvh(bvh_path: Path) -> dict[str, np.ndarray]:
     """The clip arrays (module doc) of a BVH with a CMU or Xsens joint naming."""
-    from hps_core.imu_source import bvh_source
-    from hps_core.rotations import matrix_to_wxyz
+    from hps_core.imu.source import bvh_source
+    from hps_core.geometry.rotations import matrix_to_wxyz
 
     bvh_path = Path(bvh_path)
     source, joint_map, motion = bvh_source(bvh_path)
@@ -106,10 +106,10 @@ def default_walk() -> Path:
 
 
 def load_walk(model, path: Path | None = None):
-    """A walk retargeted onto ``model``, as an :class:`hps_core.imu_source.ImuMotion`: from a
+    """A walk retargeted onto ``model``, as an :class:`hps_core.imu.source.ImuMotion`: from a
     BVH, or from a clip file (default: :func:`default_walk`)."""
-    from hps_core.imu_source import ImuMotion, load_bvh
-    from hps_core.retarget import SourceMotion, retarget
+    from hps_core.imu.source import ImuMotion, load_bvh
+    from hps_core.imu.retarget import SourceMotion, retarget
 
     path = Path(path) if path is not None else default_walk()
     if path.suffix.lower() == ".bvh":

@@ -1,6 +1,6 @@
 """A body-model motion as an Xsens MVN recording, with the errors a real suit makes.
 
-The inverse of :mod:`hps_core.retarget`. Given a motion sampled on the IMU's own
+The inverse of :mod:`hps_core.imu.retarget`. Given a motion sampled on the IMU's own
 clock, it produces what MVN would export: world orientations and positions of
 the 23 segments, their accelerations, foot contacts and the calibration frames,
 in the suit's own world frame (Z up; the subject faces +X with its left towards
@@ -32,8 +32,8 @@ from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.body.tpose import limb_pose, tpose_directions, tpose_pose
 from hps_core.io.mvnx import STANDARD_JOINTS, MvnxPose, MvnxRecording
-from hps_core.retarget import XSENS_SEGMENTS, global_joint_rotations
-from hps_core.rotations import matrix_to_wxyz
+from hps_core.imu.retarget import XSENS_SEGMENTS, global_joint_rotations
+from hps_core.geometry.rotations import matrix_to_wxyz
 
 SEGMENTS = ("Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head",
             "RightShoulder", "RightUpperArm", "RightForeArm", "RightHand",

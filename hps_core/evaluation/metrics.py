@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hps_core.pose_error import pose_errors
+from hps_core.geometry.pose_error import pose_errors
 
 
 def _mean(values: np.ndarray) -> float:

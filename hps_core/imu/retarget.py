@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J, JOINT_NAMES, NUM_JOINTS, PARENTS
 from hps_core.body.tpose import LIMB_LINKS, limb_pose_globals, local_from_global, tpose_directions
-from hps_core.rotations import wxyz_to_matrix
+from hps_core.geometry.rotations import wxyz_to_matrix
 
 # SMPL joint -> Xsens MVN segment (MVNX files; 23 segments, or fewer for upper-body).
 XSENS_SEGMENTS: dict[str, str] = {
@@ -189,7 +189,7 @@ def retarget(source: SourceMotion, joint_map: dict[str, str], model: BodyModel) 
         cal_root = axes @ source.calib_positions[joint_seg["pelvis"]] * scale
         trans = root - cal_root + [cal_root[0], cal_root[1], pelvis_height]
     else:
-        from hps_core.contacts import map_posed_vertices
+        from hps_core.imu.contacts import map_posed_vertices
 
         trans = root.copy()
         lowest = map_posed_vertices(model, pose, trans, sole_ids, lambda v: v[..., 2].min(axis=1))

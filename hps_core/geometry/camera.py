@@ -228,15 +228,19 @@ class Camera:
         write_atomic(Path(path), json.dumps(self.to_json(), indent=2) + "\n")
 
     @classmethod
-    def load(cls, path: Path) -> "Camera":
-        path = Path(path)
-        data = read_json(path, "camera")
+    def from_json(cls, data: dict, path: Path | str = "camera.json") -> "Camera":
+        """The camera of a camera.json entry; an input error naming ``path`` when it is not one."""
         try:
             extra = {k: v for k, v in data.items() if k not in ("model", "width", "height", "params")}
             return cls(str(data["model"]), int(data["width"]), int(data["height"]), np.asarray(data["params"], float),
                        extra)
-        except (KeyError, TypeError, ValueError) as exc:
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
             raise InputError(path, f"not a camera.json (model, width, height, params): {exc}") from None
+
+    @classmethod
+    def load(cls, path: Path) -> "Camera":
+        path = Path(path)
+        return cls.from_json(read_json(path, "camera"), path)
 
 
 def _horner(coeffs: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -282,26 +286,28 @@ def remap_maps(dst: Camera, src: Camera) -> tuple[np.ndarray, np.ndarray]:
 
 
 def look_at(eye, target, roll_rad: float = 0.0) -> np.ndarray:
-    """(4, 4) camera-to-world pose in OpenCV axes at ``eye`` looking at ``target``, world Z up,
-    rolled by ``roll_rad`` about the optical axis."""
+    """(..., 4, 4) camera-to-world poses in OpenCV axes at ``eye`` (..., 3) looking at
+    ``target``, world Z up, rolled by ``roll_rad`` about the optical axis. Looking straight
+    up or down, any horizontal x axis will do."""
     eye = np.asarray(eye, float)
     z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
+    z = z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-12)
     x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
+    norm = np.linalg.norm(x, axis=-1, keepdims=True)
+    x = np.where(norm < 1e-9, [1.0, 0.0, 0.0], x / np.maximum(norm, 1e-12))
     y = np.cross(z, x)
     c, s = np.cos(roll_rad), np.sin(roll_rad)
     x, y = c * x + s * y, -s * x + c * y
-    pose = np.eye(4)
-    pose[:3, :3] = np.stack([x, y, z], axis=1)
-    pose[:3, 3] = eye
+    pose = np.broadcast_to(np.eye(4), (*eye.shape[:-1], 4, 4)).copy()
+    pose[..., :3, :3] = np.stack([x, y, z], axis=-1)
+    pose[..., :3, 3] = eye
     return pose
 
 
 def pose_to_json(cam_to_world: np.ndarray, digits: int | None = None) -> dict:
     """A (4, 4) camera-to-world pose as ``{"position": [x, y, z], "quaternion": [w, x, y, z]}``,
     the pose format of DESIGN.md, numbers rounded to ``digits`` decimals when given."""
-    from hps_core.rotations import matrix_to_wxyz
+    from hps_core.geometry.rotations import matrix_to_wxyz
 
     values = {"position": cam_to_world[:3, 3], "quaternion": matrix_to_wxyz(cam_to_world[:3, :3])}
     return {k: [float(v) if digits is None else round(float(v), digits) for v in vec] for k, vec in values.items()}
@@ -309,7 +315,7 @@ def pose_to_json(cam_to_world: np.ndarray, digits: int | None = None) -> dict:
 
 def pose_from_json(pose: dict) -> np.ndarray:
     """The (4, 4) camera-to-world matrix of a :func:`pose_to_json` pose."""
-    from hps_core.rotations import wxyz_to_matrix
+    from hps_core.geometry.rotations import wxyz_to_matrix
 
     m = np.eye(4)
     m[:3, :3] = wxyz_to_matrix(np.asarray(pose["quaternion"], dtype=np.float64))

@@ -26,8 +26,8 @@ import numpy as np
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.errors import InputError
-from hps_core.retarget import BVH_JOINT_MAPS, XSENS_SEGMENTS, SourceMotion, retarget
-from hps_core.rotations import wxyz_to_matrix
+from hps_core.imu.retarget import BVH_JOINT_MAPS, XSENS_SEGMENTS, SourceMotion, retarget
+from hps_core.geometry.rotations import wxyz_to_matrix
 
 CALIBRATION_PREFERENCE = ("tpose", "npose", "tpose-isb", "identity")
 

@@ -14,7 +14,7 @@ palms meeting); in the IMU, the peak of the hands' deceleration, which follows t
 contact by a few milliseconds. That difference is far below a 30 fps video frame (the
 master clock), and being the same for every clap it only moves the offset.
 
-Arrays in, dataclasses out. Reading a video's audio lives in ``hps_core.audio``; files
+Arrays in, dataclasses out. Reading a video's audio lives in ``hps_core.media.audio``; files
 and the CLI in the sync stage.
 """
 from __future__ import annotations

@@ -203,7 +203,7 @@ def bench_fit(cap: Path, opts: BenchOptions, seed: int) -> dict:
 def bench_rgbd(cap: Path, opts: BenchOptions) -> dict:
     """Register the Kinects, extract the clouds (timed), and the Chamfer distances."""
     from hps_core.capture import Capture
-    from hps_core.pose_error import pose_errors
+    from hps_core.geometry.pose_error import pose_errors
     from hps_core.stages import gt
 
     quiet = lambda *_: None  # noqa: E731

@@ -27,7 +27,7 @@ STAGES = ("calibrate", "map", "localize", "sync", "imu", "fit", "evaluate")
 
 def run_pipeline(capture, log=print) -> dict:
     """Run every stage of ``capture``; returns {stage: seconds, or "skipped: why"}."""
-    from hps_core import calibrate
+    from hps_core.stages import calibrate
     from hps_core.stages import evaluate, fit, imu, localize, map as map_stage, sync
 
     video = capture.find_input("headcam")
@@ -78,10 +78,10 @@ def render_result(capture, overrides=(), last: int = -1, width: int = 640, heigh
     if capture.is_up_to_date(out, [result], digest):
         log(f"{out} is up to date")
         return out
-    from hps_blender.video import render_capture_video  # Blender's side, imported only here
+    from hps_core.stages.render import render_video
 
-    render_capture_video(capture.root, out, source="fit", split=split, last=last, width=width, height=height,
-                         log=log, overrides=tuple(overrides))
+    render_video(capture.root, out, source="fit", split=split, last=last, width=width, height=height, log=log,
+                 overrides=tuple(overrides))
     capture.mark_done(out, digest)
     return out
 

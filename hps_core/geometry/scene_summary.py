@@ -41,7 +41,7 @@ def summarize_scene(path: str | Path) -> dict:
         raise InputError(path, f"unsupported file type {path.suffix!r} (expected {', '.join(SCENE_SUFFIXES)})")
     if path.stat().st_size == 0:
         raise InputError(path, "file is empty")
-    from hps_core.scene_io import load_scene
+    from hps_core.geometry.scene_io import load_scene
 
     try:
         loaded = load_scene(path, file_type=fmt)

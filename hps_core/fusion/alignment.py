@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hps_core.errors import InputError
-from hps_core.pose_error import rotation_angle_deg
+from hps_core.geometry.pose_error import rotation_angle_deg
 
 # Floors for the robust scale, so that noise-free data keep every frame (their residuals are
 # rounding noise, and a scale relative to that would reject frames at random).

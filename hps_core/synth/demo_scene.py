@@ -12,7 +12,7 @@ import numpy as np
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.body.tpose import minimal_rotation, tpose_pose
-from hps_core.contacts import posed_vertices
+from hps_core.imu.contacts import posed_vertices
 
 SKIN = (0.86, 0.68, 0.58)
 

@@ -1,7 +1,7 @@
 """What a Blender playback or a result video shows, as arrays: a capture's motion (the fit,
 a baseline or the ground truth), its head camera and its trajectories.
 
-Blender's side (``hps_blender.animation``) turns a :class:`Playback` into keyframes; this
+Blender's side (the add-on's animation module) turns a :class:`Playback` into keyframes; this
 module reads and checks the files and does the forward pass, so it runs without bpy.
 
 Motion sources, all under the capture folder:
@@ -22,16 +22,10 @@ import numpy as np
 
 from hps_core.body.skeleton import JOINT_INDEX, NUM_JOINTS, VERTEX_SET_NAMES
 from hps_core.errors import InputError
+from hps_core.outputs import SOURCE_FILES, load_ground_truth, read_localization, work_file
 
 SOURCES = ("fit", "imu_only", "camera_only", "gt")
 
-# source -> (file under the capture, pose key, trans key)
-SOURCE_FILES = {
-    "fit": ("work/result.npz", "pose", "trans"),
-    "imu_only": ("work/init.npz", "imu_only_pose", "imu_only_trans"),
-    "camera_only": ("work/init.npz", "pose", "trans"),
-    "gt": ("gt/motion.npz", "pose", "trans"),
-}
 _MAKER = {"fit": "hps fit", "imu_only": "hps fit", "camera_only": "hps fit", "gt": "hps synth"}
 
 
@@ -138,8 +132,6 @@ def load_playback(capture_dir: str | Path, model, source: str = "fit", path: str
 
     cam_poses = None
     if source == "gt":
-        from hps_core.stages.evaluate import load_ground_truth
-
         gt = load_ground_truth(file.parent)
         cam_poses, contacts = gt.cam_poses, None
         if "contacts" in z and np.shape(z["contacts"]) == (frames, len(VERTEX_SET_NAMES)):
@@ -150,7 +142,7 @@ def load_playback(capture_dir: str | Path, model, source: str = "fit", path: str
             cam_poses = mounted_camera(joints[:, head], rotations[:, head], z["camera_offset_rotation"],
                                        z["camera_offset_translation"])
         contacts = None
-        imu = capture_dir / "work" / "imu.npz"
+        imu = work_file(capture_dir, "imu.npz")
         if imu.exists():
             with np.load(imu) as zi:
                 if "contacts" in zi.files and zi["contacts"].shape == (frames, len(VERTEX_SET_NAMES)):
@@ -166,14 +158,12 @@ def trajectories(capture_dir: str | Path, frames: int) -> dict[str, np.ndarray]:
     localizations) and ``fit`` (the fitted pelvis)."""
     capture_dir = Path(capture_dir)
     tracks: dict[str, np.ndarray] = {}
-    init = capture_dir / "work" / "init.npz"
+    init = work_file(capture_dir, "init.npz")
     if init.exists():
         z = read_motion(init, "imu_only_pose", "imu_only_trans", "imu_only")
         tracks["imu"] = _fit_length(z["imu_only_trans"], frames)
-    loc = capture_dir / "work" / "localization.json"
+    loc = work_file(capture_dir, "localization.json")
     if loc.exists():
-        from hps_core.outputs import read_localization
-
         try:
             _, pos = read_localization(loc, frames)
         except InputError as exc:
@@ -181,7 +171,7 @@ def trajectories(capture_dir: str | Path, frames: int) -> dict[str, np.ndarray]:
                 raise
             pos = np.full((frames, 3), np.nan)
         tracks["camera"] = pos
-    result = capture_dir / "work" / "result.npz"
+    result = work_file(capture_dir, "result.npz")
     if result.exists():
         tracks["fit"] = _fit_length(read_motion(result)["trans"], frames)
     return tracks

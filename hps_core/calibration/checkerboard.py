@@ -1,4 +1,4 @@
-"""``hps calibrate``: a camera's intrinsics from photos or a video of a checkerboard,
+"""A camera's intrinsics from photos or a video of a checkerboard,
 written as ``camera.json`` (DESIGN.md's format, COLMAP model names and order)::
 
     {"model": "OPENCV", "width": W, "height": H, "params": [fx, fy, cx, cy, k1, k2, p1, p2],
@@ -26,11 +26,11 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from hps_core.camera import PARAM_COUNT, Camera
+from hps_core.geometry.camera import PARAM_COUNT, Camera
 from hps_core.errors import InputError
-from hps_core.images import IMAGE_SUFFIXES
+from hps_core.media.images import IMAGE_SUFFIXES
 from hps_core.progress import EVERY_S
-from hps_core.synth.checkerboard import board_corners
+from hps_core.calibration.board import board_corners
 
 CALIBRATION_MODELS = ("OPENCV", "FULL_OPENCV", "PINHOLE")
 
@@ -426,7 +426,7 @@ def video_views(path: Path, cols: int, rows: int, conf: dict, progress: Callable
     (name, reason) of every sampled frame left out, and the frame size."""
     import av
 
-    from hps_core.audio import open_media
+    from hps_core.media.audio import open_media
 
     path = Path(path)
     container = open_media(path)
@@ -523,33 +523,3 @@ def calibrate(images: Path | None, video: Path | None, board: str, square: float
         f"({len(camera.extra['rejected'])} left out)")
     return camera
 
-
-def run_calibrate(out: Path, images: Path | None = None, video: Path | None = None, board: str = "9x6",
-                  square: float = 0.025, conf: dict | None = None, log: Callable[[str], None] = print,
-                  progress: Callable[[str], None] = tty_progress) -> Camera:
-    """:func:`calibrate`, written atomically to ``out``."""
-    camera = calibrate(images, video, board, square, conf, log, progress)
-    camera.save(Path(out))
-    log(f"calibrate: wrote {out}")
-    return camera
-
-
-def run_capture(capture, board: str | None = None, square: float | None = None, log=print) -> Path:
-    """The capture form: ``sensors/calibration`` (photos or a video) -> ``work/camera.json``,
-    with the ``[calibrate]`` settings; skipped when up to date."""
-    c = capture.config.calibrate
-    conf = options(model=c.model, fix_aspect_ratio=c.fix_aspect_ratio, zero_tangent=c.zero_tangent,
-                   max_views=c.max_views)
-    source = capture.input("calibration")
-    out = capture.output("calibrate")
-    digest = capture.config.digest("calibrate")
-    inputs = sorted(source.rglob("*.*")) if source.is_dir() else [source]
-    if capture.is_up_to_date(out, inputs, digest):
-        log(f"{out} is up to date")
-        return out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    is_video = source.is_file()
-    run_calibrate(out, images=None if is_video else source, video=source if is_video else None,
-                  board=board or c.board, square=square or c.square_m, conf=conf)
-    capture.mark_done(out, digest)
-    return out

@@ -42,7 +42,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from hps_core.camera import PERSPECTIVE_MODELS, Camera, remap_maps
+from hps_core.geometry.camera import PERSPECTIVE_MODELS, Camera, remap_maps
 
 DEFAULT_POINT_SIZE = 0.01  # m; the synthetic scans' spacing
 DEFAULT_MAX_RADIUS = 8  # px; splats of at most 17 x 17 pixels
@@ -181,7 +181,7 @@ def render_splats(points: np.ndarray, colors: np.ndarray | None, camera: Camera,
     checks, transform, culling, projection), ``zbuffer`` and ``gather`` stages."""
     t0 = time.perf_counter()
     if not isinstance(camera, Camera):
-        raise ValueError(f"camera must be a hps_core.camera.Camera, got {type(camera).__name__}")
+        raise ValueError(f"camera must be a hps_core.geometry.camera.Camera, got {type(camera).__name__}")
     if not point_size > 0:
         raise ValueError(f"point_size must be positive, got {point_size}")
     if int(max_radius) != max_radius or max_radius < 0:

@@ -243,7 +243,7 @@ def _read_scan(path) -> tuple[np.ndarray, np.ndarray | None]:
     if path.suffix.lower() == ".ply":
         props = read_ply_vertices(path)
     if props is None:
-        from hps_core.scene_io import load_scene
+        from hps_core.geometry.scene_io import load_scene
 
         try:
             cloud = load_scene(path)

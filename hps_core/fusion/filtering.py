@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hps_core.alignment import best_yaw, rot_z
+from hps_core.fusion.alignment import best_yaw, rot_z
 from hps_core.errors import InputError
 
 # Defaults, for head motion at 30 fps with ~2 cm (3-D RMS) of localization noise per frame.

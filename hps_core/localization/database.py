@@ -55,7 +55,7 @@ class FeatureDatabase:
 
     def finalize(self, codebook_size: int = 64, seed: int = 0) -> None:
         """Train the retrieval codebook on the database and describe every image."""
-        from hps_core.retrieval import train_codebook, vlad
+        from hps_core.localization.retrieval import train_codebook, vlad
 
         desc = np.concatenate([im.descriptors for im in self.images if len(im.descriptors)]
                               or [np.zeros((0, 128), np.float16)]).astype(np.float32)

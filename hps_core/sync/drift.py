@@ -2,7 +2,7 @@
 with claps every few minutes, synchronize the IMU and the video on the first clap only and
 watch the two clocks drift apart over the later claps.
 
-For the matched clap pairs (video time v_k, IMU time u_k) of :func:`hps_core.clap.fit_clock`,
+For the matched clap pairs (video time v_k, IMU time u_k) of :func:`hps_core.sync.clap.fit_clock`,
 the drift after a sync on the first clap is ``d_k = (u_k - v_k) - (u_0 - v_0)``: how far a
 clap lands from where the first clap's offset puts it. A line through the origin,
 ``d = rate * (v - v_0)``, gives the drift rate in ms per hour.

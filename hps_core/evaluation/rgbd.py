@@ -3,7 +3,7 @@ the scan, and their Chamfer distance to a fitted body.
 
 The data contract (``sensors/rgbd/``, ``work/rgbd/``) is in the README's ``hps gt`` part;
 in short: ``rig.json`` (format ``hps-rgbd/1``: fps, start_time_s, depth_unit_m, and per
-camera its depth and colour :class:`~hps_core.camera.Camera` and ``colour_from_depth``),
+camera its depth and colour :class:`~hps_core.geometry.camera.Camera` and ``colour_from_depth``),
 ``<cam>/depth/NNNNNN.png`` (uint16, depth along z in ``depth_unit_m``, 0 = invalid),
 ``<cam>/empty/depth/*.png`` (the empty scene) and ``<cam>/empty/colour.png``.
 
@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.camera import Camera
+from hps_core.geometry.camera import Camera
 from hps_core.errors import InputError, read_json
 
 RIG_FORMAT = "hps-rgbd/1"
@@ -401,8 +401,8 @@ def apply_correction(pose: np.ndarray, translation_m=(0.0, 0.0, 0.0), rotation_d
 
 def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """(position difference in m, geodesic rotation difference in degrees) of two (4, 4) poses
-    (:func:`hps_core.pose_error.pose_errors`, whose atan2 keeps its digits near 0)."""
-    from hps_core.pose_error import pose_errors
+    (:func:`hps_core.geometry.pose_error.pose_errors`, whose atan2 keeps its digits near 0)."""
+    from hps_core.geometry.pose_error import pose_errors
 
     dp, dr = pose_errors(np.asarray(a, float)[None], np.asarray(b, float)[None])
     return float(dp[0]), float(dr[0])
@@ -464,7 +464,7 @@ def register_camera(camera: RgbdCamera, empty_points: np.ndarray, scan_points: n
     frame. Returns the registration.json entry of the camera (with ``depth_to_world``).
     Raises an input error when the localization fails or the final fitness is below
     ``conf.min_fitness``."""
-    from hps_core.images import read_rgb
+    from hps_core.media.images import read_rgb
 
     correction = correction or {}
     t0 = time.perf_counter()

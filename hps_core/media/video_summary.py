@@ -4,7 +4,7 @@ Nothing is decoded. The frame count is the stream's own count where the containe
 (MP4, MOV, AVI), else the number of video packets (one per frame, e.g. Matroska). The
 duration is the video stream's: from its header, else from the packets' timestamps (first
 presentation time to the end of the last frame), else frames / fps. The rate is the nominal
-one (29.97002997 for 30000/1001), as :func:`hps_core.audio.video_frame_times` gives it.
+one (29.97002997 for 30000/1001), as :func:`hps_core.media.audio.video_frame_times` gives it.
 
 PyAV is imported inside the functions, so that ``hps_core`` imports without it.
 """
@@ -55,7 +55,7 @@ def summarize_video(path: str | os.PathLike) -> dict:
     """
     import av
 
-    from hps_core.audio import open_media
+    from hps_core.media.audio import open_media
 
     path = Path(path)
     container = open_media(path)

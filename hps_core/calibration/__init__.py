@@ -1,0 +1,1 @@
+"""Checkerboard calibration of the head camera: board geometry, detection, solving."""

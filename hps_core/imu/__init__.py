@@ -1,0 +1,1 @@
+"""The suit's motion: recording sources, retargeting onto the body, resampling, contacts."""

@@ -1,0 +1,1 @@
+"""Camera localization in the scanned scene: features, matching, retrieval, the database, the localizer."""

@@ -1,0 +1,126 @@
+"""One head-camera frame's camera-to-world pose in the scan (:class:`Localizer`):
+undistort onto a perspective camera, shrink to ``max_side``, extract features, retrieve
+the ``top_k`` most similar database images (VLAD), match against each (ratio test and
+mutual check), pool the 2D-3D matches, and solve with
+``pycolmap.estimate_and_refine_absolute_pose`` (LO-RANSAC, then non-linear refinement).
+A pose is accepted with at least ``min_inliers`` inliers."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from hps_core.config import LocalizeSection
+from hps_core.geometry.camera import Camera
+from hps_core.localization.database import FeatureDatabase
+from hps_core.localization.features import make_extractor, resize_max_side, to_gray
+
+
+class Localizer:
+    def __init__(self, db: FeatureDatabase, camera: Camera, conf: LocalizeSection):
+        import torch
+
+        from hps_core.geometry.splat import undistortion_maps
+
+        self.db, self.camera, self.conf = db, camera, conf
+        from hps_core.localization.lifting import perspective_target
+
+        self.target = perspective_target(camera, conf.fov_deg)
+        self.maps = None if camera.model == "PINHOLE" and conf.fov_deg <= 0 else undistortion_maps(camera, self.target)
+        ex = dict(db.extractor)
+        name = ex.pop("name")
+        ex["max_keypoints"] = conf.max_keypoints
+        self.extractor = make_extractor(name, **ex)
+        from hps_core.localization.matching import make_matcher
+
+        self.match = make_matcher(conf.matcher, conf.ratio, conf.match_precision)
+        self.globals = db.global_descriptors.astype(np.float32)
+        from hps_core.localization.matching import match_dtype
+
+        self.dtype = match_dtype(conf.match_precision)
+        self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)).to(self.dtype) for im in db.images]
+        # A head camera is inside the mapped scene: a pose far outside every database point is a
+        # degenerate solution (e.g. all inliers on one distant plane), not a localization.
+        points = np.concatenate([im.points3d for im in db.images if len(im.points3d)])
+        lo, hi = np.percentile(points, [0.5, 99.5], axis=0)
+        margin = 0.25 * float(np.max(hi - lo))
+        self.bounds = (lo - margin, hi + margin)
+
+    def localize(self, rgb: np.ndarray) -> tuple[np.ndarray | None, dict]:
+        """(4, 4) camera-to-world pose (or None) of one (H, W, 3) frame, and its stats."""
+        import pycolmap
+
+        from hps_core.localization.features import to_colmap_pixels
+        from hps_core.localization.retrieval import top_k, vlad
+        from hps_core.geometry.splat import undistort_image
+
+        if rgb.shape[:2] != (self.camera.height, self.camera.width):
+            raise ValueError(f"a {rgb.shape[1]}x{rgb.shape[0]} frame for a {self.camera.width}x{self.camera.height} camera")
+        times = {}
+        t = time.perf_counter()
+        flat = undistort_image(rgb, self.maps) if self.maps is not None else rgb
+        small, factor = resize_max_side(flat, self.conf.max_side)
+        times["undistort"] = time.perf_counter() - t
+        t = time.perf_counter()
+        feats = self.extractor(to_gray(small))
+        times["features"] = time.perf_counter() - t
+        t = time.perf_counter()
+        retrieved = top_k(vlad(feats.descriptors, self.db.codebook), self.globals, self.conf.top_k)
+        times["retrieval"] = time.perf_counter() - t
+        t = time.perf_counter()
+        import torch
+
+        q = torch.from_numpy(feats.descriptors).to(self.dtype)  # once, not once per retrieved image
+        rows, p3d = [np.zeros(0, np.int64)], [np.zeros((0, 3), np.float32)]
+        for j in retrieved:
+            m = self.match(q, self.descriptors[j])
+            rows.append(m[:, 0])
+            p3d.append(self.db.images[j].points3d[m[:, 1]])
+        rows, p3d = np.concatenate(rows), np.concatenate(p3d)
+        pooled = len(rows)
+        # Several database images usually give a keypoint the same scan point: keep one per
+        # keypoint and 5 cm cell (the duplicates only slow RANSAC down), but keep a keypoint's
+        # distinct 3D hypotheses, which make a wrong pose less likely to win.
+        cell = np.floor(p3d / 0.05).astype(np.int64)
+        _, first = np.unique(np.column_stack([rows, cell]), axis=0, return_index=True)
+        p2d, p3d = feats.keypoints[rows[first]], p3d[first]
+        times["matching"] = time.perf_counter() - t
+        stats = {"keypoints": len(feats), "matches": pooled, "unique_matches": int(len(p2d)), "inliers": 0,
+                 "reprojection_error_px": None,
+                 "retrieved": [self.db.images[j].name for j in retrieved[:5]]}
+        t = time.perf_counter()
+        pose = None
+        if len(p2d) >= max(4, self.conf.min_inliers):
+            h, w = small.shape[:2]
+            fx, fy, cx, cy = self.target.params[:4]
+            params = [fx / factor, fy / factor, (cx + 0.5) / factor - 0.5, (cy + 0.5) / factor - 0.5]
+            cam = pycolmap.Camera(model="PINHOLE", width=w, height=h, params=[params[0], params[1],
+                                                                             params[2] + 0.5, params[3] + 0.5])
+            options = pycolmap.AbsolutePoseEstimationOptions()
+            options.ransac.max_error = self.conf.max_error_px * max(h, w) / 1024.0
+            result = pycolmap.estimate_and_refine_absolute_pose(to_colmap_pixels(p2d), p3d.astype(np.float64), cam,
+                                                                 options)
+            stats["inliers"] = int(result["num_inliers"]) if result is not None else 0
+            if result is None or result["num_inliers"] < self.conf.min_inliers:
+                stats["rejected"] = f"fewer than {self.conf.min_inliers} inliers"
+            elif result["num_inliers"] < self.conf.min_inlier_ratio * len(p2d):
+                stats["rejected"] = f"inliers below {self.conf.min_inlier_ratio:.0%} of the matches"
+            else:
+                cam_from_world = result["cam_from_world"].matrix()
+                rot, trans = cam_from_world[:3, :3], cam_from_world[:3, 3]
+                centre = -rot.T @ trans
+                inl = np.asarray(result["inlier_mask"], bool)
+                xc = p3d[inl] @ rot.T + trans
+                uv = xc[:, :2] / xc[:, 2:3] * params[:2] + params[2:]
+                stats["reprojection_error_px"] = round(float(np.linalg.norm(uv - p2d[inl], axis=1).mean() * factor), 3)
+                if ((centre < self.bounds[0]) | (centre > self.bounds[1])).any():
+                    stats["rejected"] = "outside the mapped scene"
+                else:
+                    pose = np.eye(4)
+                    pose[:3, :3] = rot.T
+                    pose[:3, 3] = centre
+        else:
+            stats["rejected"] = "too few matches"
+        times["pose"] = time.perf_counter() - t
+        stats["seconds"] = {k: round(v, 4) for k, v in times.items()}
+        return pose, stats

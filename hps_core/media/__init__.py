@@ -1,0 +1,1 @@
+"""Images, audio and video files: reading frames, the audio track, writing MP4s."""

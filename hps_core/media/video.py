@@ -1,0 +1,237 @@
+"""Video files without Blender: the head-camera frames, the audio clip under a frame
+range, MP4s joined without re-encoding (the audio muxed in), and the split-screen
+composition of rendered views beside the real, undistorted frames.
+
+The renderer draws the views; everything it writes goes through here.
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from hps_core.errors import InputError
+from hps_core.geometry.camera import Camera
+from hps_core.media.audio import _origin_s, video_frame_times
+
+
+def read_frames(video: Path, first: int, count: int):
+    """Yield ``count`` RGB frames (H, W, 3) uint8 of ``video`` from frame ``first`` on,
+    then None past its end."""
+    import av  # PyAV: heavy, and only for reading
+
+    container = av.open(str(video))
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        index = 0
+        for frame in container.decode(stream):
+            if count == 0:
+                return
+            if index >= first:
+                yield frame.to_ndarray(format="rgb24")
+                count -= 1
+            index += 1
+    finally:
+        container.close()
+    for _ in range(count):
+        yield None
+
+
+def undistort_maps(camera: Camera, size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """``cv2.remap`` maps that undistort a frame of ``camera`` onto the pinhole of the same
+    focal lengths and principal point (the one a virtual view of it uses), or None for a
+    camera without distortion. ``size``: the frames' (width, height) when they differ from
+    the calibration's (the pinhole is scaled to them)."""
+    if camera.model in ("PINHOLE", "SIMPLE_PINHOLE") or (camera.model != "OCAM" and not np.any(camera.dist)):
+        return None
+    w, h = size or (camera.width, camera.height)
+    sx, sy = w / camera.width, h / camera.height
+    fx, fy, cx, cy = camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2]
+    pinhole = Camera("PINHOLE", w, h, np.array([fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5]))
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    px = camera.project(pinhole.pixel_rays(np.stack([u.ravel(), v.ravel()], axis=1)))
+    map_x = ((px[:, 0] + 0.5) * sx - 0.5).reshape(h, w).astype(np.float32)
+    map_y = ((px[:, 1] + 0.5) * sy - 0.5).reshape(h, w).astype(np.float32)
+    return map_x, map_y
+
+
+def compose_split(out: Path, video: Path, first: int, frames: int, fps: float, width: int, height: int,
+                  left: Callable[[int], Path], right: Callable[[int], Path], undistort: Camera | None = None,
+                  done: Callable[[int, float], None] = lambda i, t0: None) -> Path:
+    """``out``: an H.264 video (no audio) of three ``width`` x ``height`` panels a frame:
+    the image ``left(k)`` | frame k of ``video``, undistorted through ``undistort`` when
+    given (black past the video's end) | the image ``right(k)``, for k in
+    ``first..first + frames - 1``, labelled (:data:`SPLIT_LABELS`). ``done(i, t0)`` after
+    each of them."""
+    import av  # PyAV: heavy, and only for writing
+
+    maps = False  # not yet known
+    t0 = time.perf_counter()
+    container = av.open(str(out), mode="w")
+    try:
+        stream = container.add_stream("libx264", rate=fps_fraction(fps))
+        stream.width, stream.height, stream.pix_fmt = 3 * width, height, "yuv420p"
+        stream.options = {"preset": "veryfast", "crf": "20", "bf": "0"}
+        canvas = np.zeros((height, 3 * width, 3), np.uint8)
+        for i, real in enumerate(read_frames(video, first, frames)):
+            k = first + i
+            canvas[:, :width] = read_png(left(k), (width, height))
+            if real is None:  # the video is shorter than the motion
+                canvas[:, width:2 * width] = 0
+            else:
+                if maps is False:
+                    maps = None if undistort is None else undistort_maps(undistort, (real.shape[1], real.shape[0]))
+                if maps is not None:
+                    real = cv2.remap(real, maps[0], maps[1], cv2.INTER_LINEAR)
+                canvas[:, width:2 * width] = cv2.resize(real, (width, height), interpolation=cv2.INTER_AREA)
+            canvas[:, 2 * width:] = read_png(right(k), (width, height))
+            label_panels(canvas, width, height)
+            for packet in stream.encode(av.VideoFrame.from_ndarray(canvas, format="rgb24")):
+                container.mux(packet)
+            done(i + 1, t0)
+        for packet in stream.encode():
+            container.mux(packet)
+    finally:
+        container.close()
+    return out
+
+
+SPLIT_LABELS = ("follow camera", "head camera (undistorted)", "scene from the estimated camera")
+
+
+def label_panels(canvas: np.ndarray, width: int, height: int) -> None:
+    """Name the three views in their top-left corners (panels under 200 px high stay bare)."""
+    if height < 200:
+        return
+    scale = height / 720.0
+    for i, text in enumerate(SPLIT_LABELS):
+        org = (i * width + int(12 * scale) + 4, int(30 * scale) + 8)
+        for colour, thick in (((0, 0, 0), 4), ((255, 255, 255), 1)):
+            cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, thick, cv2.LINE_AA)
+
+
+def read_png(path: Path, size: tuple[int, int]) -> np.ndarray:
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise RuntimeError(f"Blender did not write {path}")
+    if (image.shape[1], image.shape[0]) != size:
+        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def fps_fraction(fps: float):
+    """A frame rate as a Fraction: 30000/1001 for 29.97..., 30 for 30.0."""
+    for den in (1, 1001):
+        num = fps * den
+        if abs(num - round(num)) < 1e-3 * den:
+            return Fraction(int(round(num)), den)
+    return Fraction(fps).limit_denominator(100000)
+
+
+# -- audio and the MP4 ---------------------------------------------------------------------
+
+@dataclass
+class AudioClip:
+    """(C, N) float32 planar samples at ``rate`` Hz in the channel ``layout``."""
+
+    samples: np.ndarray
+    rate: int
+    layout: str
+
+    @property
+    def seconds(self) -> float:
+        return self.samples.shape[1] / self.rate
+
+
+def audio_clip(video: Path, first: int, last: int, fps: float) -> AudioClip | None:
+    """The sound of ``video`` under its frames ``first..last``, from the first frame's
+    time to one frame past the last (silence where the track has none); None when the
+    file has no audio stream."""
+    import av  # PyAV: heavy, and only for reading
+
+    times, _ = video_frame_times(video)
+    t0 = float(times[first]) if first < len(times) else first / fps
+    t1 = t0 + (last - first + 1) / fps
+    container = av.open(str(video))
+    try:
+        if not container.streams.audio:
+            return None
+        stream = container.streams.audio[0]
+        rate = int(stream.codec_context.sample_rate or stream.rate)
+        layout = stream.codec_context.layout.name
+        resampler = av.AudioResampler(format="fltp", layout=layout, rate=rate)
+        origin = _origin_s(container)
+        chunks, start, count = [], None, 0
+        for frame in container.decode(stream):
+            if start is None:
+                start = float(frame.time) - origin if frame.time is not None else 0.0
+            if start + count / rate > t1 + 0.1:
+                break
+            frame.pts = None  # one continuous stream for the resampler
+            for out in resampler.resample(frame):
+                chunks.append(out.to_ndarray())
+                count += chunks[-1].shape[1]
+        for out in resampler.resample(None):
+            chunks.append(out.to_ndarray())
+    finally:
+        container.close()
+    if not chunks:
+        return None
+    samples = np.concatenate(chunks, axis=1).astype(np.float32)
+    a, b = int(round((t0 - start) * rate)), int(round((t1 - start) * rate))
+    clip = np.zeros((samples.shape[0], max(0, b - a)), np.float32)
+    lo, hi = max(a, 0), min(b, samples.shape[1])
+    if hi > lo:
+        clip[:, lo - a:hi - a] = samples[:, lo:hi]
+    return AudioClip(clip, rate, layout)
+
+
+def write_mp4(segments: list[Path], out: Path, audio: AudioClip | None = None) -> None:
+    """``out``: the video streams of the MP4 ``segments`` one after another (copied, not
+    re-encoded; they share their codec settings and have no B-frames) and ``audio``
+    encoded as AAC."""
+    import av  # PyAV: heavy, and only for writing
+
+    dst = av.open(str(out), mode="w", format="mp4", options={"movflags": "+faststart"})
+    try:
+        with av.open(str(segments[0])) as src:  # every stream before the first packet
+            vout = dst.add_stream_from_template(src.streams.video[0])
+        aout = None
+        if audio is not None and audio.samples.shape[1]:
+            aout = dst.add_stream("aac", rate=audio.rate, layout=audio.layout)
+        offset_s = 0.0
+        for seg in segments:
+            with av.open(str(seg)) as src:
+                vin = src.streams.video[0]
+                tb = vin.time_base
+                shift = int(round(offset_s / tb))
+                end = shift
+                for packet in src.demux(vin):
+                    if packet.dts is None:  # the demuxer's end-of-stream flush
+                        continue
+                    packet.pts += shift
+                    packet.dts += shift
+                    end = max(end, packet.pts + (packet.duration or 0))
+                    packet.stream = vout
+                    dst.mux(packet)
+                offset_s = float(end * tb)
+        if aout is not None:
+            step = 1024
+            for i in range(0, audio.samples.shape[1], step):
+                frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(audio.samples[:, i:i + step]),
+                                                   format="fltp", layout=audio.layout)
+                frame.sample_rate = audio.rate
+                frame.pts, frame.time_base = i, Fraction(1, audio.rate)
+                for packet in aout.encode(frame):
+                    dst.mux(packet)
+            for packet in aout.encode():
+                dst.mux(packet)
+    finally:
+        dst.close()

@@ -1,0 +1,1 @@
+"""Clock synchronization of the suit and the head camera: claps and clock drift."""

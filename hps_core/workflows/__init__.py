@@ -1,0 +1,1 @@
+"""Commands that chain stages: the whole pipeline, the demo, the benchmark."""
