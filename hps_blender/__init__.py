@@ -6,6 +6,7 @@ Edit Mode, runs ``hps fit`` in the background, imports results as animation and 
 result videos. Every registered class carries the ``HPS_`` prefix and every operator the
 ``hps.`` prefix; heavy modules (numpy, hps_core) are imported inside operators only.
 """
+
 from __future__ import annotations
 
 import bpy
@@ -14,8 +15,16 @@ from . import ops_body, ops_fit, ops_render, ops_result, ops_scene, panels, pref
 
 VERSION = (0, 1, 0)
 
-CLASSES = (properties.CLASSES + preferences.CLASSES + ops_scene.CLASSES + ops_body.CLASSES
-           + ops_result.CLASSES + ops_fit.CLASSES + ops_render.CLASSES + panels.CLASSES)
+CLASSES = (
+    properties.CLASSES
+    + preferences.CLASSES
+    + ops_scene.CLASSES
+    + ops_body.CLASSES
+    + ops_result.CLASSES
+    + ops_fit.CLASSES
+    + ops_render.CLASSES
+    + panels.CLASSES
+)
 
 
 def register():

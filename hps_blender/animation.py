@@ -5,6 +5,7 @@ Every channel is written with ``keyframe_points.add`` + ``foreach_set`` (never
 Blender 5.0). Blender frame ``k`` is video frame ``k``; the scene's frame rate is the
 video's.
 """
+
 from __future__ import annotations
 
 import bpy
@@ -13,6 +14,7 @@ import numpy as np
 from .points import add_point_cloud
 from .render import _CV_TO_BLENDER as CV_TO_BLENDER
 from .render import remove_objects
+
 TRACK_COLOURS = {"imu": (0.95, 0.55, 0.1), "camera": (0.15, 0.45, 0.95), "fit": (0.1, 0.75, 0.3)}
 SET_COLOURS = ((0.9, 0.2, 0.2), (0.95, 0.6, 0.2), (0.2, 0.3, 0.9), (0.2, 0.7, 0.95), (0.7, 0.3, 0.8))
 
@@ -78,7 +80,6 @@ def bone_channels(arm, pose: np.ndarray, trans: np.ndarray):
 
     from .rig import bone_rest_rotations
 
-    frames = len(pose)
     rest = bone_rest_rotations(arm)  # (24, 3, 3)
     local = rotvec_to_matrix(pose)
     # Blender poses a bone in its own rest frame B_j: basis = B_j^T R_j B_j.
@@ -108,8 +109,9 @@ def set_camera_intrinsics(cam_data, camera) -> None:
     from .render import camera_settings
 
     if isinstance(camera, dict):
-        camera = Camera(str(camera["model"]), int(camera["width"]), int(camera["height"]),
-                        np.asarray(camera["params"], float))
+        camera = Camera(
+            str(camera["model"]), int(camera["width"]), int(camera["height"]), np.asarray(camera["params"], float)
+        )
     for key, value in camera_settings(camera).items():
         setattr(cam_data, key, value)
 
@@ -121,12 +123,19 @@ def camera_channels(cam_to_world: np.ndarray):
 
     poses = np.asarray(cam_to_world, np.float64)
     quats = continuous_quaternions(matrix_to_wxyz(poses[:, :3, :3] @ CV_TO_BLENDER))
-    return ([("location", i, poses[:, i, 3], "Object Transforms") for i in range(3)]
-            + [("rotation_quaternion", i, quats[:, i], "Object Transforms") for i in range(4)])
+    return [("location", i, poses[:, i, 3], "Object Transforms") for i in range(3)] + [
+        ("rotation_quaternion", i, quats[:, i], "Object Transforms") for i in range(4)
+    ]
 
 
-def add_animated_camera(name: str, cam_to_world: np.ndarray, collection, camera: dict | None = None,
-                        first_frame: int = 0, clip=(0.02, 200.0)):
+def add_animated_camera(
+    name: str,
+    cam_to_world: np.ndarray,
+    collection,
+    camera: dict | None = None,
+    first_frame: int = 0,
+    clip=(0.02, 200.0),
+):
     """A camera object keyed on every frame of (T, 4, 4) camera-to-world poses (OpenCV axes)."""
     data = bpy.data.cameras.new(name)
     data.clip_start, data.clip_end = clip
@@ -141,7 +150,7 @@ def add_animated_camera(name: str, cam_to_world: np.ndarray, collection, camera:
     return obj
 
 
-def colour_material(name: str, rgb) -> "bpy.types.Material":
+def colour_material(name: str, rgb) -> bpy.types.Material:
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
     mat.diffuse_color = (*rgb, 1.0)  # Workbench's material colour
     if mat.node_tree is None:  # Blender 4.x; 5.0 gives every new material its nodes
@@ -193,9 +202,9 @@ def replace_collection(name: str, parent=None):
     return coll
 
 
-
-def import_playback(playback, arm, tracks: dict | None = None, camera: dict | None = None, scene=None,
-                    first_frame: int = 0):
+def import_playback(
+    playback, arm, tracks: dict | None = None, camera: dict | None = None, scene=None, first_frame: int = 0
+):
     """Show a :class:`hps_core.render.playback.Playback` in Blender: key the body armature ``arm``
     on every frame, add the head camera (when the motion has one) and the trajectories
     ``tracks`` (name -> (T, 3), NaN gaps) with the contact frames marked on the body's
@@ -208,8 +217,9 @@ def import_playback(playback, arm, tracks: dict | None = None, camera: dict | No
     arm["hps_result"] = str(playback.path)
     coll = replace_collection(f"HPS_result_{playback.source}")
     if playback.cam_poses is not None:
-        created["camera"] = add_animated_camera(f"HPS_headcam_{playback.source}", playback.cam_poses, coll,
-                                                camera, first_frame)
+        created["camera"] = add_animated_camera(
+            f"HPS_headcam_{playback.source}", playback.cam_poses, coll, camera, first_frame
+        )
     for name, positions in (tracks or {}).items():
         obj = add_track_curve(f"HPS_track_{name}", positions, coll, TRACK_COLOURS.get(name, (1.0, 1.0, 1.0)))
         if obj is not None:

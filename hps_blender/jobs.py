@@ -18,6 +18,7 @@ besides a timed progress line every 10 s (``hps_core.progress``), and its checkp
 ``work/fit/<algorithm>/`` make the next run resume. The renderer
 logs ``render: <what> NN%`` lines (``hps_blender/video.py``).
 """
+
 from __future__ import annotations
 
 import os
@@ -103,19 +104,31 @@ class CliJob:
             log.flush()
         env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONIOENCODING="utf-8")
         # Its own session: a Ctrl-C in Blender's terminal is not the job's.
-        session = {"start_new_session": True} if os.name == "posix" else {
-            "creationflags": getattr(subprocess, "CREATE_NEW_PROCESS_GROUP", 0)}
+        session = (
+            {"start_new_session": True}
+            if os.name == "posix"
+            else {"creationflags": getattr(subprocess, "CREATE_NEW_PROCESS_GROUP", 0)}
+        )
         try:
             self._proc = subprocess.Popen(
-                self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-                cwd=self.cwd, text=True, encoding="utf-8", errors="replace", bufsize=1, **session)
+                self.argv,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                env=env,
+                cwd=self.cwd,
+                text=True,
+                encoding="utf-8",
+                errors="replace",
+                bufsize=1,
+                **session,
+            )
         except OSError:
             if log is not None:
                 log.close()
             raise
         self.status = RUNNING
-        self._reader = threading.Thread(target=self._read, args=(self._proc, log), name="HPS job output",
-                                        daemon=True)
+        self._reader = threading.Thread(target=self._read, args=(self._proc, log), name="HPS job output", daemon=True)
         self._reader.start()
         return self
 
@@ -149,8 +162,12 @@ class CliJob:
                 finished = True
                 break
             self._take(line)
-        if self._cancel_at is not None and not finished and not self._killed \
-                and time.monotonic() - self._cancel_at > self.grace_s:
+        if (
+            self._cancel_at is not None
+            and not finished
+            and not self._killed
+            and time.monotonic() - self._cancel_at > self.grace_s
+        ):
             self._signal(kill=True)
         if finished:
             self.returncode = self._proc.wait()
@@ -243,17 +260,18 @@ class FitJob(CliJob):
     ``CAPTURE/work/logs/fit_<algorithm>.log`` (no log when the capture folder does not
     exist: the CLI reports that). Progress is windows done over windows."""
 
-    def __init__(self, capture, algorithm: str = "modified", command=None, log_path=None, extra_args=(),
-                 grace_s: float = GRACE_S):
+    def __init__(
+        self, capture, algorithm: str = "modified", command=None, log_path=None, extra_args=(), grace_s: float = GRACE_S
+    ):
         self.capture = Path(capture).absolute()
         self.algorithm = algorithm
         self.command = list(command) if command else default_cli()
         self.extra_args = list(extra_args)
         if log_path is None and self.capture.is_dir():
             from hps_core.outputs import log_file
+
             log_path = log_file(self.capture, f"fit_{algorithm}")
-        super().__init__(self.argv, log_path, cwd=str(self.capture) if self.capture.is_dir() else None,
-                         grace_s=grace_s)
+        super().__init__(self.argv, log_path, cwd=str(self.capture) if self.capture.is_dir() else None, grace_s=grace_s)
         self.windows: int | None = None
         self.windows_done = 0
 
@@ -324,4 +342,4 @@ def remove_partial_outputs(out: str | os.PathLike) -> list[Path]:
 
 
 def _short(text: str, limit: int = 70) -> str:
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -1,5 +1,6 @@
 """Body operators: add the body model as a rigged mesh, paint its contact vertex sets in
 Edit Mode, and load / save them as the vertex-set JSON that hps_core reads."""
+
 from __future__ import annotations
 
 import bpy
@@ -268,5 +269,12 @@ class HPS_OT_import_vertex_sets(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (HPS_OT_add_body, HPS_OT_assign_vertex_set, HPS_OT_remove_vertex_set, HPS_OT_clear_vertex_set,
-           HPS_OT_select_vertex_set, HPS_OT_export_vertex_sets, HPS_OT_import_vertex_sets)
+CLASSES = (
+    HPS_OT_add_body,
+    HPS_OT_assign_vertex_set,
+    HPS_OT_remove_vertex_set,
+    HPS_OT_clear_vertex_set,
+    HPS_OT_select_vertex_set,
+    HPS_OT_export_vertex_sets,
+    HPS_OT_import_vertex_sets,
+)

@@ -6,6 +6,7 @@ half second, writes ``scene.hps.fit_status`` ("running: window 3/19", then "done
 imports the result with ``hps.import_result`` when the fit is done. Timers do not run in a
 background bpy-module process: there, call :func:`poll_jobs` directly until it returns None.
 """
+
 from __future__ import annotations
 
 import bpy
@@ -31,6 +32,7 @@ def _import_result(scene, job) -> str:
     try:
         if "filepath" in op.get_rna_type().properties.keys():
             from hps_core.outputs import fit_result
+
             kwargs["filepath"] = str(fit_result(job.capture, job.algorithm))
     except KeyError:
         return ""
@@ -90,8 +92,9 @@ class HPS_OT_run_fit(bpy.types.Operator):
     bl_label = "Run fit"
     bl_options = {"REGISTER", "UNDO"}
 
-    steps: bpy.props.IntProperty(name="Steps", default=0, min=0,
-                                 description="Adam steps per window (0: the capture's config, 300 by default)")
+    steps: bpy.props.IntProperty(
+        name="Steps", default=0, min=0, description="Adam steps per window (0: the capture's config, 300 by default)"
+    )
 
     @classmethod
     def poll(cls, context):

@@ -8,6 +8,7 @@ second, showing its progress in the status bar and in ``scene.hps.render_status`
 ``render_progress`` (the Render section). Timers do not run in a background
 bpy-module process: there, call :func:`poll_render_job` until it returns None.
 """
+
 from __future__ import annotations
 
 import bpy
@@ -30,9 +31,7 @@ def render_request(settings, blend_path: str = ""):
     from pathlib import Path
 
     from hps_core.errors import InputError
-    from hps_core.outputs import SOURCE_FILES
-
-    from hps_core.outputs import check_mp4, render_output
+    from hps_core.outputs import SOURCE_FILES, check_mp4, render_output
 
     if not settings.capture_dir.strip():
         raise InputError("Capture", "no capture folder set (HPS panel > Capture)")
@@ -56,9 +55,24 @@ def render_request(settings, blend_path: str = ""):
         raise InputError("Render size", f"{width}x{height}: H.264 needs even sizes")
     if settings.render_last >= 0 and settings.render_last < settings.render_first:
         raise InputError("Frames", f"the frame range {settings.render_first}..{settings.render_last} is empty")
-    args = ["render", str(capture), "--out", str(out), "--source", source, "--width", str(width),
-            "--height", str(height), "--engine", ENGINE_NAMES.get(settings.render_engine, "workbench"),
-            "--first", str(settings.render_first), "--last", str(settings.render_last)]
+    args = [
+        "render",
+        str(capture),
+        "--out",
+        str(out),
+        "--source",
+        source,
+        "--width",
+        str(width),
+        "--height",
+        str(height),
+        "--engine",
+        ENGINE_NAMES.get(settings.render_engine, "workbench"),
+        "--first",
+        str(settings.render_first),
+        "--last",
+        str(settings.render_last),
+    ]
     if settings.body_model == "smpl":  # the panel's choice; otherwise capture.toml's body model
         args += ["--set", "body.model=smpl", "--set", f"body.smpl_file={bpy.path.abspath(settings.smpl_file)}"]
     if settings.render_split:
@@ -93,8 +107,9 @@ def poll_render_job():
         _show(scene, f"running: {job.message} ({100 * job.progress:.0f}%)", job.progress)
         return POLL_S
     _state["job"] = None
-    text = {"done": f"done: {job.message}", "cancelled": "cancelled",
-            "failed": f"failed: {job.message}"}.get(status, status)
+    text = {"done": f"done: {job.message}", "cancelled": "cancelled", "failed": f"failed: {job.message}"}.get(
+        status, status
+    )
     print(f"HPS render {text} (log: {job.log_path})")
     _show(scene, None, job.progress)
     if scene is not None:
@@ -115,8 +130,10 @@ def stop_all_jobs() -> None:
 class HPS_OT_render_video(bpy.types.Operator):
     bl_idname = "hps.render_video"
     bl_label = "Render video"
-    bl_description = ("Render the capture's result to an MP4 in the background (hps render): follow camera, "
-                      "optionally the split screen with the head-camera view")
+    bl_description = (
+        "Render the capture's result to an MP4 in the background (hps render): follow camera, "
+        "optionally the split screen with the head-camera view"
+    )
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
@@ -146,6 +163,7 @@ class HPS_OT_render_video(bpy.types.Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         from hps_core.outputs import log_file
+
         log_path = log_file(capture, f"render_{context.scene.hps.result_source}")
         try:
             job = RenderJob([*command, *args], log_path, out).start()

@@ -1,4 +1,5 @@
 """Import a result (``work/result.npz``, a baseline, or the ground truth) as animation."""
+
 from __future__ import annotations
 
 import bpy
@@ -69,8 +70,11 @@ class HPS_OT_import_result(bpy.types.Operator):
         except _errors() as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"{playback.source}: {playback.frames} frames at {playback.fps:.3f} fps on "
-                              f"{arm.name} in {seconds:.1f} s ({', '.join(created) or 'body only'})")
+        self.report(
+            {"INFO"},
+            f"{playback.source}: {playback.frames} frames at {playback.fps:.3f} fps on "
+            f"{arm.name} in {seconds:.1f} s ({', '.join(created) or 'body only'})",
+        )
         return {"FINISHED"}
 
 

@@ -5,6 +5,7 @@ progress in the status bar, so the UI keeps drawing; the objects are then built 
 the main thread. Scripts, tests and window-less sessions go through execute(), which does
 the same synchronously.
 """
+
 from __future__ import annotations
 
 import bpy
@@ -16,8 +17,14 @@ def _settings_sources(context):
 
     s = context.scene.hps
     absolute = lambda p: bpy.path.abspath(p).strip() if p.strip() else ""  # noqa: E731
-    return scene_sources(absolute(s.capture_dir), absolute(s.scan_path), absolute(s.mesh_path), s.import_scan,
-                         s.import_mesh, s.import_database)
+    return scene_sources(
+        absolute(s.capture_dir),
+        absolute(s.scan_path),
+        absolute(s.mesh_path),
+        s.import_scan,
+        s.import_mesh,
+        s.import_database,
+    )
 
 
 def finish_load(load, context, report) -> set:
@@ -63,8 +70,9 @@ class HPS_OT_import_scene(bpy.types.Operator):
         s = context.scene.hps
         try:
             sources = _settings_sources(context)
-            summary = scene_import.import_scene(sources, s.max_points, s.point_radius, context.scene,
-                                                context.view_layer)
+            summary = scene_import.import_scene(
+                sources, s.max_points, s.point_radius, context.scene, context.view_layer
+            )
         except InputError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}

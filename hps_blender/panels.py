@@ -1,4 +1,5 @@
 """The "HPS" tab in the 3D viewport's sidebar: Scene, Body & contacts, Results, Render."""
+
 from __future__ import annotations
 
 import bpy

@@ -4,6 +4,7 @@ coloured by its ``Col`` attribute in Material Preview, Rendered, EEVEE and Cycle
 Workbench (Solid) draws these points in the material's viewport colour: it does not read
 colour attributes of point clouds.
 """
+
 from __future__ import annotations
 
 import bpy
@@ -34,7 +35,11 @@ def point_display_group():
     links.new(group_in.outputs["Material"], set_material.inputs["Material"])
     links.new(set_material.outputs["Geometry"], group_out.inputs["Geometry"])
     group_in.location, to_points.location, set_material.location, group_out.location = (
-        (-400, 0), (-200, 0), (0, 0), (200, 0))
+        (-400, 0),
+        (-200, 0),
+        (0, 0),
+        (200, 0),
+    )
     return tree
 
 
@@ -56,8 +61,14 @@ def attribute_material(name: str, fallback_rgb=(0.7, 0.7, 0.7)):
     return mat
 
 
-def add_point_cloud(name: str, points: np.ndarray, colors: np.ndarray | None = None, radius: float = 0.006,
-                    collection=None, material=None):
+def add_point_cloud(
+    name: str,
+    points: np.ndarray,
+    colors: np.ndarray | None = None,
+    radius: float = 0.006,
+    collection=None,
+    material=None,
+):
     """An object showing (N, 3) ``points`` as spheres of ``radius`` metres, with optional
     (N, 3) or (N, 4) ``colors`` in [0, 1] (the ``Col`` point attribute). Built in bulk."""
     points = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)

@@ -16,6 +16,7 @@ subprocess. It is found, in this order:
 When none is found, the buttons that need it are greyed out, and their tooltip says how to
 install it (:data:`INSTALL_HINT`).
 """
+
 from __future__ import annotations
 
 import time
@@ -24,8 +25,10 @@ import bpy
 
 from .properties import addon_package
 
-INSTALL_HINT = ("install the HPS engine: in a clone of the HPS repository run `make install`, then set "
-                "Preferences > Add-ons > HPS > 'hps executable' to its .venv/bin/hps (or put that hps on PATH)")
+INSTALL_HINT = (
+    "install the HPS engine: in a clone of the HPS repository run `make install`, then set "
+    "Preferences > Add-ons > HPS > 'hps executable' to its .venv/bin/hps (or put that hps on PATH)"
+)
 _ENGINE_MODULES = ("torch", "pycolmap", "cv2")
 _CACHE_S = 2.0  # panels redraw often; the file system is asked at most this often
 _cache: dict = {"key": None, "at": 0.0, "value": None}
@@ -61,8 +64,7 @@ def _find_engine(preference: str) -> list[str]:
     if preference:
         path = Path(bpy.path.abspath(preference))
         if not path.is_file() or not os.access(path, os.X_OK):
-            raise EngineMissing(f"the 'hps executable' preference, {path}, is not an executable file; "
-                                f"{INSTALL_HINT}")
+            raise EngineMissing(f"the 'hps executable' preference, {path}, is not an executable file; {INSTALL_HINT}")
         return [str(path)]
     if all(importlib.util.find_spec(m) is not None for m in _ENGINE_MODULES):
         return [sys.executable, "-m", "hps_core.cli"]
@@ -116,9 +118,12 @@ class HPS_AP_preferences(bpy.types.AddonPreferences):
     bl_idname = addon_package()
 
     hps_executable: bpy.props.StringProperty(
-        name="hps executable", subtype="FILE_PATH", update=_forget_engine,
+        name="hps executable",
+        subtype="FILE_PATH",
+        update=_forget_engine,
         description="the engine's hps command (.venv/bin/hps of `make install`), which runs fits and renders "
-                    "in the background (empty: found automatically)")
+        "in the background (empty: found automatically)",
+    )
 
     def draw(self, context):
         layout = self.layout

@@ -4,6 +4,7 @@ The core describes what to render as plain arrays; this module builds the
 Blender scene in bulk (``foreach_set``, never one vertex at a time) and renders
 it with Workbench, which needs no GPU (about 0.1 s per frame at 320x240).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -67,9 +68,12 @@ class BlenderOutput:
         os.dup2(target, 2)
         os.close(target)
         self._saved, self._streams = saved, (sys.stdout, sys.stderr)
-        sys.stdout, sys.stderr = (os.fdopen(os.dup(fd), "w", buffering=1, errors="backslashreplace",
-                                            encoding=getattr(stream, "encoding", None))
-                                  for fd, stream in zip(saved, self._streams))
+        sys.stdout, sys.stderr = (
+            os.fdopen(
+                os.dup(fd), "w", buffering=1, errors="backslashreplace", encoding=getattr(stream, "encoding", None)
+            )
+            for fd, stream in zip(saved, self._streams)
+        )
         BlenderOutput._log_stream = os.fdopen(os.dup(1), "w", buffering=1, errors="backslashreplace")
         return self
 
@@ -139,8 +143,13 @@ def remove_objects(objects) -> None:
 
     datas = {o.data for o in objects if o.data is not None}
     materials = {m for d in datas for m in getattr(d, "materials", ()) if m is not None}
-    images = {n.image for m in materials if m.node_tree is not None for n in m.node_tree.nodes
-              if n.type == "TEX_IMAGE" and n.image is not None}
+    images = {
+        n.image
+        for m in materials
+        if m.node_tree is not None
+        for n in m.node_tree.nodes
+        if n.type == "TEX_IMAGE" and n.image is not None
+    }
     bpy.data.batch_remove(list(objects))  # one pass: removing thousands one by one is quadratic
     bpy.data.batch_remove([d for d in datas if d.users == 0])
     bpy.data.batch_remove([m for m in materials if m.users == 0])
@@ -170,8 +179,15 @@ def _look_at(obj, eye: np.ndarray, target: np.ndarray) -> None:
     obj.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
 
 
-def render_still(meshes: list[MeshSpec], eye, target, out_path: str | Path,
-                 width: int = 960, height: int = 640, lens_mm: float = 30.0) -> Path:
+def render_still(
+    meshes: list[MeshSpec],
+    eye,
+    target,
+    out_path: str | Path,
+    width: int = 960,
+    height: int = 640,
+    lens_mm: float = 30.0,
+) -> Path:
     """Render ``meshes`` seen from ``eye`` looking at ``target`` to a PNG (Workbench).
 
     For headless use: it starts from an empty factory scene, replacing whatever the
@@ -241,13 +257,27 @@ def camera_settings(camera) -> dict:
     w, h = camera.width, camera.height
     cx, cy = (camera.params[0], camera.params[1]) if camera.model == "OCAM" else camera.params[2:4]
     # Blender's shift is a fraction of the fitted (horizontal) sensor side; +y moves the frame up.
-    return {"sensor_fit": "HORIZONTAL", "sensor_width": 36.0, "angle_x": float(2.0 * np.arctan(w / 2.0 / camera.focal)),
-            "shift_x": float(((w - 1) / 2.0 - cx) / w), "shift_y": float((cy - (h - 1) / 2.0) / w)}
+    return {
+        "sensor_fit": "HORIZONTAL",
+        "sensor_width": 36.0,
+        "angle_x": float(2.0 * np.arctan(w / 2.0 / camera.focal)),
+        "shift_x": float(((w - 1) / 2.0 - cx) / w),
+        "shift_y": float((cy - (h - 1) / 2.0) / w),
+    }
 
 
-def render_pinhole_views(scene_file: str | Path, cam_to_world: np.ndarray, width: int, height: int, focal_px: float,
-                         shading: str = "TEXTURE", light: str = "STUDIO", clip=(0.02, 200.0),
-                         antialias: str = "5", blender_log: str | Path | None = None):
+def render_pinhole_views(
+    scene_file: str | Path,
+    cam_to_world: np.ndarray,
+    width: int,
+    height: int,
+    focal_px: float,
+    shading: str = "TEXTURE",
+    light: str = "STUDIO",
+    clip=(0.02, 200.0),
+    antialias: str = "5",
+    blender_log: str | Path | None = None,
+):
     """Yield (H, W, 3) uint8 RGB Workbench renders of ``scene_file`` from each (4, 4)
     camera-to-world pose in ``cam_to_world`` (N, 4, 4), OpenCV camera axes, through a
     centred pinhole of ``focal_px`` pixels. ``light`` is Workbench's STUDIO (shaded) or
@@ -261,8 +291,9 @@ def render_pinhole_views(scene_file: str | Path, cam_to_world: np.ndarray, width
 
     A GLB is Y up, as glTF requires; Blender's importer turns it into the Z-up world."""
     with BlenderOutput(blender_log):
-        yield from _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, shading, light, clip,
-                                         antialias)
+        yield from _render_pinhole_views(
+            scene_file, cam_to_world, width, height, focal_px, shading, light, clip, antialias
+        )
 
 
 def _render_pinhole_views(scene_file, cam_to_world, width, height, focal_px, shading, light, clip, antialias):

@@ -1,5 +1,6 @@
 """Blender's implementation of :class:`hps_core.render.renderer.Renderer`, registered as
 the ``blender`` entry point of ``hps.renderers``. bpy is imported only when it draws."""
+
 from __future__ import annotations
 
 

@@ -9,6 +9,7 @@ bone's rest rotation. Blender's armature deform with these groups is the core's 
 blend skinning (``hps_core.body.model.lbs``); SMPL's pose corrective blend shapes are not
 carried over (Anny, the default, has none).
 """
+
 from __future__ import annotations
 
 import bpy
@@ -75,7 +76,7 @@ def write_skin_weights(obj, model, joint_names) -> None:
         ids = vertex[mine][order]
         bounds = np.searchsorted(inverse[order], np.arange(len(values) + 1))
         for k, w in enumerate(values):
-            group.add(ids[bounds[k]:bounds[k + 1]].tolist(), float(w), "REPLACE")
+            group.add(ids[bounds[k] : bounds[k + 1]].tolist(), float(w), "REPLACE")
 
 
 def write_vertex_sets(obj, sets: dict[str, np.ndarray]) -> None:

@@ -14,6 +14,7 @@ Scan colours are sRGB bytes in the PLY; the ``Col`` attribute holds linear float
 FLOAT_COLOR attribute means to the shaders), so its ``color_srgb`` reads back the file's
 bytes / 255.
 """
+
 from __future__ import annotations
 
 import threading
@@ -76,8 +77,15 @@ class SceneData:
 
 # --------------------------------------------------------------------------- sources
 
-def scene_sources(capture_dir: str = "", scan_path: str = "", mesh_path: str = "", import_scan: bool = True,
-                  import_mesh: bool = True, import_database: bool = False) -> SceneSources:
+
+def scene_sources(
+    capture_dir: str = "",
+    scan_path: str = "",
+    mesh_path: str = "",
+    import_scan: bool = True,
+    import_mesh: bool = True,
+    import_database: bool = False,
+) -> SceneSources:
     """The files to read, from the settings (absolute paths, "" where unset): an explicit
     path wins, else the capture's input (capture.toml, else the conventional place).
     An :class:`InputError` for a file that is asked for but missing; a missing default
@@ -105,8 +113,9 @@ def scene_sources(capture_dir: str = "", scan_path: str = "", mesh_path: str = "
                 src.notes.append(f"no scene mesh in {capture.root / 'scene'}")
             src.mesh = found
         if src.mesh is not None and src.mesh.suffix.lower() not in MESH_SUFFIXES:
-            raise InputError(src.mesh, f"cannot import {src.mesh.suffix or 'extension-less'} meshes "
-                                       f"(GLB, GLTF, PLY or OBJ)")
+            raise InputError(
+                src.mesh, f"cannot import {src.mesh.suffix or 'extension-less'} meshes (GLB, GLTF, PLY or OBJ)"
+            )
     if import_database:
         if capture is None:
             raise InputError("Capture", "the database cameras come from the capture folder: set it")
@@ -118,6 +127,7 @@ def scene_sources(capture_dir: str = "", scan_path: str = "", mesh_path: str = "
 
 
 # --------------------------------------------------------------------------- loading (bpy-free)
+
 
 def even_indices(total: int, count: int) -> np.ndarray:
     """(count,) int64 indices spread evenly over range(total), first one 0; deterministic."""
@@ -194,8 +204,9 @@ def read_database(poses_path, cameras_path) -> tuple[list[DatabaseView], dict]:
         bad = poses_path if not isinstance(poses_json, dict) else cameras_path
         raise InputError(bad, "not a JSON object")
     try:
-        cameras = {k: Camera(v["model"], int(v["width"]), int(v["height"]), v["params"])
-                   for k, v in cameras_json.items()}
+        cameras = {
+            k: Camera(v["model"], int(v["width"]), int(v["height"]), v["params"]) for k, v in cameras_json.items()
+        }
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(cameras_path, f"not a cameras.json ({{name: camera.json entry}}): {exc}") from None
     views = []
@@ -226,7 +237,8 @@ def load_scene_data(sources: SceneSources, max_points: int = 0, progress=None, s
     if sources.scan is not None:
         report(0.0, f"reading {sources.scan.name}")
         data.points, data.colors, data.scan_total = read_scan(
-            sources.scan, max_points, lambda f: report(f, f"reading {sources.scan.name}"), should_stop)
+            sources.scan, max_points, lambda f: report(f, f"reading {sources.scan.name}"), should_stop
+        )
     report(1.0, "read")
     return data
 
@@ -263,8 +275,9 @@ class SceneLoad(threading.Thread):
 
 # --------------------------------------------------------------------------- building (main thread)
 
-_SRGB_TO_LINEAR = np.where(np.arange(256) / 255.0 <= 0.04045, np.arange(256) / 255.0 / 12.92,
-                           ((np.arange(256) / 255.0 + 0.055) / 1.055) ** 2.4).astype(np.float32)
+_SRGB_TO_LINEAR = np.where(
+    np.arange(256) / 255.0 <= 0.04045, np.arange(256) / 255.0 / 12.92, ((np.arange(256) / 255.0 + 0.055) / 1.055) ** 2.4
+).astype(np.float32)
 
 
 def linear_rgba(colors: np.ndarray | None, count: int) -> np.ndarray:
@@ -361,8 +374,13 @@ def build_scene(data: SceneData, point_radius: float = 0.006, scene=None, view_l
     summary = {"points": 0, "scan_total": data.scan_total, "mesh_objects": 0, "cameras": 0}
     try:
         if data.points is not None:
-            obj = add_point_cloud(SCAN_OBJECT, data.points, linear_rgba(data.colors, len(data.points)),
-                                  radius=point_radius, collection=new)
+            obj = add_point_cloud(
+                SCAN_OBJECT,
+                data.points,
+                linear_rgba(data.colors, len(data.points)),
+                radius=point_radius,
+                collection=new,
+            )
             obj["hps_source"] = str(data.sources.scan)
             obj["hps_point_count"] = int(data.scan_total)
             names += [(obj, SCAN_OBJECT), (obj.data, SCAN_OBJECT)]
@@ -404,7 +422,8 @@ def summary_text(summary: dict, sources: SceneSources) -> str:
     return "HPS_scene: " + ", ".join(parts) + "".join(f"; {n}" for n in sources.notes)
 
 
-def import_scene(sources: SceneSources, max_points: int = 0, point_radius: float = 0.006, scene=None,
-                 view_layer=None) -> dict:
+def import_scene(
+    sources: SceneSources, max_points: int = 0, point_radius: float = 0.006, scene=None, view_layer=None
+) -> dict:
     """Load and build in one go (scripts, tests, no window)."""
     return build_scene(load_scene_data(sources, max_points), point_radius, scene, view_layer)

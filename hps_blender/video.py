@@ -23,6 +23,7 @@ The extension's operator runs ``hps render`` in a background process
 (:class:`hps_blender.jobs.RenderJob`), so that the open Blender file is left alone and the UI
 never blocks.
 """
+
 from __future__ import annotations
 
 import os
@@ -67,8 +68,9 @@ def look_at_quaternions(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return continuous_quaternions(matrix_to_wxyz(rot))
 
 
-def add_follow_camera(playback, collection, name: str = "HPS_follow_cam", fov_deg: float = FOLLOW_FOV_DEG,
-                      margin_m: float = 0.25):
+def add_follow_camera(
+    playback, collection, name: str = "HPS_follow_cam", fov_deg: float = FOLLOW_FOV_DEG, margin_m: float = 0.25
+):
     """A camera object keyed on every frame of ``playback`` that follows its pelvis from
     behind (:func:`hps_core.render.playback.follow_camera`).
 
@@ -76,6 +78,7 @@ def add_follow_camera(playback, collection, name: str = "HPS_follow_cam", fov_de
     everything nearer than ``margin_m`` in front of the body's nearest joint (a dollhouse
     cut; the floor in view lies farther away)."""
     import bpy
+
     from hps_core.render.playback import body_facing, follow_camera
 
     from .animation import keyframe_channels
@@ -90,8 +93,9 @@ def add_follow_camera(playback, collection, name: str = "HPS_follow_cam", fov_de
     collection.objects.link(obj)
     obj.rotation_mode = "QUATERNION"
     frames = np.arange(playback.frames)
-    channels = ([("location", i, eye[:, i], "Object Transforms") for i in range(3)]
-                + [("rotation_quaternion", i, quats[:, i], "Object Transforms") for i in range(4)])
+    channels = [("location", i, eye[:, i], "Object Transforms") for i in range(3)] + [
+        ("rotation_quaternion", i, quats[:, i], "Object Transforms") for i in range(4)
+    ]
     keyframe_channels(obj, f"{name}_motion", channels, frames)
     forward = target - eye
     forward /= np.maximum(np.linalg.norm(forward, axis=1, keepdims=True), 1e-9)
@@ -161,8 +165,9 @@ def read_scan_splats(path: Path, max_points: int) -> tuple[np.ndarray, np.ndarra
     return points, colours, normals / length[:, None]
 
 
-def add_scan_splats(name: str, points: np.ndarray, colours: np.ndarray | None, normals: np.ndarray | None,
-                    collection, seed: int = 0):
+def add_scan_splats(
+    name: str, points: np.ndarray, colours: np.ndarray | None, normals: np.ndarray | None, collection, seed: int = 0
+):
     """A mesh of one small triangle per scan point, in the surface's plane where the scan
     has normals (randomly turned where not), coloured by the point (the ``Col`` point
     attribute, linear): unlike point clouds, Workbench draws mesh colours. The triangles'
@@ -207,6 +212,7 @@ def import_capture_scene(capture, collection, max_points: int = SCAN_MAX_POINTS)
     the new objects and the Workbench colour mode that shows them (TEXTURE for the mesh's
     textures, VERTEX for the splats' colours); InputError when the capture has neither."""
     import bpy
+
     from hps_core.errors import InputError
 
     from .render import import_scene_file
@@ -233,12 +239,20 @@ def import_capture_scene(capture, collection, max_points: int = SCAN_MAX_POINTS)
     return [add_scan_splats("HPS_scan", points, colours, normals, collection)], "VERTEX"
 
 
-def build_render_scene(capture_dir: str | os.PathLike, source: str = "fit", first: int = 0, last: int = -1,
-                       split: bool = False, log=print, overrides=()) -> RenderScene:
+def build_render_scene(
+    capture_dir: str | os.PathLike,
+    source: str = "fit",
+    first: int = 0,
+    last: int = -1,
+    split: bool = False,
+    log=print,
+    overrides=(),
+) -> RenderScene:
     """The Blender scene of a result video, in a new empty file: scene, body, motion, head
     camera (when the motion has one) and the follow camera. ``overrides``: config values
     (``body.model=smpl``) after capture.toml. InputError on bad input."""
     import bpy
+
     from hps_core.body import load_body_model
     from hps_core.capture import Capture
     from hps_core.errors import InputError
@@ -260,8 +274,10 @@ def build_render_scene(capture_dir: str | os.PathLike, source: str = "fit", firs
         if playback.cam_poses is None:
             raise InputError(playback.path, "has no head camera (camera mount) for the split screen")
         if camera is None:
-            raise InputError(capture.root / CAMERA_FILES[0],
-                             "the split screen needs the head camera's intrinsics (run `hps calibrate`)")
+            raise InputError(
+                capture.root / CAMERA_FILES[0],
+                "the split screen needs the head camera's intrinsics (run `hps calibrate`)",
+            )
         if headcam is None:
             raise InputError(capture.root / "sensors", "the split screen needs the head-camera video")
 
@@ -288,9 +304,20 @@ def build_render_scene(capture_dir: str | os.PathLike, source: str = "fit", firs
     scene.camera = follow
     scene.frame_start, scene.frame_end = first, last
     log(f"render: scene built in {time.perf_counter() - t:.1f} s ({source}, frames {first}..{last})")
-    return RenderScene(scene=scene, playback=playback, body=arm, body_mesh=mesh, follow_cam=follow,
-                       head_cam=created.get("camera"), camera=camera, camera_path=camera_path, headcam_video=headcam,
-                       first=first, last=last, hidden_in_head_view=hidden)
+    return RenderScene(
+        scene=scene,
+        playback=playback,
+        body=arm,
+        body_mesh=mesh,
+        follow_cam=follow,
+        head_cam=created.get("camera"),
+        camera=camera,
+        camera_path=camera_path,
+        headcam_video=headcam,
+        first=first,
+        last=last,
+        hidden_in_head_view=hidden,
+    )
 
 
 def configure_engine(scene, engine: str, width: int, height: int) -> None:
@@ -437,11 +464,21 @@ def _render_chunks(rs: RenderScene, phase: str, target, phases: _Phases, interru
     scene.frame_start, scene.frame_end = rs.first, rs.last
 
 
-def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathLike | None = None,
-                         source: str = "fit", width: int = 640, height: int = 360,
-                         engine: str = "BLENDER_WORKBENCH", split: bool = False, audio: bool = True,
-                         first: int = 0, last: int = -1, log=print, progress_every: int = 50,
-                         overrides=()) -> Path:
+def render_capture_video(
+    capture_dir: str | os.PathLike,
+    out_mp4: str | os.PathLike | None = None,
+    source: str = "fit",
+    width: int = 640,
+    height: int = 360,
+    engine: str = "BLENDER_WORKBENCH",
+    split: bool = False,
+    audio: bool = True,
+    first: int = 0,
+    last: int = -1,
+    log=print,
+    progress_every: int = 50,
+    overrides=(),
+) -> Path:
     """Render the ``source`` motion of a capture to an H.264 MP4 (yuv420p) at ``out_mp4``
     (default ``CAPTURE/work/render_<source>.mp4``): ``width`` x ``height`` per view, three
     views side by side with ``split``, video frames ``first..last`` (-1: the last), with the
@@ -476,8 +513,10 @@ def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathL
             if clip is None:
                 log(f"render: {rs.headcam_video} has no audio track; the video is silent")
         interrupt.check()
-        with atomic_path(out) as tmp, \
-                tempfile.TemporaryDirectory(prefix=f".{out.stem}.frames.", dir=out.parent) as work:
+        with (
+            atomic_path(out) as tmp,
+            tempfile.TemporaryDirectory(prefix=f".{out.stem}.frames.", dir=out.parent) as work,
+        ):
             work = Path(work)
             if split:
                 segments = [_render_split(rs, width, height, work, log, every, interrupt)]
@@ -492,15 +531,17 @@ def render_capture_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathL
                 _render_chunks(rs, "follow", target, phases, interrupt)
             write_mp4(segments, tmp, clip)
             interrupt.check()
-    log(f"render: wrote {out} ({rs.frames} frames, {3 * width if split else width}x{height}, "
-        f"{'with' if clip else 'no'} audio, in {time.perf_counter() - t0:.1f} s)")
+    log(
+        f"render: wrote {out} ({rs.frames} frames, {3 * width if split else width}x{height}, "
+        f"{'with' if clip else 'no'} audio, in {time.perf_counter() - t0:.1f} s)"
+    )
     return out
 
 
 # -- split screen ------------------------------------------------------------------------
 
-def _render_split(rs: RenderScene, width: int, height: int, work: Path, log, every: int,
-                  interrupt: _Interrupt) -> Path:
+
+def _render_split(rs: RenderScene, width: int, height: int, work: Path, log, every: int, interrupt: _Interrupt) -> Path:
     """The split-screen video (no audio) of ``rs``: follow view | real frame | virtual view."""
     from hps_core.geometry.camera import Camera
     from hps_core.media.video import compose_split
@@ -526,10 +567,17 @@ def _render_split(rs: RenderScene, width: int, height: int, work: Path, log, eve
         scene.render.resolution_y = height
 
     out = work / "split.mp4"
-    compose_split(out, rs.headcam_video, rs.first, rs.frames, rs.playback.fps, width, height,
-                  lambda k: work / f"follow_{k:04d}.png", lambda k: work / f"head_{k:04d}.png",
-                  undistort=None if rs.camera is None else Camera.from_json(rs.camera),
-                  done=lambda i, t0: (phases.report("compose", i, t0), interrupt.check()))
+    compose_split(
+        out,
+        rs.headcam_video,
+        rs.first,
+        rs.frames,
+        rs.playback.fps,
+        width,
+        height,
+        lambda k: work / f"follow_{k:04d}.png",
+        lambda k: work / f"head_{k:04d}.png",
+        undistort=None if rs.camera is None else Camera.from_json(rs.camera),
+        done=lambda i, t0: (phases.report("compose", i, t0), interrupt.check()),
+    )
     return out
-
-

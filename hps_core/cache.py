@@ -1,4 +1,5 @@
 """Where rebuildable caches live: ``$HPS_CACHE_DIR``, default ``~/.cache/hps``."""
+
 from __future__ import annotations
 
 import os

@@ -16,15 +16,16 @@ A stage's output is up to date when it exists, is newer than every input file,
 and was written under the same config digest. The digest is kept next to the
 output as ``work/.<output name>.stamp.json``.
 """
+
 from __future__ import annotations
 
 import contextlib
 import json
 import os
 import tempfile
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from hps_core.config import Config, load_config
 from hps_core.errors import InputError
@@ -112,7 +113,7 @@ class Capture:
     config: Config
 
     @classmethod
-    def open(cls, root: str | os.PathLike, overrides: Iterable[str] = ()) -> "Capture":
+    def open(cls, root: str | os.PathLike, overrides: Iterable[str] = ()) -> Capture:
         root = Path(root)
         if not root.is_dir():
             raise InputError(root, "capture folder does not exist")
@@ -142,8 +143,9 @@ class Capture:
         if path is None:
             configured = getattr(self.config.inputs, name)
             looked = configured or " or ".join(INPUT_PATTERNS[name])
-            raise InputError(self.root / (configured or INPUT_PATTERNS[name][0]),
-                             f"missing {name} input (looked for {looked})")
+            raise InputError(
+                self.root / (configured or INPUT_PATTERNS[name][0]), f"missing {name} input (looked for {looked})"
+            )
         return path
 
     def output(self, stage: str) -> Path:

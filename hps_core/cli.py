@@ -3,31 +3,48 @@
 Exit status: 0 success, 2 bad input (one line on stderr naming the file and the
 problem), 1 internal failure. ``--debug`` shows tracebacks.
 """
+
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
 
+from hps_core.calibration.checkerboard import options
+from hps_core.capture import Capture
+from hps_core.config import load_config
 from hps_core.errors import InputError
+from hps_core.geometry import scene_summary
+from hps_core.io import bvh, mvnx
+from hps_core.media import video_summary
+from hps_core.stages import evaluate, fit, gt, imu, localize, sync
+from hps_core.stages import map as map_stage
+from hps_core.stages.calibrate import run_calibrate, run_capture
+from hps_core.stages.render import render_video
+from hps_core.synth.generate import synthesize
+from hps_core.workflows.bench import BenchOptions, run_bench
+from hps_core.workflows.run import run_demo, run_pipeline
 
 
 def _inspectors() -> dict[str, tuple[Callable, Callable]]:
     """File suffix -> (summarize, format) for ``hps inspect``."""
-    from hps_core.geometry import scene_summary
-    from hps_core.media import video_summary
-    from hps_core.io import bvh, mvnx
 
     scene = (scene_summary.summarize_scene, scene_summary.format_summary)
     video = (video_summary.summarize_video, video_summary.format_video_summary)
-    return {".ply": scene, ".obj": scene, ".glb": scene, ".gltf": scene,
-            ".mvnx": (mvnx.summarize_mvnx, mvnx.format_mvnx_summary),
-            ".bvh": (bvh.summarize_bvh, bvh.format_bvh_summary), **dict.fromkeys(video_summary.VIDEO_SUFFIXES, video)}
+    return {
+        ".ply": scene,
+        ".obj": scene,
+        ".glb": scene,
+        ".gltf": scene,
+        ".mvnx": (mvnx.summarize_mvnx, mvnx.format_mvnx_summary),
+        ".bvh": (bvh.summarize_bvh, bvh.format_bvh_summary),
+        **dict.fromkeys(video_summary.VIDEO_SUFFIXES, video),
+    }
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     inspectors = _inspectors()
     path = Path(args.file)
@@ -41,8 +58,6 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
 def _stage_config(args: argparse.Namespace):
     """The capture (capture form) or None, and the config, for a stage command."""
-    from hps_core.capture import Capture
-    from hps_core.config import load_config
 
     overrides = list(args.overrides)
     if getattr(args, "imu_frame", None) is not None:
@@ -62,25 +77,23 @@ def _require(args: argparse.Namespace, *names: str) -> None:
 
 
 def _cmd_imu(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.stages import imu
 
     capture, config = _stage_config(args)
     if capture is not None:
         imu.run_capture(capture)
     else:
         _require(args, "input", "out")
-        imu.run_imu(Path(args.input), Path(args.out), config,
-                    sync_path=Path(args.sync) if args.sync else None,
-                    video_path=Path(args.video) if args.video else None)
+        imu.run_imu(
+            Path(args.input),
+            Path(args.out),
+            config,
+            sync_path=Path(args.sync) if args.sync else None,
+            video_path=Path(args.video) if args.video else None,
+        )
     return 0
 
 
 def _cmd_sync(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.stages import sync
 
     capture, config = _stage_config(args)
     if capture is not None:
@@ -95,9 +108,6 @@ def _cmd_sync(args: argparse.Namespace) -> int:
 
 
 def _cmd_map(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.stages import map as map_stage
 
     capture, config = _stage_config(args)
     modes = [m for m, given in (("scan", args.scan), ("colmap", args.colmap), ("sfm", args.sfm)) if given]
@@ -112,8 +122,15 @@ def _cmd_map(args: argparse.Namespace) -> int:
     images, out = Path(args.images), Path(args.out)
     if args.scan:
         _require(args, "cameras", "poses")
-        map_stage.map_scan(Path(args.scan), images, Path(args.cameras), Path(args.poses), out, config.map,
-                           figure_dir=Path(args.figures) if args.figures else None)
+        map_stage.map_scan(
+            Path(args.scan),
+            images,
+            Path(args.cameras),
+            Path(args.poses),
+            out,
+            config.map,
+            figure_dir=Path(args.figures) if args.figures else None,
+        )
     elif args.colmap:
         map_stage.map_colmap(Path(args.colmap), images, out, config.map)
     else:
@@ -122,9 +139,6 @@ def _cmd_map(args: argparse.Namespace) -> int:
 
 
 def _cmd_localize(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.stages import localize
 
     for name in ("every", "first", "last", "workers", "top_k", "max_side", "min_inliers"):
         if getattr(args, name) is not None:
@@ -134,14 +148,18 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         localize.run_capture(capture)
         return 0
     _require(args, "db", "camera", "out")
-    localize.run_localize(Path(args.db), Path(args.camera), Path(args.out), config.localize,
-                          video=Path(args.video) if args.video else None,
-                          images=Path(args.images) if args.images else None)
+    localize.run_localize(
+        Path(args.db),
+        Path(args.camera),
+        Path(args.out),
+        config.localize,
+        video=Path(args.video) if args.video else None,
+        images=Path(args.images) if args.images else None,
+    )
     return 0
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
-    from hps_core.stages import fit
 
     if args.steps is not None:
         args.overrides.append(f"fit.steps={args.steps}")
@@ -151,7 +169,6 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from hps_core.stages import evaluate
 
     capture, _ = _stage_config(args)
     out = evaluate.run_capture(capture)
@@ -162,7 +179,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from hps_core.workflows.run import run_pipeline
 
     capture, _ = _stage_config(args)
     report = run_pipeline(capture)
@@ -171,53 +187,63 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.workflows.run import run_demo
 
     out = Path(args.out)
     report = run_demo(out, seed=args.seed, overrides=args.overrides)
     print(json.dumps(report, indent=2))
     print(f"\noutputs in {out / 'work'}:")
-    for name in ("result.npz", "result.json", "metrics.json", "metrics.md", "metrics.png", "render_fit.mp4",
-                 "localization.json"):
+    for name in (
+        "result.npz",
+        "result.json",
+        "metrics.json",
+        "metrics.md",
+        "metrics.png",
+        "render_fit.mp4",
+        "localization.json",
+    ):
         if (out / "work" / name).exists():
             print(f"  {out / 'work' / name}")
     return 0
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.synth.generate import synthesize
 
     out = Path(args.out)
     if out.exists() and any(out.iterdir()) and not args.force:
         raise InputError(out, "output folder is not empty (pass --force to write into it)")
-    timings = synthesize(out, preset=args.preset, seed=args.seed, scan_spacing=args.scan_spacing,
-                         drift_ms_per_hour=args.drift_ms_per_hour, kinects=args.kinects)
+    timings = synthesize(
+        out,
+        preset=args.preset,
+        seed=args.seed,
+        scan_spacing=args.scan_spacing,
+        drift_ms_per_hour=args.drift_ms_per_hour,
+        kinects=args.kinects,
+    )
     print("done: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.workflows.bench import BenchOptions, run_bench
 
     out = Path(args.out)
-    opts = BenchOptions(out=out, root=Path(args.root) if args.root else out / "captures", preset=args.preset,
-                        seeds=args.seeds, steps=args.steps, localize_every=args.localize_every,
-                        localize_width=args.localize_width, rgbd=not args.no_rgbd, kinect_seconds=args.kinect_seconds,
-                        rerun=args.rerun, overrides=list(args.overrides))
+    opts = BenchOptions(
+        out=out,
+        root=Path(args.root) if args.root else out / "captures",
+        preset=args.preset,
+        seeds=args.seeds,
+        steps=args.steps,
+        localize_every=args.localize_every,
+        localize_width=args.localize_width,
+        rgbd=not args.no_rgbd,
+        kinect_seconds=args.kinect_seconds,
+        rerun=args.rerun,
+        overrides=list(args.overrides),
+    )
     run_bench(opts, log=lambda *a: print(*a, flush=True))
     return 0
 
 
 def _cmd_gt(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.stages import gt
 
     capture, _ = _stage_config(args)
     corrections = Path(args.corrections) if getattr(args, "corrections", None) else None
@@ -232,38 +258,53 @@ def _cmd_gt(args: argparse.Namespace) -> int:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from hps_core.calibration.checkerboard import options
-    from hps_core.stages.calibrate import run_calibrate
 
     if args.capture is not None:
         if args.images or args.video or args.out:
             raise InputError("calibrate", "give a CAPTURE folder or --images/--video with --out, not both")
-        from hps_core.stages.calibrate import run_capture
 
         capture, _ = _stage_config(args)
         run_capture(capture, board=args.board, square=args.square)
         return 0
     if (args.images is None) == (args.video is None) or args.out is None or not args.board or not args.square:
-        raise InputError("calibrate", "give a CAPTURE folder, or one of --images and --video with --board, "
-                                      "--square and --out")
-    conf = options(model=args.model, fix_aspect_ratio=args.fix_aspect_ratio, zero_tangent=args.zero_tangent,
-                   max_views=args.max_views, stride=args.stride, subpix_window=args.subpix_window)
-    run_calibrate(Path(args.out), images=Path(args.images) if args.images else None,
-                  video=Path(args.video) if args.video else None, board=args.board, square=args.square, conf=conf)
+        raise InputError(
+            "calibrate", "give a CAPTURE folder, or one of --images and --video with --board, --square and --out"
+        )
+    conf = options(
+        model=args.model,
+        fix_aspect_ratio=args.fix_aspect_ratio,
+        zero_tangent=args.zero_tangent,
+        max_views=args.max_views,
+        stride=args.stride,
+        subpix_window=args.subpix_window,
+    )
+    run_calibrate(
+        Path(args.out),
+        images=Path(args.images) if args.images else None,
+        video=Path(args.video) if args.video else None,
+        board=args.board,
+        square=args.square,
+        conf=conf,
+    )
     return 0
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
-    from hps_core.stages.render import render_video
-
-    render_video(args.capture, Path(args.out) if args.out else None, source=args.source, width=args.width,
-                 height=args.height, engine=args.engine, split=args.split, audio=not args.no_audio,
-                 first=args.first, last=args.last, log=lambda line: print(line, flush=True),
-                 overrides=args.overrides)
+    render_video(
+        args.capture,
+        Path(args.out) if args.out else None,
+        source=args.source,
+        width=args.width,
+        height=args.height,
+        engine=args.engine,
+        split=args.split,
+        audio=not args.no_audio,
+        first=args.first,
+        last=args.last,
+        log=lambda line: print(line, flush=True),
+        overrides=args.overrides,
+    )
     return 0
 
 
@@ -274,46 +315,71 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     parser.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
         help="override a config value (after capture.toml), e.g. --set body.model=smpl",
     )
     # The same options after the subcommand, so `hps imu CAPTURE --set imu.smooth_frames=9` works too.
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", dest="sub_debug", action="store_true", help="show tracebacks on errors")
-    common.add_argument("--set", dest="sub_overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                        help="override a config value (after capture.toml)")
+    common.add_argument(
+        "--set",
+        dest="sub_overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value (after capture.toml)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def add(name: str, **kwargs) -> argparse.ArgumentParser:
         return sub.add_parser(name, parents=[common], **kwargs)
 
-    p = add("inspect", help="summarise a scene (PLY, OBJ, GLB), motion (MVNX, BVH) or video file",
-            description="Summarise a scene file (PLY, OBJ, GLB/GLTF): points, bounds, colours; a motion file "
-                        "(MVNX, BVH): format, version, rate, frames, segments or joints, and the data channels "
-                        "present; or a video (MP4, MOV, MKV, AVI): resolution, fps, frame count, audio.")
+    p = add(
+        "inspect",
+        help="summarise a scene (PLY, OBJ, GLB), motion (MVNX, BVH) or video file",
+        description="Summarise a scene file (PLY, OBJ, GLB/GLTF): points, bounds, colours; a motion file "
+        "(MVNX, BVH): format, version, rate, frames, segments or joints, and the data channels "
+        "present; or a video (MP4, MOV, MKV, AVI): resolution, fps, frame count, audio.",
+    )
     p.add_argument("file", help="the file to summarise")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=_cmd_inspect)
 
-    p = add("sync", help="clock offset and drift between the head-camera video and the IMU, from claps",
-                       description="Find the claps in the video's audio and in the IMU hand accelerations, and "
-                                   "fit imu_time = offset + scale * video_time. Writes CAPTURE/work/sync.json.")
+    p = add(
+        "sync",
+        help="clock offset and drift between the head-camera video and the IMU, from claps",
+        description="Find the claps in the video's audio and in the IMU hand accelerations, and "
+        "fit imu_time = offset + scale * video_time. Writes CAPTURE/work/sync.json.",
+    )
     p.add_argument("capture", nargs="?", help="capture folder (inputs and output from it)")
     p.add_argument("--video", help="head-camera video with audio (instead of a capture)")
-    p.add_argument("--imu", help="IMU recording: .mvnx, .bvh or *_pose.txt, or a hand-acceleration .npz "
-                                 "(times_s, hand_acceleration) (instead of a capture)")
+    p.add_argument(
+        "--imu",
+        help="IMU recording: .mvnx, .bvh or *_pose.txt, or a hand-acceleration .npz "
+        "(times_s, hand_acceleration) (instead of a capture)",
+    )
     p.add_argument("--out", help="output sync.json (instead of a capture)")
-    p.add_argument("--drift-report", action="store_true",
-                   help="also write drift_report.json and .png beside sync.json: the drift after a sync on the "
-                        "first clap, at every later clap, and its rate in ms per hour (claps every few minutes)")
+    p.add_argument(
+        "--drift-report",
+        action="store_true",
+        help="also write drift_report.json and .png beside sync.json: the drift after a sync on the "
+        "first clap, at every later clap, and its rate in ms per hour (claps every few minutes)",
+    )
     p.add_argument("--imu-frame", type=int, help="the IMU frame of the clap, overriding detection")
     p.add_argument("--video-time", type=float, help="the video time (s) of the clap, overriding detection")
     p.set_defaults(func=_cmd_sync)
 
-    p = add("imu", help="IMU recording to body-model poses on the video clock, with contacts and sitting",
-                       description="Read an IMU recording, retarget it onto the body model, resample it to the "
-                                   "video frames through sync.json, and label foot contacts and sitting. Writes "
-                                   "CAPTURE/work/imu.npz.")
+    p = add(
+        "imu",
+        help="IMU recording to body-model poses on the video clock, with contacts and sitting",
+        description="Read an IMU recording, retarget it onto the body model, resample it to the "
+        "video frames through sync.json, and label foot contacts and sitting. Writes "
+        "CAPTURE/work/imu.npz.",
+    )
     p.add_argument("capture", nargs="?", help="capture folder (inputs and output from it)")
     p.add_argument("--input", help="IMU recording: .mvnx, .bvh or *_pose.txt (instead of a capture)")
     p.add_argument("--out", help="output imu.npz (instead of a capture)")
@@ -321,36 +387,54 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", help="head-camera video whose frame times are the clock (default: capture.fps)")
     p.set_defaults(func=_cmd_imu)
 
-    p = add("calibrate", help="camera intrinsics (camera.json) from checkerboard photos or a video of a board",
-            description="Find a checkerboard's inner corners (sub-pixel) in a folder of photos, or in frames "
-                        "sampled from a video (sharp, non-repeating views that cover the image, board sizes "
-                        "and tilts), and solve for the intrinsics with OpenCV. Views whose reprojection error "
-                        "stands out are dropped and the camera solved again; every view left out is listed "
-                        "in camera.json with its reason.")
-    p.add_argument("capture", nargs="?", help="capture folder: sensors/calibration -> work/camera.json, "
-                                              "with the [calibrate] settings of capture.toml")
+    p = add(
+        "calibrate",
+        help="camera intrinsics (camera.json) from checkerboard photos or a video of a board",
+        description="Find a checkerboard's inner corners (sub-pixel) in a folder of photos, or in frames "
+        "sampled from a video (sharp, non-repeating views that cover the image, board sizes "
+        "and tilts), and solve for the intrinsics with OpenCV. Views whose reprojection error "
+        "stands out are dropped and the camera solved again; every view left out is listed "
+        "in camera.json with its reason.",
+    )
+    p.add_argument(
+        "capture",
+        nargs="?",
+        help="capture folder: sensors/calibration -> work/camera.json, with the [calibrate] settings of capture.toml",
+    )
     p.add_argument("--images", metavar="DIR", help="folder of checkerboard photos (.jpg, .png, ...)")
     p.add_argument("--video", metavar="FILE", help="video of the checkerboard")
     p.add_argument("--board", metavar="COLSxROWS", help="inner corners of the board, e.g. 9x6")
     p.add_argument("--square", type=float, metavar="METERS", help="side of one square in metres")
     p.add_argument("--out", help="output camera.json")
-    p.add_argument("--model", choices=("OPENCV", "FULL_OPENCV", "PINHOLE"), default="OPENCV",
-                   help="OPENCV: fx, fy, cx, cy, k1, k2, p1, p2 (k3 = 0, the default); FULL_OPENCV: k3 free too "
-                        "(OpenCV's 5 coefficients; k4..k6 written as 0); PINHOLE: no distortion")
+    p.add_argument(
+        "--model",
+        choices=("OPENCV", "FULL_OPENCV", "PINHOLE"),
+        default="OPENCV",
+        help="OPENCV: fx, fy, cx, cy, k1, k2, p1, p2 (k3 = 0, the default); FULL_OPENCV: k3 free too "
+        "(OpenCV's 5 coefficients; k4..k6 written as 0); PINHOLE: no distortion",
+    )
     p.add_argument("--fix-aspect-ratio", action="store_true", help="solve with fx = fy")
     p.add_argument("--zero-tangent", action="store_true", help="solve with p1 = p2 = 0")
     p.add_argument("--max-views", type=int, default=30, help="video: views kept for the solve (default 30)")
     p.add_argument("--stride", type=int, default=0, help="video: look at every Nth frame (default: about 300 in all)")
-    p.add_argument("--subpix-window", type=int, default=0, metavar="PX",
-                   help="half-size of the sub-pixel corner window (default: 0.3 of the corner spacing, 3 to 11)")
+    p.add_argument(
+        "--subpix-window",
+        type=int,
+        default=0,
+        metavar="PX",
+        help="half-size of the sub-pixel corner window (default: 0.3 of the corner spacing, 3 to 11)",
+    )
     p.set_defaults(func=_cmd_calibrate)
 
-    p = add("map", help="the localization database of a scene (scan, COLMAP model or SfM)",
-            description="Build the localization database (one HDF5 file): keypoints of the database photos "
-                        "with their 3D points, and a retrieval index. Scan mode lifts keypoints through point-index "
-                        "maps splatted from the scan; COLMAP mode triangulates them with an existing model's "
-                        "poses; SfM mode runs incremental SfM (pycolmap) when there is no scan. A capture folder "
-                        "uses scene/scan.ply and scene/database/ and writes CAPTURE/work/database.h5.")
+    p = add(
+        "map",
+        help="the localization database of a scene (scan, COLMAP model or SfM)",
+        description="Build the localization database (one HDF5 file): keypoints of the database photos "
+        "with their 3D points, and a retrieval index. Scan mode lifts keypoints through point-index "
+        "maps splatted from the scan; COLMAP mode triangulates them with an existing model's "
+        "poses; SfM mode runs incremental SfM (pycolmap) when there is no scan. A capture folder "
+        "uses scene/scan.ply and scene/database/ and writes CAPTURE/work/database.h5.",
+    )
     p.add_argument("capture", nargs="?", help="capture folder (inputs and output from it)")
     p.add_argument("--scan", metavar="PLY", help="scan mode: the scene's coloured point cloud")
     p.add_argument("--colmap", metavar="MODEL_DIR", help="COLMAP mode: a sparse model of the photos")
@@ -362,11 +446,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output database (.h5)")
     p.set_defaults(func=_cmd_map)
 
-    p = add("localize", help="camera pose of every head-camera frame against the database",
-            description="Localize video frames or images against a database from `hps map`: undistort, "
-                        "extract features, retrieve the top-K database images, match, and solve the absolute "
-                        "pose with LO-RANSAC (pycolmap). Writes localization.json ({frame: pose or null}, "
-                        "camera-to-world) and localization_stats.json; a rerun skips frames already done.")
+    p = add(
+        "localize",
+        help="camera pose of every head-camera frame against the database",
+        description="Localize video frames or images against a database from `hps map`: undistort, "
+        "extract features, retrieve the top-K database images, match, and solve the absolute "
+        "pose with LO-RANSAC (pycolmap). Writes localization.json ({frame: pose or null}, "
+        "camera-to-world) and localization_stats.json; a rerun skips frames already done.",
+    )
     p.add_argument("capture", nargs="?", help="capture folder (work/database.h5, work/camera.json, the video)")
     p.add_argument("--db", help="database from `hps map` (instead of a capture)")
     p.add_argument("--camera", help="calibrated head camera, camera.json (instead of a capture)")
@@ -382,40 +469,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-inliers", dest="min_inliers", type=int, help="PnP inliers needed to accept a pose")
     p.set_defaults(func=_cmd_localize)
 
-    p = add("fit", help="the joint optimization: IMU, camera and scene into one body motion (result.npz)",
-            description="Filter the localizations against the IMU (Algorithm 1), align the IMU to the scene and "
-                        "find the camera's mount on the head, then fit windows of frames with Adam: "
-                        "self-localization, scene contacts and sliding, the IMU pose prior and smoothness, and "
-                        "(modified) interpenetration. Checkpoints each window in CAPTURE/work/fit/ALGORITHM/; "
-                        "a rerun resumes. Writes CAPTURE/work/result.npz and result.json.")
+    p = add(
+        "fit",
+        help="the joint optimization: IMU, camera and scene into one body motion (result.npz)",
+        description="Filter the localizations against the IMU (Algorithm 1), align the IMU to the scene and "
+        "find the camera's mount on the head, then fit windows of frames with Adam: "
+        "self-localization, scene contacts and sliding, the IMU pose prior and smoothness, and "
+        "(modified) interpenetration. Checkpoints each window in CAPTURE/work/fit/ALGORITHM/; "
+        "a rerun resumes. Writes CAPTURE/work/result.npz and result.json.",
+    )
     p.add_argument("capture", help="capture folder (work/imu.npz, work/localization.json, scene/scan.ply)")
-    p.add_argument("--algorithm", choices=("main", "modified"),
-                   help="main: the paper's energies; modified: the supplementary's, with interpenetration "
-                        "(default: fit.algorithm, modified)")
+    p.add_argument(
+        "--algorithm",
+        choices=("main", "modified"),
+        help="main: the paper's energies; modified: the supplementary's, with interpenetration "
+        "(default: fit.algorithm, modified)",
+    )
     p.add_argument("--steps", type=int, help="Adam steps per window (default 300)")
     p.set_defaults(func=_cmd_fit)
 
-    p = add("evaluate", help="errors against ground truth: IMU-only, camera-only, HPS main and modified",
-            description="Compare each method with gt/: root error, MPJPE, head-camera pose error, foot skating, "
-                        "penetration into the scene, jitter. Writes CAPTURE/work/metrics.json, metrics.md and "
-                        "metrics.png (top view of the trajectories, error over time).")
+    p = add(
+        "evaluate",
+        help="errors against ground truth: IMU-only, camera-only, HPS main and modified",
+        description="Compare each method with gt/: root error, MPJPE, head-camera pose error, foot skating, "
+        "penetration into the scene, jitter. Writes CAPTURE/work/metrics.json, metrics.md and "
+        "metrics.png (top view of the trajectories, error over time).",
+    )
     p.add_argument("capture", help="capture folder with gt/")
     p.set_defaults(func=_cmd_evaluate)
 
-    p = add("run", help="every stage of a capture in order, skipping the ones that are up to date",
-            description="calibrate, map, localize, sync, imu, fit and evaluate, each skipped when its output is "
-                        "up to date, so a rerun resumes after a crash. Without a head-camera video the capture "
-                        "must bring work/localization.json.")
+    p = add(
+        "run",
+        help="every stage of a capture in order, skipping the ones that are up to date",
+        description="calibrate, map, localize, sync, imu, fit and evaluate, each skipped when its output is "
+        "up to date, so a rerun resumes after a crash. Without a head-camera video the capture "
+        "must bring work/localization.json.",
+    )
     p.add_argument("capture", help="capture folder")
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("gt", help="RGB-D ground truth: register depth cameras, extract body clouds, Chamfer scores",
-                       description="Ground truth from static RGB-D cameras (sensors/rgbd/: rig.json, depth PNGs, an "
-                                   "empty-scene recording). register: each camera's pose in the scan (localizer on "
-                                   "the empty-scene colour frame, point-to-plane ICP, corrections, final ICP); "
-                                   "cloud: the body's points per frame (background subtraction, DBSCAN); chamfer: "
-                                   "the Chamfer distance of every method's body to those points. Outputs in "
-                                   "CAPTURE/work/rgbd/; each step is skipped when up to date.")
+    p = sub.add_parser(
+        "gt",
+        help="RGB-D ground truth: register depth cameras, extract body clouds, Chamfer scores",
+        description="Ground truth from static RGB-D cameras (sensors/rgbd/: rig.json, depth PNGs, an "
+        "empty-scene recording). register: each camera's pose in the scan (localizer on "
+        "the empty-scene colour frame, point-to-plane ICP, corrections, final ICP); "
+        "cloud: the body's points per frame (background subtraction, DBSCAN); chamfer: "
+        "the Chamfer distance of every method's body to those points. Outputs in "
+        "CAPTURE/work/rgbd/; each step is skipped when up to date.",
+    )
     gt_sub = p.add_subparsers(dest="gt_command", metavar="STEP", required=True)
     steps = {
         "register": "depth-camera poses in the scan -> work/rgbd/registration.json (needs `hps map` first)",
@@ -427,70 +529,106 @@ def build_parser() -> argparse.ArgumentParser:
         q = gt_sub.add_parser(step, parents=[common], help=text, description=text)
         q.add_argument("capture", help="capture folder with sensors/rgbd/")
         if step in ("register", "all"):
-            q.add_argument("--corrections", metavar="FILE",
-                           help="per-camera corrections after the first ICP: {cam: {translation_m: [x, y, z], "
-                                "rotation_deg: [rx, ry, rz]}} (world axes, about the camera centre) or {cam: "
-                                "{depth_to_world: 4x4}} to start a camera by hand (default: "
-                                "sensors/rgbd/corrections.json when present)")
+            q.add_argument(
+                "--corrections",
+                metavar="FILE",
+                help="per-camera corrections after the first ICP: {cam: {translation_m: [x, y, z], "
+                "rotation_deg: [rx, ry, rz]}} (world axes, about the camera centre) or {cam: "
+                "{depth_to_world: 4x4}} to start a camera by hand (default: "
+                "sensors/rgbd/corrections.json when present)",
+            )
         q.set_defaults(func=_cmd_gt)
 
-    p = add("demo", help="the synthetic demo end to end: hps synth --preset demo, then hps run",
-            description="Write the synthetic demo capture (30 s of video; once) and run every stage on it, then "
-                        "render the fit's video: about 13 minutes on 2 cores. Prints where the outputs are and the "
-                        "seconds of every step; a rerun resumes where it stopped.")
+    p = add(
+        "demo",
+        help="the synthetic demo end to end: hps synth --preset demo, then hps run",
+        description="Write the synthetic demo capture (30 s of video; once) and run every stage on it, then "
+        "render the fit's video: about 13 minutes on 2 cores. Prints where the outputs are and the "
+        "seconds of every step; a rerun resumes where it stopped.",
+    )
     p.add_argument("--out", default="demo_out", help="the demo capture folder (default demo_out)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_demo)
 
-    p = add("render", help="render a result video (MP4) with Blender: follow camera, optional split screen",
-            description="Render a capture's motion with Blender (the bpy module): the scene mesh (or the scan as "
-                        "coloured splats), the body and a third-person camera that follows it; --split puts the "
-                        "real head-camera frame (undistorted) and the scene seen from the estimated head camera "
-                        "beside it. H.264 MP4 with the head-camera video's sound. Workbench by default.")
+    p = add(
+        "render",
+        help="render a result video (MP4) with Blender: follow camera, optional split screen",
+        description="Render a capture's motion with Blender (the bpy module): the scene mesh (or the scan as "
+        "coloured splats), the body and a third-person camera that follows it; --split puts the "
+        "real head-camera frame (undistorted) and the scene seen from the estimated head camera "
+        "beside it. H.264 MP4 with the head-camera video's sound. Workbench by default.",
+    )
     p.add_argument("capture", help="capture folder (the motion of --source, scene/, sensors/)")
     p.add_argument("--out", help="output .mp4 (default CAPTURE/work/render_SOURCE.mp4)")
-    p.add_argument("--source", choices=("fit", "imu_only", "camera_only", "gt"), default="fit",
-                   help="fit: work/result.npz (default); imu_only / camera_only: the baselines in "
-                        "work/init.npz; gt: the ground truth gt/motion.npz")
+    p.add_argument(
+        "--source",
+        choices=("fit", "imu_only", "camera_only", "gt"),
+        default="fit",
+        help="fit: work/result.npz (default); imu_only / camera_only: the baselines in "
+        "work/init.npz; gt: the ground truth gt/motion.npz",
+    )
     p.add_argument("--width", type=int, default=640, help="width of each view in pixels (default 640)")
     p.add_argument("--height", type=int, default=360, help="height in pixels (default 360)")
-    p.add_argument("--engine", choices=("workbench", "eevee", "cycles"), default="workbench",
-                   help="workbench: fast, no GPU (default); eevee; cycles: path traced, about 1 s a frame on a CPU")
-    p.add_argument("--split", action="store_true",
-                   help="three views: follow camera | real head-camera frame | scene from the estimated camera")
+    p.add_argument(
+        "--engine",
+        choices=("workbench", "eevee", "cycles"),
+        default="workbench",
+        help="workbench: fast, no GPU (default); eevee; cycles: path traced, about 1 s a frame on a CPU",
+    )
+    p.add_argument(
+        "--split",
+        action="store_true",
+        help="three views: follow camera | real head-camera frame | scene from the estimated camera",
+    )
     p.add_argument("--no-audio", action="store_true", help="leave out the head-camera video's sound")
     p.add_argument("--first", type=int, default=0, help="first video frame (default 0)")
     p.add_argument("--last", type=int, default=-1, help="last video frame, inclusive (default -1: the last)")
     p.set_defaults(func=_cmd_render)
 
-    p = add("synth", help="write a synthetic capture with ground truth (scene, photos, IMU, video)",
-            description="Write a complete synthetic capture: procedural scene and scan, database photos, "
-                        "ground-truth motion, an Xsens MVNX recording with realistic errors, the head-camera "
-                        "video with the clap, calibration photos, and gt/. Deterministic for a given seed.")
+    p = add(
+        "synth",
+        help="write a synthetic capture with ground truth (scene, photos, IMU, video)",
+        description="Write a complete synthetic capture: procedural scene and scan, database photos, "
+        "ground-truth motion, an Xsens MVNX recording with realistic errors, the head-camera "
+        "video with the clap, calibration photos, and gt/. Deterministic for a given seed.",
+    )
     p.add_argument("--preset", choices=("tiny", "demo", "bench"), default="tiny")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="the capture folder to write")
     p.add_argument("--force", action="store_true", help="write into a folder that is not empty")
     p.add_argument("--scan-spacing", type=float, help="point spacing of scene/scan.ply in metres, 0.005 to 0.02")
     p.add_argument("--drift-ms-per-hour", type=float, help="clock drift of the IMU against the video (default 87)")
-    p.add_argument("--kinects", action="store_true",
-                   help="add three synthetic Azure Kinects around the subject (sensors/rgbd/, gt/rgbd.json) for "
-                        "`hps gt`")
+    p.add_argument(
+        "--kinects",
+        action="store_true",
+        help="add three synthetic Azure Kinects around the subject (sensors/rgbd/, gt/rgbd.json) for `hps gt`",
+    )
     p.set_defaults(func=_cmd_synth)
 
-    p = add("bench", help="the benchmark report: accuracy, localization, fit speed and RGB-D Chamfer over seeds",
-            description="Run synthetic captures over several seeds (made once under --root and reused) through "
-                        "the localizer, both fits, the evaluation and the RGB-D ground truth, and write "
-                        "OUT/index.md with its plots. A seed's figures are kept in its capture's work/bench.json; "
-                        "an interrupted run resumes at the seed it stopped in.")
+    p = add(
+        "bench",
+        help="the benchmark report: accuracy, localization, fit speed and RGB-D Chamfer over seeds",
+        description="Run synthetic captures over several seeds (made once under --root and reused) through "
+        "the localizer, both fits, the evaluation and the RGB-D ground truth, and write "
+        "OUT/index.md with its plots. A seed's figures are kept in its capture's work/bench.json; "
+        "an interrupted run resumes at the seed it stopped in.",
+    )
     p.add_argument("--out", required=True, help="the report folder (index.md, summary.json, summary.md, PNGs)")
     p.add_argument("--root", help="where the captures are made and kept (default: OUT/captures)")
-    p.add_argument("--preset", choices=("tiny", "demo", "bench"), default="bench",
-                   help="the synthetic preset (default bench: 3 minutes, 5,400 frames)")
+    p.add_argument(
+        "--preset",
+        choices=("tiny", "demo", "bench"),
+        default="bench",
+        help="the synthetic preset (default bench: 3 minutes, 5,400 frames)",
+    )
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="one capture per seed (default 0 1)")
     p.add_argument("--steps", type=int, help="Adam steps per fit window (default: the config's)")
-    p.add_argument("--localize-every", type=int, default=30,
-                   help="localize every Nth frame of the true head-camera path (default 30)")
+    p.add_argument(
+        "--localize-every",
+        type=int,
+        default=30,
+        help="localize every Nth frame of the true head-camera path (default 30)",
+    )
     p.add_argument("--localize-width", type=int, default=640, help="width of those rendered frames (default 640)")
     p.add_argument("--kinect-seconds", type=float, default=1.0, help="seconds of RGB-D per capture (default 1)")
     p.add_argument("--no-rgbd", action="store_true", help="leave out the Kinects and the Chamfer metric")
@@ -518,8 +656,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # an internal failure: a bug, not the user's input
         if args.debug:
             raise
-        print(f"hps: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)",
-              file=sys.stderr)
+        print(
+            f"hps: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)", file=sys.stderr
+        )
         return 1
 
 

@@ -5,6 +5,7 @@ Typed defaults live in the dataclasses below. ``capture.toml`` overrides them
 ``--set section.key=value``. Unknown sections or keys, and values of the wrong
 type, are input errors that name where they came from.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -12,9 +13,10 @@ import hashlib
 import json
 import tomllib
 import typing
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from hps_core.errors import InputError
 

@@ -3,9 +3,12 @@
 Every stage raises :class:`InputError` for bad input; the CLI turns it into one
 line on stderr and exit status 2. Anything else is an internal failure (status 1).
 """
+
 from __future__ import annotations
 
+import json
 import os
+import pathlib
 
 
 class InputError(Exception):
@@ -20,8 +23,6 @@ class InputError(Exception):
 def read_json(path: str | os.PathLike, what: str):
     """The parsed JSON of input ``path``; an input error saying the ``what`` file does not
     exist, or the JSON is not valid."""
-    import json
-    import pathlib
 
     path = pathlib.Path(path)
     try:
@@ -34,7 +35,6 @@ def read_json(path: str | os.PathLike, what: str):
 
 def require_file(path: str | os.PathLike) -> None:
     """An input error unless ``path`` is an existing, non-empty regular file."""
-    import pathlib
 
     path = pathlib.Path(path)
     if not path.exists():

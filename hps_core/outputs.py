@@ -1,6 +1,7 @@
 """Readers of the files that stages leave in a capture's ``work/`` and ``gt/`` folders, for
 the stages that read them and for Blender's side (numpy only: no torch, OpenCV or scipy here).
 """
+
 from __future__ import annotations
 
 import os
@@ -12,6 +13,7 @@ import numpy as np
 
 from hps_core.body.skeleton import NUM_JOINTS, VERTEX_SET_NAMES
 from hps_core.errors import InputError, read_json
+from hps_core.geometry.camera import pose_from_json
 from hps_core.geometry.rotations import wxyz_to_matrix
 
 FOOT_SETS = VERTEX_SET_NAMES[:4]
@@ -23,44 +25,10 @@ METHODS: dict[str, tuple[str, str, str]] = {
     "hps_main": ("fit/main/result.npz", "pose", "trans"),
     "hps_modified": ("fit/modified/result.npz", "pose", "trans"),
 }
-METRICS = ("root_error_m", "mpjpe_mm", "head_pos_error_m", "head_rot_error_deg", "foot_skate_m", "penetration_m",
-           "jitter")
-UNITS = {"root_error_m": "m", "mpjpe_mm": "mm", "head_pos_error_m": "m", "head_rot_error_deg": "deg",
-         "foot_skate_m": "m per contact frame", "penetration_m": "m", "jitter": "m/s^3"}
-# Decimals kept in metrics.json: 0.1 mm for positions, 0.01 mm for the per-frame ones.
-DIGITS = {"root_error_m": 4, "mpjpe_mm": 2, "head_pos_error_m": 4, "head_rot_error_deg": 3, "foot_skate_m": 5,
-          "penetration_m": 5, "jitter": 3}
-TITLES = {"root_error_m": "root error (m)", "mpjpe_mm": "MPJPE (mm)", "head_pos_error_m": "head cam. position (m)",
-          "head_rot_error_deg": "head cam. rotation (deg)", "foot_skate_m": "foot skate (m/frame)",
-          "penetration_m": "penetration (m)", "jitter": "jitter (m/s³)"}
-DEFINITIONS = {
-    "root_error_m": "mean distance between the method's pelvis positions and the ground truth's",
-    "mpjpe_mm": "mean per-joint position error over the 24 joints after subtracting each frame's pelvis joint "
-                "from both (root-relative; no rotation alignment)",
-    "head_pos_error_m": "mean position error of the head camera (head joint composed with the method's camera "
-                        "offset) against gt/headcam_poses.json",
-    "head_rot_error_deg": "mean geodesic rotation error of that head camera against gt/headcam_poses.json",
-    "foot_skate_m": "mean horizontal (XY) displacement between consecutive frames of a foot vertex set (left/right "
-                    "heel/toe, averaged over the set's vertices), over the frame pairs where the ground truth "
-                    "labels that set in contact in both frames",
-    "penetration_m": "per evaluated frame, the mean depth (-signed distance to the nearest scan sample, negative "
-                     "behind its normal) of the full-mesh vertices inside the scene within 10 cm of the scan (0 "
-                     "when none), averaged over the evaluated frames; vertices farther than 10 cm from every scan "
-                     "sample count as outside",
-    "jitter": "mean norm of the third finite difference of the joint positions times fps^3 (m/s^3)",
-}
-MAX_PENETRATION_FRAMES = 200
-CHUNK_FRAMES = 512  # frames per body forward (joints and foot vertices)
-CHUNK_POINTS = 1_000_000  # full-mesh vertices per body forward and signed-distance query
-NEAR_M = 0.1  # penetration counts vertices inside the scene this close to the scan (see ScanDistance)
-COARSE_VOXEL_M = 0.1  # the voxel of the coarse scan that picks the vertices near enough to query exactly
-VERSION = 1  # part of the up-to-date digest: bump when a metric's definition changes
-FOOT_SETS = VERTEX_SET_NAMES[:4]
 
 
 def read_localization(path: Path, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
     """(F, 3, 3) rotations and (F, 3) positions (NaN where null) of a localization.json."""
-    from hps_core.geometry.camera import pose_from_json
 
     data = read_json(path, "localization")
     if not isinstance(data, dict):
@@ -130,8 +98,11 @@ def check_shape(path: Path, name: str, array: np.ndarray, shape: tuple) -> np.nd
 def load_ground_truth(gt_dir: Path) -> GroundTruth:
     motion_path, cams_path = gt_dir / "motion.npz", gt_dir / "headcam_poses.json"
     if not motion_path.exists():
-        raise InputError(motion_path, "no ground truth: hps evaluate needs gt/motion.npz and gt/headcam_poses.json "
-                                      "(synthetic captures have them)")
+        raise InputError(
+            motion_path,
+            "no ground truth: hps evaluate needs gt/motion.npz and gt/headcam_poses.json "
+            "(synthetic captures have them)",
+        )
     z = load_npz(motion_path, ("pose", "trans", "contacts", "fps", "body_model"), optional=("frame_times",))
     frames = len(z["trans"])
     pose = check_shape(motion_path, "pose", z["pose"], (frames, NUM_JOINTS, 3))
@@ -148,7 +119,7 @@ def load_ground_truth(gt_dir: Path) -> GroundTruth:
 
     data = read_json(cams_path, "ground-truth head-camera poses")
     if not isinstance(data, dict):
-        raise InputError(cams_path, "expected {\"<frame>\": pose}")
+        raise InputError(cams_path, 'expected {"<frame>": pose}')
     absent = [k for k in range(frames) if not isinstance(data.get(str(k)), dict)]
     if absent:
         raise InputError(cams_path, f"no pose for {len(absent)} of the {frames} frames (first: {absent[0]})")
@@ -162,12 +133,20 @@ def load_ground_truth(gt_dir: Path) -> GroundTruth:
     cam_poses = np.tile(np.eye(4), (frames, 1, 1))
     cam_poses[:, :3, :3] = wxyz_to_matrix(quats)
     cam_poses[:, :3, 3] = positions
-    return GroundTruth(pose=pose, trans=trans, contacts=contacts[:, :len(FOOT_SETS)].astype(bool), fps=fps,
-                       times=np.asarray(times, np.float64), body_model=str(z["body_model"]), cam_poses=cam_poses)
+    return GroundTruth(
+        pose=pose,
+        trans=trans,
+        contacts=contacts[:, : len(FOOT_SETS)].astype(bool),
+        fps=fps,
+        times=np.asarray(times, np.float64),
+        body_model=str(z["body_model"]),
+        cam_poses=cam_poses,
+    )
 
 
-def load_method(path: Path, pose_key: str, trans_key: str, gt_times: np.ndarray, fps: float,
-                body_model: str) -> MethodMotion:
+def load_method(
+    path: Path, pose_key: str, trans_key: str, gt_times: np.ndarray, fps: float, body_model: str
+) -> MethodMotion:
     """One method's motion; an input error naming ``path`` unless it was made with
     ``body_model`` and has the ground truth's frames (F = len(gt_times)).
 
@@ -175,16 +154,26 @@ def load_method(path: Path, pose_key: str, trans_key: str, gt_times: np.ndarray,
     truth's first ones (within 1% of a frame): the IMU recording of a capture without
     video ends a little before the ground truth's last frame, so ``hps imu`` makes fewer
     frames. Any other count is an error."""
-    z = load_npz(path, (pose_key, trans_key, "body_model", "camera_offset_rotation", "camera_offset_translation"),
-                  optional=("frame_times",))
+    z = load_npz(
+        path,
+        (pose_key, trans_key, "body_model", "camera_offset_rotation", "camera_offset_translation"),
+        optional=("frame_times",),
+    )
     if str(z["body_model"]) != body_model:
-        raise InputError(path, f"made with body model {str(z['body_model'])!r}, but this capture's is "
-                               f"{body_model!r} (capture.toml [body] model)")
+        raise InputError(
+            path,
+            f"made with body model {str(z['body_model'])!r}, but this capture's is "
+            f"{body_model!r} (capture.toml [body] model)",
+        )
     frames, total = len(z[trans_key]), len(gt_times)
     if frames != total:
         times = z.get("frame_times")
-        prefix = (times is not None and 0 < frames < total and times.shape == (frames,)
-                  and np.allclose(times, gt_times[:frames], rtol=0.0, atol=0.01 / fps))
+        prefix = (
+            times is not None
+            and 0 < frames < total
+            and times.shape == (frames,)
+            and np.allclose(times, gt_times[:frames], rtol=0.0, atol=0.01 / fps)
+        )
         if not prefix:
             why = "" if times is None else " and its frame_times are not the ground truth's first ones"
             raise InputError(path, f"{frames} frames, but the ground truth has {total}{why}")
@@ -204,6 +193,7 @@ def method_paths(work: Path) -> dict[str, Path]:
 # ---------------------------------------------------------------- where things are
 # Every path under a capture's work/ and gt/ that more than one module builds.
 # (capture.STAGE_OUTPUTS names each stage's one output; Capture.output() is its API.)
+
 
 def work_file(capture_dir: str | os.PathLike, name: str) -> Path:
     """``CAPTURE/work/<name>``."""

@@ -6,10 +6,13 @@ plain line goes through ``log`` every ``every_s`` seconds, and one at the end::
 
     localize: 240/1798 frames (13%), 2.1 frames/s, about 12 min left
 """
+
 from __future__ import annotations
 
 import sys
 import time
+
+from tqdm import tqdm
 
 EVERY_S = 10.0
 
@@ -28,8 +31,16 @@ class Progress:
     ``total`` may be None (unknown). ``terminal`` forces the bar on or off (default: whether
     stderr is a terminal). ``clock`` is for tests."""
 
-    def __init__(self, desc: str, total: int | None = None, unit: str = "frame", log=print,
-                 every_s: float = EVERY_S, terminal: bool | None = None, clock=time.monotonic):
+    def __init__(
+        self,
+        desc: str,
+        total: int | None = None,
+        unit: str = "frame",
+        log=print,
+        every_s: float = EVERY_S,
+        terminal: bool | None = None,
+        clock=time.monotonic,
+    ):
         self.desc, self.total, self.unit, self.log, self.every_s, self.clock = desc, total, unit, log, every_s, clock
         self.n = 0
         self.postfix = ""
@@ -37,8 +48,6 @@ class Progress:
         if terminal is None:
             terminal = sys.stderr.isatty()
         if terminal:
-            from tqdm import tqdm
-
             self._bar = tqdm(total=total, desc=desc, unit=unit, dynamic_ncols=True, file=sys.stderr)
         self._start = self._last = clock()
         self._closed = False
@@ -48,7 +57,7 @@ class Progress:
         """Whether the bar is drawn (a terminal) rather than plain lines."""
         return self._bar is not None
 
-    def __enter__(self) -> "Progress":
+    def __enter__(self) -> Progress:
         return self
 
     def __exit__(self, *exc) -> bool:

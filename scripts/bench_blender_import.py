@@ -10,6 +10,7 @@ contact markers. Then it times `bpy.ops.hps.import_result()` (the Anny body is b
 cached before the clock starts) and prints the seconds, split into loading + forward pass
 and the Blender side.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,14 +38,21 @@ def write_capture(root: Path, frames: int, fps: float = 30000 / 1001, seed: int 
     trans[:, :2] = np.cumsum(speed, axis=0) / fps
     trans[:, 2] = 0.95
     times = np.arange(frames) / fps
-    common = dict(body_model=np.array("anny"), fps=np.float64(fps), frame_times=times,
-                  camera_offset_rotation=np.eye(3), camera_offset_translation=np.array([0.0, -0.09, 0.11]))
+    common = dict(
+        body_model=np.array("anny"),
+        fps=np.float64(fps),
+        frame_times=times,
+        camera_offset_rotation=np.eye(3),
+        camera_offset_translation=np.array([0.0, -0.09, 0.11]),
+    )
     np.savez(work / "result.npz", pose=pose, trans=trans, algorithm=np.array("modified"), **common)
     np.savez(work / "init.npz", pose=pose, trans=trans, imu_only_pose=pose, imu_only_trans=trans + 0.1, **common)
     contacts = gaussian_filter1d(rng.normal(0, 1, (frames, 5)), 5, axis=0) > 0.1
     np.savez(work / "imu.npz", contacts=contacts)
-    loc = {str(k): ({"position": (trans[k] + [0, 0, 0.7]).tolist(), "quaternion": [1.0, 0.0, 0.0, 0.0]}
-                    if k % 7 else None) for k in range(frames)}
+    loc = {
+        str(k): ({"position": (trans[k] + [0, 0, 0.7]).tolist(), "quaternion": [1.0, 0.0, 0.0, 0.0]} if k % 7 else None)
+        for k in range(frames)
+    }
     (work / "localization.json").write_text(json.dumps(loc))
     return root
 
@@ -75,8 +83,10 @@ def main() -> None:
         assert bpy.ops.hps.import_result() == {"FINISHED"}
         total = time.perf_counter() - t0
     print(f"frames: {playback.frames}")
-    print(f"import_result: {total:.2f} s (loading + forward pass alone: {t_core:.2f} s) "
-          f"-> {'PASS' if total < 10 and playback.frames >= 10000 else 'FAIL'} (target: 10,000 frames under 10 s)")
+    print(
+        f"import_result: {total:.2f} s (loading + forward pass alone: {t_core:.2f} s) "
+        f"-> {'PASS' if total < 10 and playback.frames >= 10000 else 'FAIL'} (target: 10,000 frames under 10 s)"
+    )
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ only the requested vertices, the same model skinning the full mesh, and Anny's
 own full forward pass (104 bones, full mesh). Target: the subset case at least
 20x faster than Anny's full forward.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -56,16 +57,19 @@ def main(argv=None) -> int:
             trans = trans0.clone().requires_grad_()
             out = body.forward(pose, trans, ids)
             (out.vertices.square().sum() + out.joints.square().sum()).backward()
+
         return run
 
     import roma
 
     def anny_full():
-        rotvec = torch.tensor(rng.normal(0, 0.3, (args.frames, anny_model.bone_count, 3)),
-                              dtype=torch.float32, requires_grad=True)
+        rotvec = torch.tensor(
+            rng.normal(0, 0.3, (args.frames, anny_model.bone_count, 3)), dtype=torch.float32, requires_grad=True
+        )
         deltas = torch.eye(4).repeat(args.frames, anny_model.bone_count, 1, 1)
-        deltas = torch.cat([torch.cat([roma.rotvec_to_rotmat(rotvec), deltas[..., :3, 3:]], -1),
-                            deltas[..., 3:, :]], -2)
+        deltas = torch.cat(
+            [torch.cat([roma.rotvec_to_rotmat(rotvec), deltas[..., :3, 3:]], -1), deltas[..., 3:, :]], -2
+        )
         out = anny_model(deltas, pose_parameterization="local-ref")
         out["vertices"].square().sum().backward()
 
@@ -76,14 +80,17 @@ def main(argv=None) -> int:
         (f"Anny's own forward, full mesh ({anny_model.bone_count} bones)", timed(anny_full, args.repeats)),
     ]
     baseline = rows[-1][1]
-    print(f"forward + backward, {args.frames} frames, float32, {torch.get_num_threads()} threads, "
-          f"median of {args.repeats}")
+    print(
+        f"forward + backward, {args.frames} frames, float32, {torch.get_num_threads()} threads, "
+        f"median of {args.repeats}"
+    )
     print(f"{'case':<48} {'seconds':>9} {'vs Anny':>9}")
     for name, sec in rows:
         print(f"{name:<48} {sec:>9.4f} {baseline / sec:>8.1f}x")
     ratio = baseline / rows[0][1]
-    print(f"subset speed-up over Anny's full forward: {ratio:.1f}x (target >= 20x): "
-          f"{'PASS' if ratio >= 20 else 'FAIL'}")
+    print(
+        f"subset speed-up over Anny's full forward: {ratio:.1f}x (target >= 20x): {'PASS' if ratio >= 20 else 'FAIL'}"
+    )
     return 0
 
 

@@ -7,6 +7,7 @@ result video) with an empty HPS cache, as on a fresh machine, and prints the sec
 every step and stage, the total, and the ratio to the 15-minute budget of a 2-core machine.
 The figures are only meaningful on an idle machine.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,7 +43,7 @@ def main(argv=None) -> int:
     if result.returncode != 0:
         print(result.stdout[-3000:], result.stderr[-3000:], sep="\n")
         return result.returncode
-    report = json.loads(result.stdout[result.stdout.index("{"):result.stdout.rindex("}") + 1])
+    report = json.loads(result.stdout[result.stdout.index("{") : result.stdout.rindex("}") + 1])
     rows = [(f"synth: {k}", v) for k, v in report.pop("synth", {}).items()]
     total = report.pop("total", None)
     rows += [(k, v) for k, v in report.items() if isinstance(v, (int, float))]

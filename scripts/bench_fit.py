@@ -12,6 +12,7 @@ Prints, per method, the mean over seeds of every metric, the targets of issue 6 
 PASS/FAIL, and the speed: the milliseconds of one Adam step on a 100-frame window
 (measured on its own, after a warm-up), and the seconds of each fit.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,8 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 METHODS = ("imu_only", "camera_only", "hps_main", "hps_modified")
-KEYS = ("root_error_m", "mpjpe_mm", "head_pos_error_m", "head_rot_error_deg", "foot_skate_m", "penetration_m",
-        "jitter")
+KEYS = ("root_error_m", "mpjpe_mm", "head_pos_error_m", "head_rot_error_deg", "foot_skate_m", "penetration_m", "jitter")
 
 
 def prepare(root: Path, preset: str, seed: int, log) -> Path:
@@ -82,8 +82,11 @@ def main(argv=None) -> int:
     mod, imu, cam = (lambda k, m=m: mean(m, k) for m in ("hps_modified", "imu_only", "camera_only"))
     checks = [
         ("HPS modified root error <= 0.05 m", mod("root_error_m"), mod("root_error_m") <= 0.05),
-        ("root error 3x lower than IMU-only", imu("root_error_m") / mod("root_error_m"),
-         imu("root_error_m") >= 3 * mod("root_error_m")),
+        (
+            "root error 3x lower than IMU-only",
+            imu("root_error_m") / mod("root_error_m"),
+            imu("root_error_m") >= 3 * mod("root_error_m"),
+        ),
         ("jitter 2x lower than camera-only", cam("jitter") / mod("jitter"), cam("jitter") >= 2 * mod("jitter")),
         ("foot skate <= 0.01 m per contact frame", mod("foot_skate_m"), mod("foot_skate_m") <= 0.01),
         ("penetration <= 0.01 m", mod("penetration_m"), mod("penetration_m") <= 0.01),
@@ -93,8 +96,7 @@ def main(argv=None) -> int:
     print("\ntargets")
     for name, value, ok in checks:
         print(f"  {'PASS' if ok else 'FAIL'}  {name:<42} {value:10.4f}")
-    print("\nfit seconds per capture: " + ", ".join(
-        f"{a} {sum(s) / len(s):.1f} s" for a, s in fit_seconds.items()))
+    print("\nfit seconds per capture: " + ", ".join(f"{a} {sum(s) / len(s):.1f} s" for a, s in fit_seconds.items()))
     return 0
 
 

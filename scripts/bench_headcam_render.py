@@ -7,6 +7,7 @@ synthetic capture) through the covering pinhole of its camera, as ``hps synth`` 
 each of Workbench's ``render_aa`` settings, and prints the milliseconds per frame and the
 ratio to the 8-sample setting (the old default) measured in the same run.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,14 +34,18 @@ def main(argv=None) -> int:
 
     gt = json.loads((args.capture / "gt" / "headcam_poses.json").read_text())
     step = max(1, len(gt) // args.frames)
-    poses = np.stack([pose_from_json(gt[str(k)]) for k in range(0, len(gt), step)][:args.frames])
+    poses = np.stack([pose_from_json(gt[str(k)]) for k in range(0, len(gt), step)][: args.frames])
     pinhole = covering_pinhole(Camera.load(args.capture / "gt" / "camera.json"), oversample=args.oversample)
     times = {}
     next(iter(render_pinhole_views(args.capture / "scene" / "mesh.glb", poses[:1], 64, 36, 40.0)))  # Blender's start-up
     for aa in ("8", "5", "FXAA", "OFF"):
         t0 = time.perf_counter()
-        n = sum(1 for _ in render_pinhole_views(args.capture / "scene" / "mesh.glb", poses, pinhole.width,
-                                                 pinhole.height, pinhole.f, antialias=aa))
+        n = sum(
+            1
+            for _ in render_pinhole_views(
+                args.capture / "scene" / "mesh.glb", poses, pinhole.width, pinhole.height, pinhole.f, antialias=aa
+            )
+        )
         times[aa] = (time.perf_counter() - t0) / n
     print(f"{len(poses)} head-camera frames of {args.capture}, pinhole {pinhole.width}x{pinhole.height}")
     print(f"{'render_aa':<10}{'ms/frame':>10}{'vs 8':>8}")

@@ -8,6 +8,7 @@ channel MVN writes) tiled to the requested length at 60 Hz, written once to a
 temporary file (or --file). Prints the time of each step, the total, and the
 peak memory. Target: the total under 60 s on a 2-core machine, with bounded memory.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,8 +41,13 @@ def tiled_recording(minutes: float, path: Path) -> None:
     frames = int(minutes * 60 * 60)
     tile = np.arange(frames) % real.num_frames
     rec = dataclasses.replace(
-        real, frame_rate=60.0, time_ms=np.arange(frames) * (1000.0 / 60.0), timecode=[""] * frames,
-        index=np.arange(frames), ms=None, channels={k: v[tile] for k, v in real.channels.items()},
+        real,
+        frame_rate=60.0,
+        time_ms=np.arange(frames) * (1000.0 / 60.0),
+        timecode=[""] * frames,
+        index=np.arange(frames),
+        ms=None,
+        channels={k: v[tile] for k, v in real.channels.items()},
     )
     write_mvnx(path, rec, version="3")
 
@@ -58,9 +64,9 @@ def main(argv=None) -> int:
         return 0
 
     from hps_core.body.anny_model import load_anny
+    from hps_core.imu.resample import resample_motion
     from hps_core.imu.source import load_mvnx
     from hps_core.io.mvnx import read_mvnx
-    from hps_core.imu.resample import resample_motion
 
     model = load_anny()
     tmpdir = tempfile.TemporaryDirectory()
@@ -70,8 +76,9 @@ def main(argv=None) -> int:
         # In a child process, so this process's peak memory is the ingestion's alone.
         import subprocess
 
-        subprocess.run([sys.executable, __file__, "--write-only", "--minutes", str(args.minutes), "--file", str(path)],
-                       check=True)
+        subprocess.run(
+            [sys.executable, __file__, "--write-only", "--minutes", str(args.minutes), "--file", str(path)], check=True
+        )
         print(f"wrote {path} ({path.stat().st_size / 1e6:.0f} MB) in {time.perf_counter() - t0:.1f} s (not timed)")
     base_rss = peak_rss_mb()
 
@@ -91,12 +98,16 @@ def main(argv=None) -> int:
     total = sum(s for _, s in rows)
     peak = peak_rss_mb()
 
-    print(f"{args.minutes:g} min at 60 Hz, 23 segments: {len(motion.times_s)} frames, {path.stat().st_size / 1e6:.0f} MB")
+    print(
+        f"{args.minutes:g} min at 60 Hz, 23 segments: {len(motion.times_s)} frames, {path.stat().st_size / 1e6:.0f} MB"
+    )
     print(f"{'step':<62} {'seconds':>8}")
     for name, sec in rows:
         print(f"{name:<62} {sec:>8.2f}")
     print(f"{'total':<62} {total:>8.2f}")
-    print(f"peak memory {peak:.0f} MB (before reading: {base_rss:.0f} MB); output {res.pose.nbytes / 1e6:.0f} MB of poses")
+    print(
+        f"peak memory {peak:.0f} MB (before reading: {base_rss:.0f} MB); output {res.pose.nbytes / 1e6:.0f} MB of poses"
+    )
     print(f"target: total < 60 s: {'PASS' if total < 60 else 'FAIL'}")
     if args.keep and args.file is None:
         kept = Path("bench_imu_tiled.mvnx")

@@ -15,6 +15,7 @@
    process's time).
    Target: >= 3 frames per second on 2 cores.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -57,14 +58,26 @@ def main(argv=None) -> int:
     db_dir = capture / "scene" / "database"
     db = out / "database.h5"
     t = time.perf_counter()
-    summary = map_scan(capture / "scene" / "scan.ply", db_dir / "images", db_dir / "cameras.json",
-                       db_dir / "poses.json", db, MapSection(), log=quiet)
-    print(f"map (scan): {summary['images']} photos, {summary['keypoints_3d']:,} 3D keypoints, "
-          f"{time.perf_counter() - t:.1f} s")
+    summary = map_scan(
+        capture / "scene" / "scan.ply",
+        db_dir / "images",
+        db_dir / "cameras.json",
+        db_dir / "poses.json",
+        db,
+        MapSection(),
+        log=quiet,
+    )
+    print(
+        f"map (scan): {summary['images']} photos, {summary['keypoints_3d']:,} 3D keypoints, "
+        f"{time.perf_counter() - t:.1f} s"
+    )
 
     rows = []
-    runs = [("accuracy", args.width, args.every, 2, 40), ("speed, 1 process", 1024, None, 1, 40),
-            *((f"speed, 2 processes, top {k}", 1024, None, 2, k) for k in (40, 20, 10))]
+    runs = [
+        ("accuracy", args.width, args.every, 2, 40),
+        ("speed, 1 process", 1024, None, 1, 40),
+        *((f"speed, 2 processes, top {k}", 1024, None, 2, k) for k in (40, 20, 10)),
+    ]
     for name, width, every, workers, top in runs:
         queries = out / f"queries_{width}_{every or 'speed'}"
         if not (queries / "query_poses.json").exists():
@@ -75,31 +88,54 @@ def main(argv=None) -> int:
         loc = queries / "localization.json"
         for stale in (loc, queries / "localization_stats.json"):
             stale.unlink(missing_ok=True)
-        result = run_localize(db, queries / "query_camera.json", loc, LocalizeSection(workers=workers, top_k=top),
-                              images=queries / "images", log=quiet)
-        errors = localization_errors(json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text()))
+        result = run_localize(
+            db,
+            queries / "query_camera.json",
+            loc,
+            LocalizeSection(workers=workers, top_k=top),
+            images=queries / "images",
+            log=quiet,
+        )
+        errors = localization_errors(
+            json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text())
+        )
         stats = json.loads((queries / "localization_stats.json").read_text())["frames"]
-        split = {k: float(np.mean([s["seconds"][k] for s in stats.values()])) for k in next(iter(stats.values()))["seconds"]}
+        split = {
+            k: float(np.mean([s["seconds"][k] for s in stats.values()])) for k in next(iter(stats.values()))["seconds"]
+        }
         rows.append((name, width, result, errors, split))
 
     print()
-    print("| run | frame width | frames | localized | wrong (> 0.5 m or 5 deg) | median position | median rotation "
-          "| frames/s |")
+    print(
+        "| run | frame width | frames | localized | wrong (> 0.5 m or 5 deg) | median position | median rotation "
+        "| frames/s |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name, width, result, e, _ in rows:
-        print(f"| {name} | {width} | {e['frames']} | {100 * e['localized_fraction']:.1f} % | "
-              f"{100 * e.get('wrong', 0) / max(e['frames'], 1):.1f} % | "
-              f"{100 * e.get('position_median_m', np.nan):.2f} cm | {e.get('rotation_median_deg', np.nan):.3f} deg | "
-              f"{result['fps']:.2f} |")
+        print(
+            f"| {name} | {width} | {e['frames']} | {100 * e['localized_fraction']:.1f} % | "
+            f"{100 * e.get('wrong', 0) / max(e['frames'], 1):.1f} % | "
+            f"{100 * e.get('position_median_m', np.nan):.2f} cm | {e.get('rotation_median_deg', np.nan):.3f} deg | "
+            f"{result['fps']:.2f} |"
+        )
     print()
-    print("per-stage seconds per frame: " + "; ".join(
-        f"{name} {width}px: " + ", ".join(f"{k} {v:.3f}" for k, v in split.items()) for name, width, _, _, split in rows))
+    print(
+        "per-stage seconds per frame: "
+        + "; ".join(
+            f"{name} {width}px: " + ", ".join(f"{k} {v:.3f}" for k, v in split.items())
+            for name, width, _, _, split in rows
+        )
+    )
     acc, speed = rows[0][3], rows[2][2]
-    print(f"accuracy: {100 * acc['localized_fraction']:.1f} % localized (target >= 95 %), median "
-          f"{100 * acc.get('position_median_m', np.nan):.2f} cm (<= 3 cm), {acc.get('rotation_median_deg', np.nan):.3f} deg "
-          f"(<= 0.5 deg)")
-    print(f"speed: {speed['fps']:.2f} frames/s at 1024 px with the default top 40 and 2 processes "
-          f"(target >= 3; ratio {speed['fps'] / 3.0:.2f}); top 10: {rows[4][2]['fps']:.2f} frames/s")
+    print(
+        f"accuracy: {100 * acc['localized_fraction']:.1f} % localized (target >= 95 %), median "
+        f"{100 * acc.get('position_median_m', np.nan):.2f} cm (<= 3 cm), {acc.get('rotation_median_deg', np.nan):.3f} deg "
+        f"(<= 0.5 deg)"
+    )
+    print(
+        f"speed: {speed['fps']:.2f} frames/s at 1024 px with the default top 40 and 2 processes "
+        f"(target >= 3; ratio {speed['fps'] / 3.0:.2f}); top 10: {rows[4][2]['fps']:.2f} frames/s"
+    )
     print(f"files in {out}")
     return 0
 

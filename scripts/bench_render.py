@@ -10,6 +10,7 @@ over the first --baseline-frames frames. Prints a table, seconds per frame and t
 Without --capture it writes the tiny capture first (`hps synth --preset tiny --seed 1`, about
 a minute, not timed). The ground truth (--source gt) needs no fit.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -53,8 +54,22 @@ def main(argv=None) -> int:
         if capture is None:
             capture = tmp / "tiny"
             print("writing the tiny capture (hps synth --preset tiny --seed 1) ...", flush=True)
-            subprocess.run([sys.executable, "-m", "hps_core.cli", "synth", "--preset", "tiny", "--seed", "1",
-                            "--out", str(capture)], check=True, capture_output=True)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "hps_core.cli",
+                    "synth",
+                    "--preset",
+                    "tiny",
+                    "--seed",
+                    "1",
+                    "--out",
+                    str(capture),
+                ],
+                check=True,
+                capture_output=True,
+            )
 
         from hps_blender import video
 
@@ -64,8 +79,9 @@ def main(argv=None) -> int:
         def timed(name, **kwargs):
             out = tmp / f"{name.replace(' ', '_')}.mp4"
             t0 = time.perf_counter()
-            video.render_capture_video(capture, out, source=args.source, width=args.width, height=args.height,
-                                       log=quiet, **kwargs)
+            video.render_capture_video(
+                capture, out, source=args.source, width=args.width, height=args.height, log=quiet, **kwargs
+            )
             seconds = time.perf_counter() - t0
             frames = _frames(out)
             rows.append((name, frames, seconds))
@@ -94,8 +110,10 @@ def main(argv=None) -> int:
         ratio = f"{(s / n) / base:.2f}x" if base else "-"
         print(f"{name:<18} {n:>6} {s:>8.1f} {s / n:>8.3f} {ratio:>12}")
     verdict = "within" if seconds <= BUDGET_S else "OVER"
-    print(f"\n{frames} frames at {args.width}x{args.height}, Workbench: {seconds:.1f} s end to end, "
-          f"{verdict} the {BUDGET_S:.0f} s budget ({seconds / BUDGET_S:.2f} of it) on {os.cpu_count()} cores")
+    print(
+        f"\n{frames} frames at {args.width}x{args.height}, Workbench: {seconds:.1f} s end to end, "
+        f"{verdict} the {BUDGET_S:.0f} s budget ({seconds / BUDGET_S:.2f} of it) on {os.cpu_count()} cores"
+    )
     return 0 if seconds <= BUDGET_S else 1
 
 

@@ -16,6 +16,7 @@ With ``--capture``: a capture that already has ``sensors/rgbd`` (``hps map`` is 
    on every point (on ``--plain-frames`` frames: it takes seconds a frame), frames per
    second against the 30 fps target.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,9 +52,9 @@ def main(argv=None) -> int:
     parser.add_argument("--plain-frames", type=int, default=2, help="frames for plain DBSCAN on every point")
     args = parser.parse_args(argv)
 
-    from hps_core.evaluation import rgbd
     from hps_core.capture import Capture
     from hps_core.cli import main as hps
+    from hps_core.evaluation import rgbd
     from hps_core.stages import gt
 
     if args.capture is not None:
@@ -78,8 +79,11 @@ def main(argv=None) -> int:
         truth = json.loads(truth_path.read_text())["cameras"]
         for name, cam in reg.items():
             m = np.asarray(truth[name]["depth_to_world"])
-            errs = [f"{stage} {1000 * d[0]:.1f} mm / {d[1]:.3f} deg" for stage in ("localize", "icp", "final_icp")
-                    for d in [rgbd.pose_difference(np.asarray(cam["stages"][stage]["depth_to_world"]), m)]]
+            errs = [
+                f"{stage} {1000 * d[0]:.1f} mm / {d[1]:.3f} deg"
+                for stage in ("localize", "icp", "final_icp")
+                for d in [rgbd.pose_difference(np.asarray(cam["stages"][stage]["depth_to_world"]), m)]
+            ]
             print(f"  {name}: " + ", ".join(errs) + f" (fitness {cam['stages']['final_icp']['fitness']:.3f})")
 
     t = time.perf_counter()
@@ -90,10 +94,12 @@ def main(argv=None) -> int:
         before, frame_ms = z["count_foreground"], z["frame_ms"]
     frames = len(offsets) - 1
     per_frame = float(np.median(frame_ms))
-    print(f"\ncloud extraction: {per_frame:.1f} ms per 3-camera frame (median; {1000 / per_frame:.1f} frames/s "
-          f"against 30; {frames} frames, {before.mean():.0f} foreground points a frame); the whole step "
-          f"{cloud_s:.1f} s ({1000 * cloud_s / frames:.0f} ms a frame with the empty-scene models, the pixel rays and "
-          f"the compressed output)")
+    print(
+        f"\ncloud extraction: {per_frame:.1f} ms per 3-camera frame (median; {1000 / per_frame:.1f} frames/s "
+        f"against 30; {frames} frames, {before.mean():.0f} foreground points a frame); the whole step "
+        f"{cloud_s:.1f} s ({1000 * cloud_s / frames:.0f} ms a frame with the empty-scene models, the pixel rays and "
+        f"the compressed output)"
+    )
 
     # DBSCAN again, on the foreground of each frame (before the clustering), timed alone
     conf = capture.config.rgbd
@@ -103,8 +109,10 @@ def main(argv=None) -> int:
     paths = rgbd.capture_frames(rig)
     clouds = []
     for k in range(frames):
-        depths = {n: rgbd.read_depth(paths[n][k], rig.cameras[n].depth).astype(np.float32) * rig.depth_unit_m
-                  for n in rig.names}
+        depths = {
+            n: rgbd.read_depth(paths[n][k], rig.cameras[n].depth).astype(np.float32) * rig.depth_unit_m
+            for n in rig.names
+        }
         clouds.append(rgbd.frame_cloud(rig, poses, empties, depths, conf.tolerance_m)[0])
     rgbd.largest_cluster(clouds[0], conf.cluster_eps_m, conf.min_samples, conf.cluster_voxel_m)  # warm-up
     times = []
@@ -113,16 +121,20 @@ def main(argv=None) -> int:
         rgbd.largest_cluster(pts, conf.cluster_eps_m, conf.min_samples, conf.cluster_voxel_m)
         times.append(1000 * (time.perf_counter() - t))
     ms = float(np.median(times))
-    print(f"\nDBSCAN, {conf.cluster_voxel_m * 100:.0f} cm voxel means weighted by points: {ms:.1f} ms per 3-camera "
-          f"frame (median of {frames}; {1000 / ms:.0f} frames/s against 30)")
+    print(
+        f"\nDBSCAN, {conf.cluster_voxel_m * 100:.0f} cm voxel means weighted by points: {ms:.1f} ms per 3-camera "
+        f"frame (median of {frames}; {1000 / ms:.0f} frames/s against 30)"
+    )
     plain = []
-    for pts in clouds[:args.plain_frames]:
+    for pts in clouds[: args.plain_frames]:
         t = time.perf_counter()
         rgbd.largest_cluster(pts, conf.cluster_eps_m, conf.min_samples, 0.0)
         plain.append(1000 * (time.perf_counter() - t))
     if plain:
-        print(f"DBSCAN on every point: {np.mean(plain):.0f} ms per frame ({1000 / np.mean(plain):.2f} frames/s; "
-              f"{len(plain)} frames)")
+        print(
+            f"DBSCAN on every point: {np.mean(plain):.0f} ms per frame ({1000 / np.mean(plain):.2f} frames/s; "
+            f"{len(plain)} frames)"
+        )
     print(f"(stage's own timing: median {np.median(dbscan_ms):.1f} ms; {len(points)} points kept in all)")
     return 0
 

@@ -19,6 +19,7 @@ The scan is ``--scan`` (default: the demo capture's, /tmp/demo_run/scene/scan.pl
 exists), or a synthetic coloured cloud of ``--points`` million points. Reads are from the
 page cache after the first repeat; the first repeat's read is reported too.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,7 +40,7 @@ DEMO_SCAN = Path("/tmp/demo_run/scene/scan.ply")
 
 def script_args() -> list[str]:
     """The arguments: after ``--`` when Blender runs the script, else the command line's."""
-    return sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    return sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
 
 
 def write_synthetic_scan(path: Path, millions: float) -> Path:
@@ -47,8 +48,20 @@ def write_synthetic_scan(path: Path, millions: float) -> Path:
     synthetic HPS scan)."""
     n = int(millions * 1_000_000)
     rng = np.random.default_rng(0)
-    rec = np.zeros(n, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
-                       ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    rec = np.zeros(
+        n,
+        [
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("nx", "<f4"),
+            ("ny", "<f4"),
+            ("nz", "<f4"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+        ],
+    )
     for k, hi in (("x", 10.0), ("y", 8.0), ("z", 3.0)):
         rec[k] = rng.uniform(0, hi, n)
     rec["nz"] = 1.0
@@ -67,12 +80,24 @@ def write_database(root: Path, count: int) -> None:
 
     db = root / "scene" / "database"
     db.mkdir(parents=True, exist_ok=True)
-    cameras = {"front": {"model": "OPENCV", "width": 480, "height": 360,
-                         "params": [240.0, 240.0, 239.5, 179.5, -0.05, 0.01, 0.0, 0.0]}}
+    cameras = {
+        "front": {
+            "model": "OPENCV",
+            "width": 480,
+            "height": 360,
+            "params": [240.0, 240.0, 239.5, 179.5, -0.05, 0.01, 0.0, 0.0],
+        }
+    }
     rng = np.random.default_rng(1)
     q = Rotation.random(count, random_state=2).as_quat()[:, [3, 0, 1, 2]]
-    poses = {f"front_{i:05d}.jpg": {"camera": "front", "position": rng.uniform(0, 10, 3).tolist(),
-                                    "quaternion": q[i].tolist()} for i in range(count)}
+    poses = {
+        f"front_{i:05d}.jpg": {
+            "camera": "front",
+            "position": rng.uniform(0, 10, 3).tolist(),
+            "quaternion": q[i].tolist(),
+        }
+        for i in range(count)
+    }
     (db / "cameras.json").write_text(json.dumps(cameras))
     (db / "poses.json").write_text(json.dumps(poses))
 
@@ -150,20 +175,24 @@ def run(args, tmp: Path, parser) -> int:
     if args.cameras:
         root = tmp / "capture"
         write_database(root, args.cameras)
-        views, cameras = scene_import.read_database(root / "scene" / "database" / "poses.json",
-                                                    root / "scene" / "database" / "cameras.json")
+        views, cameras = scene_import.read_database(
+            root / "scene" / "database" / "poses.json", root / "scene" / "database" / "cameras.json"
+        )
         cam_data = scene_import.SceneData(scene_import.SceneSources(), views=views, cameras=cameras)
         cam_s, cam_first, _ = timed(lambda: scene_import.build_scene(cam_data), args.repeats)
         rows.append((f"{args.cameras} database cameras (build)", cam_s, cam_first))
 
-    print(f"\nscan {scan}: {total:,} points, {size_mb:.0f} MB; bpy {bpy.app.version_string}; "
-          f"median of {args.repeats}\n")
+    print(
+        f"\nscan {scan}: {total:,} points, {size_mb:.0f} MB; bpy {bpy.app.version_string}; median of {args.repeats}\n"
+    )
     print(f"| {'step':<42} | {'seconds':>8} | {'first run':>9} |")
     print(f"|{'-' * 44}|{'-' * 10}|{'-' * 11}|")
     for name, sec, first in rows:
         print(f"| {name:<42} | {sec:8.3f} | {first:9.3f} |")
-    print(f"\nscan import: {read_s + build_s:.2f} s for {total / 1e6:.2f} million points "
-          f"({(read_s + build_s) / (total / 1e6):.3f} s per million); the UI waits {build_s:.2f} s of it")
+    print(
+        f"\nscan import: {read_s + build_s:.2f} s for {total / 1e6:.2f} million points "
+        f"({(read_s + build_s) / (total / 1e6):.3f} s per million); the UI waits {build_s:.2f} s of it"
+    )
     if base_s:
         print(f"read vs trimesh baseline: {base_s / read_s:.1f}x faster")
     if cam_s:

@@ -5,6 +5,7 @@ split) and the ratio against the 0.5 s target for 2 CPU cores.
 
     python scripts/bench_splat.py [--points 2000000] [--size 1000] [--runs 7] [--scan CAPTURE/scene/scan.ply]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -83,10 +84,13 @@ def main(argv=None) -> int:
         points, colors, spacing = textured_room(args.points)
         pose[:3, :3] = np.array([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])
         pose[:3, 3] = [-1.0, 0.3, 0.2]
-    print(f"{len(points):,} points, spacing {spacing * 100:.2f} cm, {args.size} x {args.size} px, "
-          f"median of {args.runs} runs, {os.cpu_count()} CPUs visible")
-    header = (f"{'camera':<17} {'visible px':>10} {'project':>8} {'z-buffer':>8} {'gather':>8} {'total s':>8} "
-              f"{'/ 0.5 s':>8}")
+    print(
+        f"{len(points):,} points, spacing {spacing * 100:.2f} cm, {args.size} x {args.size} px, "
+        f"median of {args.runs} runs, {os.cpu_count()} CPUs visible"
+    )
+    header = (
+        f"{'camera':<17} {'visible px':>10} {'project':>8} {'z-buffer':>8} {'gather':>8} {'total s':>8} {'/ 0.5 s':>8}"
+    )
     print(header)
     print("-" * len(header))
     worst = 0.0
@@ -100,10 +104,14 @@ def main(argv=None) -> int:
             rows.append([t["project"], t["zbuffer"], t["gather"], time.perf_counter() - start])
         med = np.median(np.array(rows), axis=0)
         worst = max(worst, med[3])
-        print(f"{name:<17} {(out.index >= 0).mean():>10.1%} {med[0]:>8.3f} {med[1]:>8.3f} {med[2]:>8.3f} "
-              f"{med[3]:>8.3f} {med[3] / TARGET_S:>8.2f}")
-    print(f"slowest: {worst:.3f} s per render, {worst / TARGET_S:.2f} x the {TARGET_S} s target "
-          f"({'meets' if worst < TARGET_S else 'misses'} it)")
+        print(
+            f"{name:<17} {(out.index >= 0).mean():>10.1%} {med[0]:>8.3f} {med[1]:>8.3f} {med[2]:>8.3f} "
+            f"{med[3]:>8.3f} {med[3] / TARGET_S:>8.2f}"
+        )
+    print(
+        f"slowest: {worst:.3f} s per render, {worst / TARGET_S:.2f} x the {TARGET_S} s target "
+        f"({'meets' if worst < TARGET_S else 'misses'} it)"
+    )
     return 0
 
 

@@ -5,6 +5,7 @@
 Budgets on a 2-core CPU (excluding the one-time Anny build): tiny <= 90 s,
 demo <= 10 min, bench none.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,8 +33,9 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "capture"
         t0 = time.perf_counter()
-        timings = synthesize(out, args.preset, args.seed,
-                             log=lambda msg: print(f"{time.perf_counter() - t0:7.1f} s  {msg}", flush=True))
+        timings = synthesize(
+            out, args.preset, args.seed, log=lambda msg: print(f"{time.perf_counter() - t0:7.1f} s  {msg}", flush=True)
+        )
         total = time.perf_counter() - t0
     print(f"hps synth --preset {args.preset} --seed {args.seed}")
     print(f"{'step':<14} {'seconds':>8}")

@@ -16,6 +16,7 @@
 
 Exit status 2 with one line when the manifest and pyproject disagree.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -55,14 +56,17 @@ def manifest_wheels(root: Path = ROOT) -> dict[str, str]:
     manifest = tomllib.loads((root / "blender_manifest.toml").read_text())
     project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
     if manifest["version"] != project["version"]:
-        raise BuildError(f"blender_manifest.toml: version {manifest['version']} is not pyproject.toml's "
-                         f"{project['version']}")
+        raise BuildError(
+            f"blender_manifest.toml: version {manifest['version']} is not pyproject.toml's {project['version']}"
+        )
     wheels = {}
     for entry in manifest.get("wheels", []):
         m = WHEEL_NAME.match(entry)
         if m is None:
-            raise BuildError(f"blender_manifest.toml: wheel {entry!r} is not ./wheels/NAME-VERSION-py3-none-any.whl "
-                             "(the bundled wheels must be pure Python)")
+            raise BuildError(
+                f"blender_manifest.toml: wheel {entry!r} is not ./wheels/NAME-VERSION-py3-none-any.whl "
+                "(the bundled wheels must be pure Python)"
+            )
         wheels[m["name"]] = m["version"]
     if wheels.get("hps_core") != project["version"]:
         raise BuildError(f"blender_manifest.toml: it must list ./wheels/hps_core-{project['version']}-py3-none-any.whl")
@@ -75,24 +79,26 @@ def _staging_pyproject(root: Path) -> str:
     pyproject = tomllib.loads((root / "pyproject.toml").read_text())
     project = pyproject["project"]
     data = pyproject["tool"]["setuptools"]["package-data"]["hps_core"]
-    return "\n".join([
-        "[build-system]",
-        f"requires = {json.dumps(pyproject['build-system']['requires'])}",
-        f"build-backend = {json.dumps(pyproject['build-system']['build-backend'])}",
-        "[project]",
-        'name = "hps-core"',
-        f"version = {json.dumps(project['version'])}",
-        f"description = {json.dumps(project['description'])}",
-        f"requires-python = {json.dumps(project['requires-python'])}",
-        f"license = {json.dumps(project['license'])}",
-        # Only numpy: the rest of the engine's dependencies are not bundled with Blender's side.
-        'dependencies = ["numpy"]',
-        "[tool.setuptools.packages.find]",
-        'include = ["hps_core*"]',
-        "[tool.setuptools.package-data]",
-        f"hps_core = {json.dumps(data)}",
-        "",
-    ])
+    return "\n".join(
+        [
+            "[build-system]",
+            f"requires = {json.dumps(pyproject['build-system']['requires'])}",
+            f"build-backend = {json.dumps(pyproject['build-system']['build-backend'])}",
+            "[project]",
+            'name = "hps-core"',
+            f"version = {json.dumps(project['version'])}",
+            f"description = {json.dumps(project['description'])}",
+            f"requires-python = {json.dumps(project['requires-python'])}",
+            f"license = {json.dumps(project['license'])}",
+            # Only numpy: the rest of the engine's dependencies are not bundled with Blender's side.
+            'dependencies = ["numpy"]',
+            "[tool.setuptools.packages.find]",
+            'include = ["hps_core*"]',
+            "[tool.setuptools.package-data]",
+            f"hps_core = {json.dumps(data)}",
+            "",
+        ]
+    )
 
 
 def build_core_wheel(root: Path, wheels: Path, log=print) -> Path:
@@ -130,8 +136,20 @@ def build(out: Path, root: Path = ROOT, log=print) -> list[Path]:
         if name == "hps_core":
             continue
         log(f"fetching {name}=={version}")
-        _run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:",
-              "--dest", str(wheels), f"{name}=={version}"])
+        _run(
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "download",
+                "--quiet",
+                "--no-deps",
+                "--only-binary=:all:",
+                "--dest",
+                str(wheels),
+                f"{name}=={version}",
+            ]
+        )
     present = {p.name for p in wheels.glob("*.whl")}
     expected = {f"{n}-{v}-py3-none-any.whl" for n, v in wanted.items()}
     if present != expected:
@@ -144,8 +162,10 @@ def build(out: Path, root: Path = ROOT, log=print) -> list[Path]:
         old.unlink()
     log("validating and building with Blender's extension builder")
     _run([sys.executable, str(cli), "validate", str(root)])
-    _run([sys.executable, str(cli), "build", "--source-dir", str(root), "--output-dir", str(out),
-          "--split-platforms"], cwd=root)
+    _run(
+        [sys.executable, str(cli), "build", "--source-dir", str(root), "--output-dir", str(out), "--split-platforms"],
+        cwd=root,
+    )
     zips = sorted(out.glob(f"hps-{version}-*.zip"))
     if not zips:
         raise BuildError(f"Blender's builder wrote no hps-{version}-*.zip into {out}")

@@ -5,6 +5,7 @@
 Writes OUT/demo_scene.ply (scene and bodies, with vertex colours) and
 OUT/demo.png (a Workbench render through the bpy module).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,14 +27,15 @@ def main(argv=None) -> int:
     from hps_core.body import load_body_model
     from hps_core.capture import atomic_path
     from hps_core.config import load_config
-    from hps_core.synth.demo_scene import build_demo_scene, merged
     from hps_core.errors import InputError
+    from hps_core.synth.demo_scene import build_demo_scene, merged
 
     try:
         config = load_config(None, args.overrides)
         t0 = time.perf_counter()
-        print(f"[1/3] loading body model {config.body.model!r} (the first Anny build takes a minute or two)",
-              flush=True)
+        print(
+            f"[1/3] loading body model {config.body.model!r} (the first Anny build takes a minute or two)", flush=True
+        )
         model = load_body_model(config.body)
         print(f"      {model.num_vertices} vertices in {time.perf_counter() - t0:.1f} s", flush=True)
         meshes, report = build_demo_scene(model)
@@ -46,8 +48,12 @@ def main(argv=None) -> int:
 
             png = args.out / "demo.png"
             print(f"[3/3] rendering {png} with Blender Workbench", flush=True)
-            render_still([MeshSpec(m.name, m.vertices, m.faces, m.colors) for m in meshes],
-                         eye=(2.4, -4.2, 1.9), target=(0.8, 0.1, 0.55), out_path=png)
+            render_still(
+                [MeshSpec(m.name, m.vertices, m.faces, m.colors) for m in meshes],
+                eye=(2.4, -4.2, 1.9),
+                target=(0.8, 0.1, 0.55),
+                out_path=png,
+            )
         print(json.dumps(report, indent=2))
     except InputError as exc:
         print(f"demo: error: {exc}", file=sys.stderr)

@@ -3,6 +3,7 @@ in its colour (the colours of the Blender extension's contact markers).
 
     python scripts/figure_contact_sets.py [--out docs/contact_sets.png] [--vertex-sets FILE]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,8 +37,10 @@ def main() -> None:
 
     v = model.rest_vertices - [0.0, 0.0, model.rest_vertices[:, 2].min()]
     mesh = [MeshSpec("body", v, model.faces, colours)]
-    views = {"behind": dict(eye=(0.7, 2.0, 1.0), target=(0.0, 0.0, 0.8), lens_mm=40.0),
-             "soles": dict(eye=(0.0, 0.35, -1.1), target=(0.0, -0.02, 0.05), lens_mm=45.0)}
+    views = {
+        "behind": dict(eye=(0.7, 2.0, 1.0), target=(0.0, 0.0, 0.8), lens_mm=40.0),
+        "soles": dict(eye=(0.0, 0.35, -1.1), target=(0.0, -0.02, 0.05), lens_mm=45.0),
+    }
     images = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, view in views.items():

@@ -4,6 +4,7 @@ photo on the left, rendering on the right.
 
     python scripts/figure_splat.py CAPTURE --out docs/splat_side_by_side.png [--station 1]
 """
+
 from __future__ import annotations
 
 import argparse

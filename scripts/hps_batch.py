@@ -15,6 +15,7 @@ to ``CAPTURE/work/logs/batch_<command>.log`` and, prefixed with the capture's na
 console. At the end a summary names every capture that failed and its error line. Exit
 status: 0 all ok, 2 when a capture failed on bad input, 1 when one failed internally.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -40,8 +41,10 @@ def setup_path(root: Path = ROOT) -> list[str]:
     candidates = [str(root)]
     if os.environ.get("HPS_SITE_PACKAGES"):
         candidates.append(os.environ["HPS_SITE_PACKAGES"])
-    for venv_lib in (root / ".venv" / "lib" / version / "site-packages",
-                     root / ".venv" / "Lib" / "site-packages"):  # Windows
+    for venv_lib in (
+        root / ".venv" / "lib" / version / "site-packages",
+        root / ".venv" / "Lib" / "site-packages",
+    ):  # Windows
         if venv_lib.is_dir() and (venv_lib.parent.name == version or os.name == "nt"):
             candidates.append(str(venv_lib))
     for i, entry in enumerate(candidates):
@@ -54,7 +57,7 @@ def setup_path(root: Path = ROOT) -> list[str]:
 def script_args(argv: list[str]) -> list[str]:
     """The script's own arguments: those after ``--`` when there is one (Blender's command
     line), else all but the program name."""
-    return list(argv[argv.index("--") + 1:]) if "--" in argv else list(argv[1:])
+    return list(argv[argv.index("--") + 1 :]) if "--" in argv else list(argv[1:])
 
 
 def blender_binary() -> str:
@@ -64,8 +67,9 @@ def blender_binary() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hps_batch.py", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="hps_batch.py", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
@@ -73,8 +77,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("captures", nargs="+", metavar="CAPTURE", help="capture folders or globs")
     p.add_argument("--algorithm", choices=("main", "modified"), help="default: fit.algorithm (modified)")
     p.add_argument("--steps", type=int, help="Adam steps per window")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a config value (after capture.toml)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value (after capture.toml)",
+    )
 
     p = sub.add_parser("render", help="hps render on each capture")
     p.add_argument("captures", nargs="+", metavar="CAPTURE", help="capture folders or globs")
@@ -87,12 +97,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-audio", action="store_true")
     p.add_argument("--first", type=int, default=0)
     p.add_argument("--last", type=int, default=-1)
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a config value (after capture.toml), e.g. body.model=smpl")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value (after capture.toml), e.g. body.model=smpl",
+    )
     return parser
 
 
 # -- the parent: expand, run each capture in a child, summarize ---------------------------------
+
 
 def expand_captures(patterns: list[str]) -> tuple[list[Path], list[str]]:
     """Captures named by ``patterns`` (globs expanded here, in sorted order, folders only;
@@ -138,8 +155,20 @@ def child_command(args: argparse.Namespace, capture: Path, out: str | None) -> l
         if args.steps is not None:
             own += ["--steps", str(args.steps)]
     else:
-        own += ["--source", args.source, "--width", str(args.width), "--height", str(args.height),
-                "--engine", args.engine, "--first", str(args.first), "--last", str(args.last)]
+        own += [
+            "--source",
+            args.source,
+            "--width",
+            str(args.width),
+            "--height",
+            str(args.height),
+            "--engine",
+            args.engine,
+            "--first",
+            str(args.first),
+            "--last",
+            str(args.last),
+        ]
         own += ["--split"] * args.split + ["--no-audio"] * args.no_audio
         if out:
             own += ["--out", out]
@@ -163,8 +192,16 @@ def run_child(command: list[str], log_path: Path | None, name: str) -> tuple[int
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = None
     try:
-        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                text=True, errors="replace", bufsize=1, env=env)
+        proc = subprocess.Popen(
+            command,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            errors="replace",
+            bufsize=1,
+            env=env,
+        )
         for line in proc.stdout:
             if log is not None:
                 log.write(line)
@@ -173,9 +210,9 @@ def run_child(command: list[str], log_path: Path | None, name: str) -> tuple[int
             sys.stdout.flush()
             text = line.strip()
             if text.startswith(ERROR_PREFIX):
-                error = text[len(ERROR_PREFIX):]
+                error = text[len(ERROR_PREFIX) :]
             elif text.startswith(INTERNAL_PREFIX):
-                error = text[len("hps_batch: "):]
+                error = text[len("hps_batch: ") :]
         rc = proc.wait()
     except KeyboardInterrupt:
         if proc is not None:
@@ -227,6 +264,7 @@ def run_batch(args: argparse.Namespace) -> int:
 
 # -- the child: one capture, in this process --------------------------------------------------------
 
+
 def run_one(args: argparse.Namespace) -> int:
     from hps_core.errors import InputError
 
@@ -237,14 +275,26 @@ def run_one(args: argparse.Namespace) -> int:
             from hps_core.stages import fit
 
             overrides = list(args.overrides) + ([f"fit.steps={args.steps}"] if args.steps is not None else [])
-            out = fit.run_capture(Capture.open(capture, overrides), algorithm=args.algorithm,
-                                  log=lambda line: print(line, flush=True))
+            out = fit.run_capture(
+                Capture.open(capture, overrides), algorithm=args.algorithm, log=lambda line: print(line, flush=True)
+            )
         else:
             from hps_core.stages.render import render_video
 
-            out = render_video(capture, args.out, source=args.source, width=args.width, height=args.height,
-                               engine=args.engine, split=args.split, audio=not args.no_audio, first=args.first,
-                               last=args.last, log=lambda line: print(line, flush=True), overrides=args.overrides)
+            out = render_video(
+                capture,
+                args.out,
+                source=args.source,
+                width=args.width,
+                height=args.height,
+                engine=args.engine,
+                split=args.split,
+                audio=not args.no_audio,
+                first=args.first,
+                last=args.last,
+                log=lambda line: print(line, flush=True),
+                overrides=args.overrides,
+            )
         print(f"hps_batch: done: {out}", flush=True)
         return 0
     except InputError as exc:

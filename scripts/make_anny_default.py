@@ -8,6 +8,7 @@ instead of building Anny. Run it after an Anny upgrade or a change to the fold
 (``FOLD_VERSION``); tests/test_body_anny.py checks the shipped file against a fresh fold.
 Anny's code is Apache-2.0 and its MakeHuman assets CC0, so the folded model ships freely.
 """
+
 from __future__ import annotations
 
 import sys
@@ -22,8 +23,10 @@ def main() -> None:
     model = fold_anny(make_anny(), dict(DEFAULT_PHENOTYPE))
     SHIPPED_DEFAULT.parent.mkdir(parents=True, exist_ok=True)
     model.save_npz(SHIPPED_DEFAULT)
-    print(f"wrote {SHIPPED_DEFAULT}: {model.num_vertices} vertices, {len(model.faces)} faces, "
-          f"{SHIPPED_DEFAULT.stat().st_size / 1e6:.2f} MB ({model.meta})")
+    print(
+        f"wrote {SHIPPED_DEFAULT}: {model.num_vertices} vertices, {len(model.faces)} faces, "
+        f"{SHIPPED_DEFAULT.stat().st_size / 1e6:.2f} MB ({model.meta})"
+    )
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@
 Writes hps_core/body/vertex_sets/anny.json. Run it after an Anny upgrade that
 changes the mesh; tests/test_body_anny.py checks the sets geometrically.
 """
+
 from __future__ import annotations
 
 import sys

@@ -7,6 +7,7 @@ Graphics Lab walk in the cgspeed conversion). Writes hps_core/synth/data/cmu_wal
 which synthetic captures are built from; tests/test_walk_clip.py rebuilds it from the same
 recording and checks that the two agree.
 """
+
 from __future__ import annotations
 
 import sys

@@ -5,6 +5,7 @@ one head-camera frame (GoPro-like distortion) from inside it.
 
 Writes OUT/synth_scene.png and OUT/synth_headcam.png.
 """
+
 from __future__ import annotations
 
 import argparse

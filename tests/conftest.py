@@ -20,8 +20,9 @@ def real_file(relative: str) -> Path:
 
 
 def run_hps(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hps_core.cli", *args], capture_output=True, text=True,
-                          cwd=cwd or ROOT, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "hps_core.cli", *args], capture_output=True, text=True, cwd=cwd or ROOT, timeout=300
+    )
 
 
 @pytest.fixture(scope="session")
@@ -115,7 +116,7 @@ def fitted_capture(tiny_capture, tmp_path_factory):
     report = simulate_capture_localization(cap, seed=4)
     result = run_hps("run", str(cap), "--set", FIT_STEPS)
     assert result.returncode == 0, result.stderr
-    return cap, report, json.loads(result.stdout[result.stdout.index("{"):])
+    return cap, report, json.loads(result.stdout[result.stdout.index("{") :])
 
 
 @pytest.fixture(scope="session")

@@ -1,13 +1,20 @@
 """IMU-to-scene alignment, the camera mount and the initialization, on constructed data."""
+
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from hps_core.fusion.alignment import (Alignment, align_imu_to_scene, apply_alignment, initial_motion, rot_z,
-                                start_alignment)
 from hps_core.body.skeleton import JOINT_INDEX
 from hps_core.errors import InputError
+from hps_core.fusion.alignment import (
+    Alignment,
+    align_imu_to_scene,
+    apply_alignment,
+    initial_motion,
+    rot_z,
+    start_alignment,
+)
 
 FPS = 30.0
 YAW, TAU = 1.1, np.array([3.0, -2.0, 0.4])
@@ -90,8 +97,14 @@ def test_head_that_only_yaws_still_gets_the_yaw_from_the_positions():
     np.testing.assert_allclose(a.translation[:2], TAU[:2], atol=1e-6)
     assert a.translation[2] + a.offset_translation[2] == pytest.approx(TAU[2] + P_OFF[2], abs=1e-6)
     # A guess of the mount fills what the motion cannot tell.
-    b = align_imu_to_scene(cam_rot, cam_pos, head_rot, head_pos, np.ones(len(cam_pos), bool),
-                           offset_guess=(np.eye(3), np.array([0.0, -0.1, P_OFF[2]])))
+    b = align_imu_to_scene(
+        cam_rot,
+        cam_pos,
+        head_rot,
+        head_pos,
+        np.ones(len(cam_pos), bool),
+        offset_guess=(np.eye(3), np.array([0.0, -0.1, P_OFF[2]])),
+    )
     np.testing.assert_allclose(b.offset_translation, P_OFF, atol=1e-6)
     np.testing.assert_allclose(b.translation, TAU, atol=1e-6)
 
@@ -107,8 +120,9 @@ def test_standing_still_reads_the_yaw_from_the_orientations_through_a_mount_gues
     np.testing.assert_allclose(a.translation, TAU, atol=0.01)
     # A guess 2 degrees off gives a yaw about that far off, not the arbitrary one the noisy
     # positions of a standing subject would give.
-    b = align_imu_to_scene(cam_rot, cam_pos, head_rot, head_pos, valid,
-                           offset_guess=(rot_z(np.radians(2.0)) @ R_OFF, P_OFF + 0.01))
+    b = align_imu_to_scene(
+        cam_rot, cam_pos, head_rot, head_pos, valid, offset_guess=(rot_z(np.radians(2.0)) @ R_OFF, P_OFF + 0.01)
+    )
     assert np.degrees(abs(b.yaw - YAW)) < 3.0
 
 
@@ -168,8 +182,15 @@ def imu_motion(n=40, seed=5):
 
 
 def alignment(yaw=YAW, tau=TAU):
-    return Alignment(yaw=yaw, rotation=rot_z(yaw), translation=np.asarray(tau, float), offset_rotation=R_OFF,
-                     offset_translation=P_OFF, rms_position_m=0.0, rms_rotation_deg=0.0)
+    return Alignment(
+        yaw=yaw,
+        rotation=rot_z(yaw),
+        translation=np.asarray(tau, float),
+        offset_rotation=R_OFF,
+        offset_translation=P_OFF,
+        rms_position_m=0.0,
+        rms_rotation_deg=0.0,
+    )
 
 
 def test_initial_motion_puts_the_camera_at_t_f(body):
@@ -197,8 +218,9 @@ def test_initial_motion_of_a_consistent_recording_is_the_scene_motion(body):
     _, cam_pos = camera(rots[:, h], joints[:, h])
     new_pose, new_trans = initial_motion(pose, trans, rots[:, h], joints[:, h], a, cam_pos)
     np.testing.assert_allclose(new_trans, scene_trans, atol=1e-9)
-    np.testing.assert_allclose(Rotation.from_rotvec(new_pose[:, 0]).as_matrix(),
-                               Rotation.from_rotvec(scene_pose[:, 0]).as_matrix(), atol=1e-9)
+    np.testing.assert_allclose(
+        Rotation.from_rotvec(new_pose[:, 0]).as_matrix(), Rotation.from_rotvec(scene_pose[:, 0]).as_matrix(), atol=1e-9
+    )
 
 
 def test_apply_alignment_moves_the_body_rigidly_and_inverts(body):
@@ -211,8 +233,9 @@ def test_apply_alignment_moves_the_body_rigidly_and_inverts(body):
     np.testing.assert_allclose(scene_rots, rot_z(YAW) @ rots, atol=1e-9)
     back_pose, back_trans = apply_alignment(scene_pose, scene_trans, alignment(-YAW, -rot_z(-YAW) @ TAU))
     np.testing.assert_allclose(back_trans, trans, atol=1e-12)
-    np.testing.assert_allclose(Rotation.from_rotvec(back_pose[:, 0]).as_matrix(),
-                               Rotation.from_rotvec(pose[:, 0]).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(
+        Rotation.from_rotvec(back_pose[:, 0]).as_matrix(), Rotation.from_rotvec(pose[:, 0]).as_matrix(), atol=1e-12
+    )
     np.testing.assert_array_equal(back_pose[:, 1:], pose[:, 1:])
     f32_pose, f32_trans = apply_alignment(pose.astype(np.float32), trans.astype(np.float32), a)
     assert f32_pose.dtype == np.float32 and f32_trans.dtype == np.float32

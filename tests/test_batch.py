@@ -1,12 +1,12 @@
 """scripts/hps_batch.py: several captures and globs, one log per capture, the exit status
 and summary when one fails; the arguments after `--` (Blender's command line)."""
+
 import importlib.util
 import subprocess
 import sys
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, copy_inputs, run_hps
 
 SCRIPT = ROOT / "scripts" / "hps_batch.py"
@@ -27,8 +27,12 @@ def run_batch(*args: str) -> subprocess.CompletedProcess:
 def test_arguments_after_the_double_dash(batch):
     blender_argv = ["blender", "-b", "--factory-startup", "--python", "scripts/hps_batch.py", "--", "fit", "a", "b"]
     assert batch.script_args(blender_argv) == ["fit", "a", "b"]
-    assert batch.script_args(["scripts/hps_batch.py", "render", "a", "--out", "x.mp4"]) == ["render", "a", "--out",
-                                                                                          "x.mp4"]
+    assert batch.script_args(["scripts/hps_batch.py", "render", "a", "--out", "x.mp4"]) == [
+        "render",
+        "a",
+        "--out",
+        "x.mp4",
+    ]
     args = batch.build_parser().parse_args(batch.script_args(blender_argv + ["--algorithm", "main", "--steps", "3"]))
     assert (args.command, args.captures, args.algorithm, args.steps) == ("fit", ["a", "b"], "main", 3)
 
@@ -37,8 +41,9 @@ def test_globs_expand_to_capture_folders(batch, tmp_path):
     for name in ("cap_b", "cap_a", "other"):
         (tmp_path / name).mkdir()
     (tmp_path / "cap_file").write_text("not a folder")
-    captures, unmatched = batch.expand_captures([str(tmp_path / "cap_*"), str(tmp_path / "other"),
-                                                 str(tmp_path / "cap_a"), str(tmp_path / "none_*")])
+    captures, unmatched = batch.expand_captures(
+        [str(tmp_path / "cap_*"), str(tmp_path / "other"), str(tmp_path / "cap_a"), str(tmp_path / "none_*")]
+    )
     assert captures == [tmp_path / "cap_a", tmp_path / "cap_b", tmp_path / "other"]  # sorted, no duplicates
     assert unmatched == [str(tmp_path / "none_*")]
 
@@ -62,8 +67,16 @@ def test_child_runs_in_the_same_kind_of_process(batch, monkeypatch, tmp_path):
     assert own[own.index("--out") + 1] == str(tmp_path / "c.mp4") and own[-2:] == ["--set", "body.model=anny"]
     monkeypatch.setattr(batch, "blender_binary", lambda: "/opt/blender/blender")
     command = batch.child_command(args, tmp_path / "c", None)
-    assert command[:command.index("--") + 1] == ["/opt/blender/blender", "-b", "--factory-startup",
-                                                 "--python-exit-code", "1", "--python", str(SCRIPT), "--"]
+    assert command[: command.index("--") + 1] == [
+        "/opt/blender/blender",
+        "-b",
+        "--factory-startup",
+        "--python-exit-code",
+        "1",
+        "--python",
+        str(SCRIPT),
+        "--",
+    ]
     assert "--out" not in command
 
 
@@ -87,9 +100,25 @@ def test_batch_render_runs_the_good_capture_and_names_the_bad(tiny_capture, tmp_
     bad = tmp_path / "bad"
     bad.mkdir()
     videos = tmp_path / "videos"
-    result = run_batch("-b", "--", "render", str(tiny_capture), str(bad), str(tmp_path / "nothing_*"),
-                       "--source", "gt", "--out", str(videos / "{name}.mp4"), "--width", "64", "--height", "48",
-                       "--last", "5", "--no-audio")
+    result = run_batch(
+        "-b",
+        "--",
+        "render",
+        str(tiny_capture),
+        str(bad),
+        str(tmp_path / "nothing_*"),
+        "--source",
+        "gt",
+        "--out",
+        str(videos / "{name}.mp4"),
+        "--width",
+        "64",
+        "--height",
+        "48",
+        "--last",
+        "5",
+        "--no-audio",
+    )
     assert result.returncode == 2, result.stdout + result.stderr
     import av
 
@@ -99,7 +128,7 @@ def test_batch_render_runs_the_good_capture_and_names_the_bad(tiny_capture, tmp_
     assert "render: wrote" in good_log.read_text() and "100%" in good_log.read_text()
     bad_log = (bad / "work" / "logs" / "batch_render.log").read_text()
     assert "hps_batch: error:" in bad_log and "motion.npz" in bad_log
-    summary = result.stdout[result.stdout.index("hps_batch render:"):]
+    summary = result.stdout[result.stdout.index("hps_batch render:") :]
     assert "1 ok, 2 failed" in summary
     assert f"FAILED  {bad}: {bad / 'gt' / 'motion.npz'}" in summary
     assert "no capture folder matches" in summary
@@ -130,6 +159,6 @@ def test_batch_fit_glob_one_bad_capture(fit_inputs):
     assert "window 1/" in (good / "work" / "logs" / "batch_fit.log").read_text()
     assert "imu.npz" in (bad / "work" / "logs" / "batch_fit.log").read_text()
     assert not (bad / "work" / "result.npz").exists()
-    summary = result.stdout[result.stdout.index("hps_batch fit:"):]
+    summary = result.stdout[result.stdout.index("hps_batch fit:") :]
     assert "1 ok, 1 failed" in summary and f"FAILED  {bad}: " in summary and "imu.npz" in summary
     assert f"ok      {good}" in summary

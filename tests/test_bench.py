@@ -1,34 +1,71 @@
 """`hps bench`: the report's figures from known per-seed results, bad options, and a real run
 on a tiny capture with Kinects."""
+
 import json
 import shutil
 
 import numpy as np
 import pytest
-
 from conftest import run_hps
 
 
 def _run(seed: int, root_cm: dict, chamfer: dict | None) -> dict:
-    methods = {m: {"root_error_m": root_cm[m] / 100.0, "mpjpe_mm": 4.0, "head_pos_error_m": 0.01,
-                   "head_rot_error_deg": 0.5, "foot_skate_m": 0.002, "penetration_m": None, "jitter": 500.0 + seed}
-               for m in root_cm}
-    run = {"seed": seed,
-           "localization": {"frames": 10, "localized": 9, "localized_fraction": 0.9, "wrong": 1,
-                            "position_median_m": 0.002 * (seed + 1), "rotation_median_deg": 0.03, "fps": 2.0,
-                            "width": 640, "workers": 2, "top_k": 40, "stage_seconds_per_frame": {"features": 0.3},
-                            "frame_errors": {"position_m": [0.001] * 8 + [3.0], "rotation_deg": [0.02] * 8 + [90.0]}},
-           "fit": {"methods": methods, "frames": 300, "fit_seconds": {"main": 10.0, "modified": 20.0 + seed},
-                   "fit_frames_per_second": {"main": 30.0, "modified": 15.0}, "step_ms": 18.0}}
+    methods = {
+        m: {
+            "root_error_m": root_cm[m] / 100.0,
+            "mpjpe_mm": 4.0,
+            "head_pos_error_m": 0.01,
+            "head_rot_error_deg": 0.5,
+            "foot_skate_m": 0.002,
+            "penetration_m": None,
+            "jitter": 500.0 + seed,
+        }
+        for m in root_cm
+    }
+    run = {
+        "seed": seed,
+        "localization": {
+            "frames": 10,
+            "localized": 9,
+            "localized_fraction": 0.9,
+            "wrong": 1,
+            "position_median_m": 0.002 * (seed + 1),
+            "rotation_median_deg": 0.03,
+            "fps": 2.0,
+            "width": 640,
+            "workers": 2,
+            "top_k": 40,
+            "stage_seconds_per_frame": {"features": 0.3},
+            "frame_errors": {"position_m": [0.001] * 8 + [3.0], "rotation_deg": [0.02] * 8 + [90.0]},
+        },
+        "fit": {
+            "methods": methods,
+            "frames": 300,
+            "fit_seconds": {"main": 10.0, "modified": 20.0 + seed},
+            "fit_frames_per_second": {"main": 30.0, "modified": 15.0},
+            "step_ms": 18.0,
+        },
+    }
     if chamfer is not None:
-        run["rgbd"] = {"cameras": {"kinect_0": {"position_error_cm": 0.2 + seed, "rotation_error_deg": 0.05,
-                                                "localized_position_error_cm": 1.0,
-                                                "localized_rotation_error_deg": 0.2}},
-                       "register_seconds": 6.0, "cloud_seconds": 1.0, "frames": 3, "dbscan_ms": 20.0 + seed,
-                       "frame_ms": 40.0, "foreground_points_per_frame": 6000.0, "points_per_frame": 5000.0,
-                       "chamfer": {m: {"chamfer_cm": v, "gt_to_body_cm": v, "body_to_gt_cm": v}
-                                   for m, v in chamfer.items()},
-                       "chamfer_per_frame": {m: [v, v, v] for m, v in chamfer.items()}}
+        run["rgbd"] = {
+            "cameras": {
+                "kinect_0": {
+                    "position_error_cm": 0.2 + seed,
+                    "rotation_error_deg": 0.05,
+                    "localized_position_error_cm": 1.0,
+                    "localized_rotation_error_deg": 0.2,
+                }
+            },
+            "register_seconds": 6.0,
+            "cloud_seconds": 1.0,
+            "frames": 3,
+            "dbscan_ms": 20.0 + seed,
+            "frame_ms": 40.0,
+            "foreground_points_per_frame": 6000.0,
+            "points_per_frame": 5000.0,
+            "chamfer": {m: {"chamfer_cm": v, "gt_to_body_cm": v, "body_to_gt_cm": v} for m, v in chamfer.items()},
+            "chamfer_per_frame": {m: [v, v, v] for m, v in chamfer.items()},
+        }
     return run
 
 
@@ -38,9 +75,14 @@ ROOT_CM = {"imu_only": 18.0, "camera_only": 2.4, "hps_main": 1.7, "hps_modified"
 def test_summary_is_the_mean_over_seeds_and_the_table_shows_it(tmp_path):
     from hps_core.workflows.bench import BenchOptions, summarize, summary_table, write_report
 
-    runs = [_run(0, ROOT_CM, {"imu_only": 9.0, "camera_only": 3.0, "hps_main": 2.0, "hps_modified": 1.5, "gt": 0.5}),
-            _run(1, {k: 2 * v for k, v in ROOT_CM.items()},
-                 {"imu_only": 11.0, "camera_only": 3.0, "hps_main": 2.0, "hps_modified": 2.5, "gt": 0.7})]
+    runs = [
+        _run(0, ROOT_CM, {"imu_only": 9.0, "camera_only": 3.0, "hps_main": 2.0, "hps_modified": 1.5, "gt": 0.5}),
+        _run(
+            1,
+            {k: 2 * v for k, v in ROOT_CM.items()},
+            {"imu_only": 11.0, "camera_only": 3.0, "hps_main": 2.0, "hps_modified": 2.5, "gt": 0.7},
+        ),
+    ]
     s = summarize(runs)
     assert s["methods"]["imu_only"]["root_error_m"] == pytest.approx(0.27)
     assert s["methods"]["hps_modified"]["chamfer_cm"] == pytest.approx(2.0)
@@ -78,12 +120,15 @@ def test_without_rgbd_the_report_has_no_chamfer(tmp_path):
     assert not (out / "rgbd.png").exists() and "## RGB-D" not in text
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--preset", "huge"], "invalid choice"),
-    (["--seeds", "1", "1"], "distinct seeds"),
-    (["--localize-every", "0"], "at least 1"),
-    (["--kinect-seconds", "0"], "outside"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--preset", "huge"], "invalid choice"),
+        (["--seeds", "1", "1"], "distinct seeds"),
+        (["--localize-every", "0"], "at least 1"),
+        (["--kinect-seconds", "0"], "outside"),
+    ],
+)
 def test_bad_options_exit_2_and_write_nothing(tmp_path, args, message):
     out = tmp_path / "report"
     result = run_hps("bench", "--out", str(out), "--root", str(tmp_path / "root"), *args)
@@ -109,8 +154,21 @@ def test_bench_on_a_tiny_capture_with_kinects(rgbd_capture, tmp_path):
         src = rgbd_capture / part
         (shutil.copytree if src.is_dir() else shutil.copyfile)(src, cap / part)
     out = tmp_path / "report"
-    args = ("bench", "--out", str(out), "--root", str(root), "--preset", "tiny", "--seeds", "1", "--steps", "5",
-            "--localize-every", "30")
+    args = (
+        "bench",
+        "--out",
+        str(out),
+        "--root",
+        str(root),
+        "--preset",
+        "tiny",
+        "--seeds",
+        "1",
+        "--steps",
+        "5",
+        "--localize-every",
+        "30",
+    )
     result = run_hps(*args)
     assert result.returncode == 0, result.stderr + result.stdout
     summary = json.loads((out / "summary.json").read_text())

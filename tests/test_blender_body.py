@@ -1,11 +1,12 @@
 """The body in Blender: the rigged mesh, contact sets painted in Edit Mode, their JSON round
 trip (into the fit), and the panel settings surviving a save and reload. bpy module, in-process."""
+
 import json
 
 import numpy as np
 import pytest
-
 from conftest import run_hps
+
 from hps_core.body.skeleton import JOINT_NAMES, VERTEX_SET_NAMES
 
 
@@ -75,8 +76,10 @@ def test_painted_sets_round_trip_through_vertex_groups_and_json(blender, anny_bo
     _, mesh = _add_body(bpy)
     settings = bpy.context.scene.hps
     rng = np.random.default_rng(3)
-    painted = {n: np.sort(rng.choice(anny_body.num_vertices, size=17 + 5 * k, replace=False))
-               for k, n in enumerate(VERTEX_SET_NAMES)}
+    painted = {
+        n: np.sort(rng.choice(anny_body.num_vertices, size=17 + 5 * k, replace=False))
+        for k, n in enumerate(VERTEX_SET_NAMES)
+    }
     _enter_edit_mode_with_selection(bpy, mesh, [])
     for name in VERTEX_SET_NAMES:
         settings.vertex_set = name
@@ -117,8 +120,9 @@ def test_bad_vertex_set_files_and_empty_sets_are_refused(blender, tmp_path):
     settings = bpy.context.scene.hps
     before = _members(mesh)
     wrong = tmp_path / "wrong.json"
-    wrong.write_text(json.dumps({"body_model": "smpl", "vertex_count": 6890,
-                                 "sets": {n: [1, 2] for n in VERTEX_SET_NAMES}}))
+    wrong.write_text(
+        json.dumps({"body_model": "smpl", "vertex_count": 6890, "sets": {n: [1, 2] for n in VERTEX_SET_NAMES}})
+    )
     settings.vertex_sets_path = str(wrong)
     # An operator's error report reaches a Python caller as a RuntimeError with its text.
     with pytest.raises(RuntimeError, match="wrong.json: vertex sets are for body model 'smpl'"):
@@ -163,7 +167,12 @@ def test_settings_and_the_body_survive_save_and_reload(blender, tmp_path):
     bpy.ops.wm.open_mainfile(filepath=str(path))
     s = bpy.context.scene.hps
     assert (s.capture_dir, s.result_source, s.render_width, s.render_split, s.vertex_set) == (
-        "/data/capture_07", "camera_only", 1280, True, "right_toe")
+        "/data/capture_07",
+        "camera_only",
+        1280,
+        True,
+        "right_toe",
+    )
     assert s.body_object is not None and s.body_object.name == arm_name
 
 
@@ -191,8 +200,9 @@ def test_the_fit_uses_exactly_the_painted_sets(blender, fitted_capture, anny_bod
     path = tmp_path / "painted.json"
     bpy.context.scene.hps.vertex_sets_path = str(path)
     assert bpy.ops.hps.export_vertex_sets() == {"FINISHED"}
-    result = run_hps("fit", str(clone), "--algorithm", "main", "--set", "fit.steps=3",
-                     "--set", f"body.vertex_sets={path}")
+    result = run_hps(
+        "fit", str(clone), "--algorithm", "main", "--set", "fit.steps=3", "--set", f"body.vertex_sets={path}"
+    )
     assert result.returncode == 0, result.stderr
     record = json.loads((clone / "work" / "result.json").read_text())["vertex_sets"]
     assert record["source"] == str(path)

@@ -1,6 +1,7 @@
 """The extension through Blender's own extension system: built with blender_ext, installed
 with `bpy.ops.extensions.package_install_files`, enabled, used, disabled, enabled again and
 uninstalled, in a Blender user folder of its own (BLENDER_USER_RESOURCES)."""
+
 import os
 import re
 import subprocess
@@ -8,8 +9,7 @@ import sys
 import textwrap
 import zipfile
 
-
-INSTALL_SCRIPT = textwrap.dedent('''
+INSTALL_SCRIPT = textwrap.dedent("""
     import sys, bpy
     zip_path = sys.argv[-1]
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -49,7 +49,7 @@ INSTALL_SCRIPT = textwrap.dedent('''
     assert bpy.ops.extensions.package_uninstall(repo_index=1, pkg_id="hps") == {"FINISHED"}
     assert module not in bpy.context.preferences.addons and not hasattr(bpy.types, "HPS_PT_body")
     print("uninstalled")
-''')
+""")
 
 
 def test_extension_builds_installs_enables_disables_and_uninstalls(tmp_path, extension_zip):
@@ -61,8 +61,9 @@ def test_extension_builds_installs_enables_disables_and_uninstalls(tmp_path, ext
     script.write_text(INSTALL_SCRIPT)
     env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "blender_user"), "OMP_NUM_THREADS": "1"}
     # Run from outside the checkout, so that only the installed copy can provide the extension.
-    result = subprocess.run([sys.executable, str(script), str(zip_path)], capture_output=True, text=True,
-                            cwd=tmp_path, env=env, timeout=600)
+    result = subprocess.run(
+        [sys.executable, str(script), str(zip_path)], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=600
+    )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     for step in ("installed and used", "preferences", "disabled", "enabled again", "uninstalled"):
         assert step in result.stdout
@@ -71,14 +72,21 @@ def test_extension_builds_installs_enables_disables_and_uninstalls(tmp_path, ext
 
 def test_a_failing_blender_test_fails_pytest(tmp_path):
     # A Blender test's failure must come through pytest's exit status.
-    (tmp_path / "test_broken.py").write_text(textwrap.dedent('''
+    (tmp_path / "test_broken.py").write_text(
+        textwrap.dedent("""
         import bpy
         def test_empty_file_has_no_objects():
             bpy.ops.wm.read_homefile(use_empty=True)
             bpy.ops.mesh.primitive_cube_add()
             assert len(bpy.data.objects) == 0
-    '''))
-    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
-                            capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    """)
+    )
+    result = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+    )
     assert result.returncode == 1, result.stdout
     assert re.search(r"1 failed", result.stdout)

@@ -2,13 +2,13 @@
 finished, with the progress parsed from the fit's own log lines), and the hps.run_fit /
 hps.cancel_fit operators, polled through ops_fit.poll_jobs() since bpy timers do not run in a
 background bpy-module process."""
+
 import os
 import shutil
 import sys
 import time
 
 import pytest
-
 from conftest import copy_inputs, run_hps
 
 SHORT = ["--set", "fit.steps=5"]
@@ -145,8 +145,12 @@ def test_cancel_a_running_fit_keeps_its_checkpoints(start_job, fit_inputs, tmp_p
 
 
 def test_cancel_kills_a_process_that_ignores_the_interrupt(start_job, tmp_path):
-    stubborn = [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
-                "print('fitting 10 frames in 2 window(s) of 8', flush=True); time.sleep(120)"]
+    stubborn = [
+        sys.executable,
+        "-c",
+        "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+        "print('fitting 10 frames in 2 window(s) of 8', flush=True); time.sleep(120)",
+    ]
     job = start_job(tmp_path, "main", command=stubborn, grace_s=0.5)
     deadline = time.monotonic() + 30
     while job.poll() == "running" and job.windows is None and time.monotonic() < deadline:

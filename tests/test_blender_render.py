@@ -1,15 +1,16 @@
 """Result videos (hps_blender.video, `hps render`, the Render video operator), rendered with
 the bpy module from the tiny capture's ground truth, which needs no fit."""
+
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import run_hps
 
 pytest.importorskip("bpy")
+
 
 def test_blender_output_goes_to_its_log_and_python_output_to_the_terminal(tmp_path, capfd, monkeypatch):
     import os
@@ -31,8 +32,11 @@ def test_blender_output_goes_to_its_log_and_python_output_to_the_terminal(tmp_pa
     seen = capfd.readouterr()
     assert seen.out.splitlines() == ["render: frame 3/10", "inner python line", "after"]
     assert seen.err.splitlines() == ["a progress bar"]
-    assert log.read_text().splitlines() == ["EGL Error (0x3009): from C on stdout", "Saved: from C on stderr",
-                                            "glTF import finished"]
+    assert log.read_text().splitlines() == [
+        "EGL Error (0x3009): from C on stdout",
+        "Saved: from C on stderr",
+        "glTF import finished",
+    ]
     monkeypatch.setenv("HPS_BLENDER_VERBOSE", "1")
     with BlenderOutput(log):
         os.write(2, b"EGL kept\n")
@@ -48,9 +52,15 @@ def _probe(path: Path) -> dict:
     with av.open(str(path)) as c:
         v = c.streams.video[0]
         frames = [f.to_ndarray(format="rgb24") for f in c.decode(v)]
-        info = {"codec": v.codec_context.name, "pix_fmt": v.codec_context.pix_fmt, "width": v.codec_context.width,
-                "height": v.codec_context.height, "frames": frames, "rate": float(v.average_rate),
-                "audio": bool(c.streams.audio)}
+        info = {
+            "codec": v.codec_context.name,
+            "pix_fmt": v.codec_context.pix_fmt,
+            "width": v.codec_context.width,
+            "height": v.codec_context.height,
+            "frames": frames,
+            "rate": float(v.average_rate),
+            "audio": bool(c.streams.audio),
+        }
     if info["audio"]:
         from hps_core.media.audio import read_audio
 
@@ -79,12 +89,39 @@ def renders(tiny_capture, tmp_path_factory):
     out = tmp_path_factory.mktemp("render")
     lines: list[str] = []
     paths = {
-        "audio": render_capture_video(tiny_capture, out / "gt.mp4", source="gt", width=160, height=96,
-                                      first=FRAMES[0], last=FRAMES[1], log=lines.append, progress_every=5),
-        "silent": render_capture_video(tiny_capture, out / "gt_silent.mp4", source="gt", width=160, height=96,
-                                       first=FRAMES[0], last=FRAMES[1], audio=False, log=lines.append),
-        "split": render_capture_video(tiny_capture, out / "gt_split.mp4", source="gt", width=160, height=90,
-                                      first=FRAMES[0], last=FRAMES[1], split=True, log=lines.append),
+        "audio": render_capture_video(
+            tiny_capture,
+            out / "gt.mp4",
+            source="gt",
+            width=160,
+            height=96,
+            first=FRAMES[0],
+            last=FRAMES[1],
+            log=lines.append,
+            progress_every=5,
+        ),
+        "silent": render_capture_video(
+            tiny_capture,
+            out / "gt_silent.mp4",
+            source="gt",
+            width=160,
+            height=96,
+            first=FRAMES[0],
+            last=FRAMES[1],
+            audio=False,
+            log=lines.append,
+        ),
+        "split": render_capture_video(
+            tiny_capture,
+            out / "gt_split.mp4",
+            source="gt",
+            width=160,
+            height=90,
+            first=FRAMES[0],
+            last=FRAMES[1],
+            split=True,
+            log=lines.append,
+        ),
     }
     return {name: _probe(path) for name, path in paths.items()}, lines, out
 
@@ -126,7 +163,7 @@ def test_split_screen_real_frame_lines_up_with_the_virtual_view(renders, tiny_ca
 
     v = renders[0]["split"]
     with av.open(str(tiny_capture / "sensors" / "headcam.mp4")) as c:
-        raw = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)][FRAMES[0]:FRAMES[1] + 1]
+        raw = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)][FRAMES[0] : FRAMES[1] + 1]
     for i in (0, 6, 11):
         frame = v["frames"][i]
         follow, real, virtual = frame[:, :160], frame[:, 160:320], frame[:, 320:]
@@ -166,10 +203,9 @@ def test_follow_camera_keeps_the_body_in_view(blender, tiny_capture):
 
 
 def test_scan_only_capture_renders_coloured_splats(blender, tiny_capture, tmp_path):
-    from hps_core.geometry.scene_field import read_ply_vertices
-
     from hps_blender.scene_import import even_indices, linear_rgba
     from hps_blender.video import SCAN_MAX_POINTS, build_render_scene, configure_engine, render_capture_video
+    from hps_core.geometry.scene_field import read_ply_vertices
 
     cap = tmp_path / "scan_only"
     (cap / "scene").mkdir(parents=True)
@@ -197,16 +233,25 @@ def test_scan_only_capture_renders_coloured_splats(blender, tiny_capture, tmp_pa
     assert np.allclose(tri.mean(axis=1), points, atol=1e-4)
     assert np.abs(np.einsum("rki,ri->rk", tri - points[:, None], normals)).max() < 1e-4
 
-    render_capture_video(cap, tmp_path / "scan.mp4", source="gt", width=160, height=90, split=True,
-                         first=FRAMES[0], last=FRAMES[0] + 2, audio=False, log=lambda line: None)
+    render_capture_video(
+        cap,
+        tmp_path / "scan.mp4",
+        source="gt",
+        width=160,
+        height=90,
+        split=True,
+        first=FRAMES[0],
+        last=FRAMES[0] + 2,
+        audio=False,
+        log=lambda line: None,
+    )
     frame = _probe(tmp_path / "scan.mp4")["frames"][1]
     assert _similarity(frame[:, 160:320], frame[:, 320:]) > 0.5  # the real frame and the scan line up
 
 
 def test_bad_input_raises_and_writes_nothing(blender, tiny_capture, tmp_path):
-    from hps_core.errors import InputError
-
     from hps_blender.video import render_capture_video
+    from hps_core.errors import InputError
 
     out = tmp_path / "out.mp4"
     with pytest.raises(InputError, match="unknown motion source"):
@@ -236,8 +281,9 @@ def test_a_failure_mid_render_leaves_no_file(blender, tiny_capture, tmp_path, mo
 
     monkeypatch.setattr(video, "write_mp4", broken)
     with pytest.raises(OSError, match="disk full"):
-        video.render_capture_video(tiny_capture, tmp_path / "out.mp4", source="gt", width=64, height=48, last=3,
-                                   log=lambda line: None)
+        video.render_capture_video(
+            tiny_capture, tmp_path / "out.mp4", source="gt", width=64, height=48, last=3, log=lambda line: None
+        )
     assert list(tmp_path.iterdir()) == []
 
 
@@ -247,8 +293,23 @@ def test_cli_render_exit_status(tiny_capture, tmp_path):
     assert "result.npz" in bad.stderr and bad.stderr.strip().startswith("hps: error:")
     bad = run_hps("render", str(tiny_capture), "--source", "gt", "--out", str(tmp_path / "x.mov"))
     assert bad.returncode == 2 and "x.mov" in bad.stderr
-    good = run_hps("render", str(tiny_capture), "--source", "gt", "--out", str(tmp_path / "x.mp4"), "--width", "64",
-                   "--height", "48", "--first", "3", "--last", "7", "--no-audio")
+    good = run_hps(
+        "render",
+        str(tiny_capture),
+        "--source",
+        "gt",
+        "--out",
+        str(tmp_path / "x.mp4"),
+        "--width",
+        "64",
+        "--height",
+        "48",
+        "--first",
+        "3",
+        "--last",
+        "7",
+        "--no-audio",
+    )
     assert good.returncode == 0, good.stderr
     v = _probe(tmp_path / "x.mp4")
     assert len(v["frames"]) == 5 and (v["width"], v["height"]) == (64, 48) and not v["audio"]
@@ -263,8 +324,14 @@ def gt_as_fit(tiny_capture, tmp_path):
     for part in ("capture.toml", "scene", "sensors", "gt"):
         (cap / part).symlink_to(tiny_capture / part)
     with np.load(tiny_capture / "gt" / "motion.npz") as z:
-        np.savez(cap / "work" / "result.npz", pose=z["pose"], trans=z["trans"], fps=z["fps"],
-                 body_model=z["body_model"], frame_times=z["frame_times"])
+        np.savez(
+            cap / "work" / "result.npz",
+            pose=z["pose"],
+            trans=z["trans"],
+            fps=z["fps"],
+            body_model=z["body_model"],
+            frame_times=z["frame_times"],
+        )
     return cap
 
 
@@ -326,8 +393,9 @@ def test_render_job_failure_and_cancel(gt_as_fit, tmp_path):
     from hps_blender.jobs import RenderJob
 
     cli = [sys.executable, "-m", "hps_core.cli"]
-    job = RenderJob([*cli, "render", str(tmp_path / "missing"), "--out", str(tmp_path / "m.mp4")],
-                    tmp_path / "fail.log").start()
+    job = RenderJob(
+        [*cli, "render", str(tmp_path / "missing"), "--out", str(tmp_path / "m.mp4")], tmp_path / "fail.log"
+    ).start()
     deadline = time.monotonic() + 60
     while job.poll() == "running":
         assert time.monotonic() < deadline
@@ -336,8 +404,11 @@ def test_render_job_failure_and_cancel(gt_as_fit, tmp_path):
     assert job.message == f"{tmp_path / 'missing'}: capture folder does not exist"
 
     out = tmp_path / "c.mp4"
-    job = RenderJob([*cli, "render", str(gt_as_fit), "--out", str(out), "--width", "64", "--height", "48"],
-                    tmp_path / "cancel.log", out).start()
+    job = RenderJob(
+        [*cli, "render", str(gt_as_fit), "--out", str(out), "--width", "64", "--height", "48"],
+        tmp_path / "cancel.log",
+        out,
+    ).start()
     deadline = time.monotonic() + 90
     while job.progress == 0.0:  # rendering has begun
         assert job.poll() == "running", job.message

@@ -1,5 +1,6 @@
 """Results in Blender: `hps.import_result` keys the armature in bulk on slotted actions, and the
 posed joints equal hps_core's forward pass. bpy module, in-process."""
+
 import numpy as np
 import pytest
 
@@ -51,8 +52,9 @@ def test_imported_fit_matches_the_core_forward_pass(blender, fitted_capture, ann
     verts = np.empty(len(data.vertices) * 3, np.float32)
     data.vertices.foreach_get("co", verts)
     evaluated.to_mesh_clear()
-    _, _, expected = anny_body.posed(result["pose"][frame:frame + 1], result["trans"][frame:frame + 1],
-                                     np.arange(anny_body.num_vertices))
+    _, _, expected = anny_body.posed(
+        result["pose"][frame : frame + 1], result["trans"][frame : frame + 1], np.arange(anny_body.num_vertices)
+    )
     assert np.abs(verts.reshape(-1, 3) - expected[0]).max() < 1e-3
 
 

@@ -1,6 +1,7 @@
 """hps.import_scene with the bpy module: the tiny capture's scan as points with the file's
 colours, its mesh and its database cameras; subsampling, re-import, bad input, undo, and the
 camera intrinsics against OpenCV's projection."""
+
 import json
 import shutil
 
@@ -53,8 +54,12 @@ def vertex_data(obj):
 
 
 def scene_state(bpy):
-    return (sorted(o.name for o in bpy.data.objects), sorted(c.name for c in bpy.data.collections),
-            len(bpy.data.meshes), len(bpy.data.cameras))
+    return (
+        sorted(o.name for o in bpy.data.objects),
+        sorted(c.name for c in bpy.data.collections),
+        len(bpy.data.meshes),
+        len(bpy.data.cameras),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -174,8 +179,10 @@ def test_threaded_load_matches_and_stops(blender, tiny_capture, tiny_scan, tmp_p
     assert finish_load(stopped, blender.context, lambda kind, text: reports.append((kind, text))) == {"CANCELLED"}
     assert reports[-1] == ({"WARNING"}, "scene import cancelled: nothing changed")
 
-    (tmp_path / "bad.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99\n"
-                                       b"property float x\nproperty float y\nproperty float z\nend_header\n")
+    (tmp_path / "bad.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 99\n"
+        b"property float x\nproperty float y\nproperty float z\nend_header\n"
+    )
     bad = SceneLoad(SceneSources(scan=tmp_path / "bad.ply"))
     bad.start()
     bad.join(60)
@@ -186,22 +193,32 @@ def test_threaded_load_matches_and_stops(blender, tiny_capture, tiny_scan, tmp_p
 
 # ------------------------------------------------------------------ small captures written here
 
+
 def small_capture(root, colors=True, ascii=False):
     rng = np.random.default_rng(1)
     pts = rng.uniform(-2, 2, (500, 3)).astype(np.float32)
     col = rng.integers(0, 256, (500, 3), dtype=np.uint8) if colors else None
     (root / "scene" / "database").mkdir(parents=True)
     write_ply(root / "scene" / "scan.ply", pts, col, ascii=ascii)
-    cameras = {"pin": {"model": "PINHOLE", "width": 640, "height": 400, "params": [500.0, 500.0, 350.0, 180.0]},
-               "fish": {"model": "OPENCV_FISHEYE", "width": 300, "height": 300,
-                        "params": [150.0, 150.0, 149.5, 149.5, 0.0, 0.0, 0.0, 0.0]}}
+    cameras = {
+        "pin": {"model": "PINHOLE", "width": 640, "height": 400, "params": [500.0, 500.0, 350.0, 180.0]},
+        "fish": {
+            "model": "OPENCV_FISHEYE",
+            "width": 300,
+            "height": 300,
+            "params": [150.0, 150.0, 149.5, 149.5, 0.0, 0.0, 0.0, 0.0],
+        },
+    }
     from scipy.spatial.transform import Rotation
 
     poses = {}
     for i in range(6):
         q = Rotation.from_euler("xyz", [100 + 7 * i, 5 * i, 30 * i], degrees=True).as_quat()  # x, y, z, w
-        poses[f"img_{i:02d}.jpg"] = {"camera": "pin" if i % 2 == 0 else "fish", "position": [0.3 * i, -1.0, 1.5],
-                                     "quaternion": [q[3], q[0], q[1], q[2]]}
+        poses[f"img_{i:02d}.jpg"] = {
+            "camera": "pin" if i % 2 == 0 else "fish",
+            "position": [0.3 * i, -1.0, 1.5],
+            "quaternion": [q[3], q[0], q[1], q[2]],
+        }
     (root / "scene" / "database" / "cameras.json").write_text(json.dumps(cameras))
     (root / "scene" / "database" / "poses.json").write_text(json.dumps(poses))
     return root, pts, col, cameras, poses
@@ -288,8 +305,19 @@ def _break(root, case):
     raise AssertionError(case)
 
 
-@pytest.mark.parametrize("case", ["missing scan", "not a PLY", "no vertices", "truncated PLY", "broken poses.json",
-                                  "pose of an unknown camera", "garbage mesh", "OBJ without a mesh"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "missing scan",
+        "not a PLY",
+        "no vertices",
+        "truncated PLY",
+        "broken poses.json",
+        "pose of an unknown camera",
+        "garbage mesh",
+        "OBJ without a mesh",
+    ],
+)
 def test_bad_input_cancels_and_leaves_the_earlier_import(blender, tmp_path, case):
     good, _, _, _, _ = small_capture(tmp_path / "good")
     s = blender.context.scene.hps

@@ -6,6 +6,7 @@ the HPS tab's operators, scene import, the body from the shipped folded model, p
 saving contact sets, result import and playback, and the engine buttons greyed out when
 there is no engine.
 """
+
 from __future__ import annotations
 
 import json
@@ -19,13 +20,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import ROOT
 
 BPY_VERSION = "5.0.1"
-OPERATORS = ["add_body", "assign_vertex_set", "cancel_fit", "cancel_render", "clear_vertex_set",
-             "export_vertex_sets", "import_result", "import_scene", "import_vertex_sets", "remove_vertex_set",
-             "render_video", "run_fit", "select_vertex_set"]
+OPERATORS = [
+    "add_body",
+    "assign_vertex_set",
+    "cancel_fit",
+    "cancel_render",
+    "clear_vertex_set",
+    "export_vertex_sets",
+    "import_result",
+    "import_scene",
+    "import_vertex_sets",
+    "remove_vertex_set",
+    "render_video",
+    "run_fit",
+    "select_vertex_set",
+]
 
 pytestmark = pytest.mark.slow
 
@@ -42,8 +54,12 @@ def bpy_only_python() -> Path:
     tmp = root.with_name(f"{root.name}.partial-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     subprocess.run([sys._base_executable, "-m", "venv", str(tmp)], check=True, timeout=300)
-    result = subprocess.run([str(tmp / "bin" / "python"), "-m", "pip", "install", "--quiet", f"bpy=={BPY_VERSION}"],
-                            capture_output=True, text=True, timeout=1800)
+    result = subprocess.run(
+        [str(tmp / "bin" / "python"), "-m", "pip", "install", "--quiet", f"bpy=={BPY_VERSION}"],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     (tmp / ".ready").write_text(f"bpy=={BPY_VERSION}\n")
     shutil.rmtree(root, ignore_errors=True)
@@ -58,12 +74,17 @@ def test_the_zip_holds_the_extension_and_its_wheels_only(extension_zip):
     assert wheels == {"wheels/hps_core-0.1.0-py3-none-any.whl", "wheels/trimesh-5.2.5-py3-none-any.whl"}
     code = {n for n in names if n.startswith("hps_blender/")}
     assert code == {f"hps_blender/{p.name}" for p in (ROOT / "hps_blender").glob("*.py")} | {
-        "hps_blender/build_info.json"}
+        "hps_blender/build_info.json"
+    }
     assert names == {"blender_manifest.toml", "__init__.py", "LICENSE", "NOTICE"} | wheels | code
     with zipfile.ZipFile(extension_zip) as z, zipfile.ZipFile(z.open("wheels/hps_core-0.1.0-py3-none-any.whl")) as w:
         core = set(w.namelist())
-    for data in ("hps_core/body/data/anny_default.npz", "hps_core/synth/data/cmu_walk.npz",
-                 "hps_core/body/vertex_sets/anny.json", "hps_core/io/schema/mvnx.xsd"):
+    for data in (
+        "hps_core/body/data/anny_default.npz",
+        "hps_core/synth/data/cmu_walk.npz",
+        "hps_core/body/vertex_sets/anny.json",
+        "hps_core/io/schema/mvnx.xsd",
+    ):
         assert data in core
     assert not [n for n in core if n.startswith("hps_blender")]
     assert "hps_core-0.1.0.dist-info/licenses/NOTICE" in core
@@ -85,14 +106,21 @@ def _capture(root: Path, anny_body) -> tuple[Path, dict]:
     pose[:, 18, 2] = np.linspace(0.0, 1.2, frames)  # the left elbow bends
     trans = np.c_[np.linspace(0.0, 1.0, frames), np.zeros(frames), np.full(frames, 0.95)]
     (root / "work").mkdir()
-    np.savez(root / "work" / "result.npz", pose=pose.astype(np.float32), trans=trans.astype(np.float32),
-             fps=np.float64(30.0), frame_times=np.arange(frames) / 30.0, body_model=np.array("anny"),
-             camera_offset_rotation=np.eye(3), camera_offset_translation=np.array([0.0, -0.09, 0.1]))
+    np.savez(
+        root / "work" / "result.npz",
+        pose=pose.astype(np.float32),
+        trans=trans.astype(np.float32),
+        fps=np.float64(30.0),
+        frame_times=np.arange(frames) / 30.0,
+        body_model=np.array("anny"),
+        camera_offset_rotation=np.eye(3),
+        camera_offset_translation=np.array([0.0, -0.09, 0.1]),
+    )
     joints, _, _ = anny_body.posed(pose, trans)
     return root, {"points": 5000, "frames": frames, "left_wrist_last": joints[-1, 20].tolist()}
 
 
-SCRIPT = textwrap.dedent('''
+SCRIPT = textwrap.dedent("""
     import importlib, importlib.util, json, os, sys
     zip_path, capture, expected = sys.argv[-3], sys.argv[-2], json.loads(sys.argv[-1])
     for name in ("torch", "scipy", "cv2", "pycolmap", "anny", "hps_core", "trimesh"):
@@ -178,7 +206,7 @@ SCRIPT = textwrap.dedent('''
     for name in ("torch", "scipy", "cv2", "pycolmap", "roma", "anny"):
         assert name not in sys.modules, name
     print("no heavy module was imported")
-''')
+""")
 
 
 def test_the_zip_works_in_a_blender_with_nothing_else(bpy_only_python, extension_zip, anny_body, tmp_path):
@@ -188,14 +216,25 @@ def test_the_zip_works_in_a_blender_with_nothing_else(bpy_only_python, extension
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "VIRTUAL_ENV"))}
     # No hps on PATH: the engine can only be the checkout the zip was built from.
     env.update(BLENDER_USER_RESOURCES=str(tmp_path / "blender_user"), PATH="/usr/bin:/bin", OMP_NUM_THREADS="1")
-    result = subprocess.run([str(bpy_only_python), str(script), str(extension_zip), str(capture),
-                             json.dumps(expected)], capture_output=True, text=True, cwd=tmp_path, env=env,
-                            timeout=900)
+    result = subprocess.run(
+        [str(bpy_only_python), str(script), str(extension_zip), str(capture), json.dumps(expected)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        timeout=900,
+    )
     out = result.stdout
     assert result.returncode == 0, out[-4000:] + result.stderr[-4000:]
     assert f"operators {OPERATORS}" in out
-    for step in ("scene imported", "body added", "contact sets saved", "result played back",
-                 "engine buttons greyed out", "no heavy module was imported"):
+    for step in (
+        "scene imported",
+        "body added",
+        "contact sets saved",
+        "result played back",
+        "engine buttons greyed out",
+        "no heavy module was imported",
+    ):
         assert step in out, out[-3000:]
     engine = json.loads(out.split("engine-command ", 1)[1].splitlines()[0])
     assert engine == [str(ROOT / ".venv" / "bin" / "hps")]

@@ -1,4 +1,5 @@
 """The folded Anny model against Anny's own forward pass, and its vertex sets."""
+
 import os
 import subprocess
 import sys
@@ -7,11 +8,12 @@ import numpy as np
 import pytest
 import roma
 import torch
-
 from conftest import ROOT
+
 from hps_core.body import tpose_pose
 from hps_core.body.anny_model import JOINT_BONES, bone_to_joint
-from hps_core.body.skeleton import JOINT_INDEX as J, JOINT_NAMES
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import JOINT_NAMES
 
 
 def anny_deltas(anny_model, rest_joints, pose, trans):
@@ -28,7 +30,9 @@ def anny_deltas(anny_model, rest_joints, pose, trans):
         for bone in JOINT_BONES[name]:
             b = labels.index(bone)
             deltas[:, b, :3, :3] = rot[:, j]
-            deltas[:, b, :3, 3] = trans if j == 0 else (rot[:, j] - torch.eye(3, dtype=torch.float64)) @ (heads[b] - joints[j])
+            deltas[:, b, :3, 3] = (
+                trans if j == 0 else (rot[:, j] - torch.eye(3, dtype=torch.float64)) @ (heads[b] - joints[j])
+            )
     return deltas
 
 
@@ -38,8 +42,9 @@ def test_matches_annys_own_forward(anny_body, anny_reference):
     trans = torch.randn(6, 3, generator=g, dtype=torch.float64)
     ours = anny_body.forward(pose, trans, np.arange(anny_body.num_vertices))
     with torch.no_grad():
-        theirs = anny_reference(anny_deltas(anny_reference, anny_body.rest_joints, pose, trans),
-                                pose_parameterization="local-ref")
+        theirs = anny_reference(
+            anny_deltas(anny_reference, anny_body.rest_joints, pose, trans), pose_parameterization="local-ref"
+        )
     err = (ours.vertices - theirs["vertices"]).norm(dim=-1)
     assert err.max().item() < 1e-6  # metres; the target is < 1 mm
     labels = list(anny_reference.bone_labels)
@@ -74,8 +79,9 @@ def test_gradcheck(anny_body):
     pose = (torch.randn(1, 24, 3, generator=g, dtype=torch.float64) * 0.4).requires_grad_()
     trans = torch.randn(1, 3, generator=g, dtype=torch.float64).requires_grad_()
     ids = anny_body.vertex_set_ids()[::25]
-    assert torch.autograd.gradcheck(lambda p, t: anny_body.forward(p, t, ids).vertices, (pose, trans),
-                                    eps=1e-6, atol=1e-5)
+    assert torch.autograd.gradcheck(
+        lambda p, t: anny_body.forward(p, t, ids).vertices, (pose, trans), eps=1e-6, atol=1e-5
+    )
 
 
 def test_rest_pose_convention(anny_body):
@@ -96,8 +102,12 @@ def test_tpose(anny_body):
     pose = torch.as_tensor(tpose_pose(anny_body.rest_joints)[None])
     j = anny_body.forward(pose, torch.zeros(1, 3, dtype=torch.float64)).joints[0].numpy()
     for side, sign in (("left", 1), ("right", -1)):
-        for a, b, direction in (("shoulder", "elbow", [sign, 0, 0]), ("elbow", "wrist", [sign, 0, 0]),
-                                ("hip", "knee", [0, 0, -1]), ("knee", "ankle", [0, 0, -1])):
+        for a, b, direction in (
+            ("shoulder", "elbow", [sign, 0, 0]),
+            ("elbow", "wrist", [sign, 0, 0]),
+            ("hip", "knee", [0, 0, -1]),
+            ("knee", "ankle", [0, 0, -1]),
+        ):
             d = j[J[f"{side}_{b}"]] - j[J[f"{side}_{a}"]]
             cos = d @ direction / np.linalg.norm(d)
             assert np.degrees(np.arccos(min(1.0, cos))) < 0.5, (side, a, b)
@@ -161,9 +171,11 @@ def test_the_shipped_default_is_a_fresh_fold(anny_reference):
 
 
 # A Python with numpy and nothing else of the engine: what a Blender binary has.
-NUMPY_ONLY = ("import sys\n"
-              "for name in ('torch', 'roma', 'anny', 'scipy', 'cv2', 'pycolmap', 'trimesh'):\n"
-              "    sys.modules[name] = None  # an import of it fails\n")
+NUMPY_ONLY = (
+    "import sys\n"
+    "for name in ('torch', 'roma', 'anny', 'scipy', 'cv2', 'pycolmap', 'trimesh'):\n"
+    "    sys.modules[name] = None  # an import of it fails\n"
+)
 
 
 def test_the_default_body_loads_and_poses_without_anny_or_torch(anny_body, tmp_path):
@@ -173,10 +185,12 @@ def test_the_default_body_loads_and_poses_without_anny_or_torch(anny_body, tmp_p
         "m = load_anny()\n"
         "pose = np.zeros((2, 24, 3)); pose[1, 18] = [0, 0, 1.0]\n"
         "joints, rots, verts = m.posed(pose, np.zeros((2, 3)), m.vertex_set_ids())\n"
-        "print(m.num_vertices, verts.shape[1])\n")
+        "print(m.num_vertices, verts.shape[1])\n"
+    )
     env = {**os.environ, "HPS_CACHE_DIR": str(tmp_path / "empty-cache")}
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120,
-                            env=env)
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120, env=env
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.split() == [str(anny_body.num_vertices), str(len(anny_body.vertex_set_ids()))]
     assert not (tmp_path / "empty-cache" / "body").exists() or not any((tmp_path / "empty-cache" / "body").iterdir())

@@ -1,10 +1,12 @@
 """The skinning model itself, on the fast procedural capsule body."""
+
 import numpy as np
 import pytest
 import torch
 
 from hps_core.body import BodyModel, load_body_model, tpose_pose
-from hps_core.body.skeleton import JOINT_INDEX as J, VERTEX_SET_NAMES
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import VERTEX_SET_NAMES
 from hps_core.config import load_config
 from hps_core.errors import InputError
 
@@ -135,8 +137,12 @@ def test_tpose_straightens_the_limbs(capsule_body):
     out = forward(bent_model, tpose_pose(bent)[None], bent[None, 0])
     j = out.joints[0].numpy()
     for side, sign in (("left", 1), ("right", -1)):
-        for a, b, direction in (("shoulder", "elbow", [sign, 0, 0]), ("elbow", "wrist", [sign, 0, 0]),
-                                ("hip", "knee", [0, 0, -1]), ("knee", "ankle", [0, 0, -1])):
+        for a, b, direction in (
+            ("shoulder", "elbow", [sign, 0, 0]),
+            ("elbow", "wrist", [sign, 0, 0]),
+            ("hip", "knee", [0, 0, -1]),
+            ("knee", "ankle", [0, 0, -1]),
+        ):
             d = j[J[f"{side}_{b}"]] - j[J[f"{side}_{a}"]]
             np.testing.assert_allclose(d / np.linalg.norm(d), direction, atol=1e-9)
     # The spine and head are left as they were.
@@ -173,7 +179,7 @@ def test_vertex_set_json_round_trip_and_errors(capsule_body, tmp_path):
         (json.dumps(dict(good, body_model="anny")), "for body model 'anny'"),
         (json.dumps(dict(good, vertex_count=5)), "mesh of 5 vertices"),
         (json.dumps(dict(good, sets=dict(good["sets"], hips=[]))), "'hips' must be a non-empty list"),
-        (json.dumps(dict(good, sets=dict(good["sets"], hips=[10 ** 7]))), "outside 0.."),
+        (json.dumps(dict(good, sets=dict(good["sets"], hips=[10**7]))), "outside 0.."),
         (json.dumps(dict(good, sets=dict(good["sets"], elbow=[1]))), "unknown vertex sets"),
     ]
     for text, problem in cases:

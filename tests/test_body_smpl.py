@@ -1,4 +1,5 @@
 """SMPL from a user's file: a tiny SMPL-format model built here, in both file kinds."""
+
 import os
 import pickle
 import sys
@@ -25,15 +26,19 @@ def smpl_arrays():
     v = np.concatenate([body.rest_vertices, body.rest_joints]) @ z_to_y.T
     n = len(v)
     weights = np.zeros((n, 24))
-    weights[:body.num_vertices] = body.dense_weights()
+    weights[: body.num_vertices] = body.dense_weights()
     weights[body.num_vertices + np.arange(24), np.arange(24)] = 1.0
     regressor = np.zeros((24, n))
     regressor[np.arange(24), body.num_vertices + np.arange(24)] = 1.0
     kintree = np.stack([np.where(PARENTS < 0, 4294967295, PARENTS), np.arange(24)]).astype(np.int64)
     return {
-        "v_template": v, "f": body.faces.astype(np.uint32), "weights": weights,
-        "J_regressor": scipy.sparse.csc_matrix(regressor), "kintree_table": kintree,
-        "shapedirs": rng.normal(0, 0.01, (n, 3, 10)), "posedirs": rng.normal(0, 0.01, (n, 3, 207)),
+        "v_template": v,
+        "f": body.faces.astype(np.uint32),
+        "weights": weights,
+        "J_regressor": scipy.sparse.csc_matrix(regressor),
+        "kintree_table": kintree,
+        "shapedirs": rng.normal(0, 0.01, (n, 3, 10)),
+        "posedirs": rng.normal(0, 0.01, (n, 3, 207)),
     }
 
 
@@ -93,8 +98,7 @@ def test_matches_the_published_smpl_function(smpl_arrays, tmp_path, kind):
     rng = np.random.default_rng(3)
     pose_y, trans_y = rng.normal(0, 0.4, (24, 3)), rng.normal(0, 1, 3)
     expected_y = reference_smpl(smpl_arrays, betas, pose_y, trans_y)
-    joints_y = np.asarray(smpl_arrays["J_regressor"] @ (smpl_arrays["v_template"]
-                                                         + smpl_arrays["shapedirs"] @ betas))
+    joints_y = np.asarray(smpl_arrays["J_regressor"] @ (smpl_arrays["v_template"] + smpl_arrays["shapedirs"] @ betas))
     # The same motion in Z up: rotation vectors and points turn with the frame;
     # trans is the pelvis position.
     pose_z = pose_y @ Y_TO_Z.T
@@ -121,12 +125,15 @@ class _Evil:
         return (os.system, ("echo pwned",))
 
 
-@pytest.mark.parametrize("writer, problem", [
-    (lambda p: p.write_bytes(pickle.dumps(_Evil())), "refusing to load"),
-    (lambda p: p.write_bytes(b"not a pickle"), "cannot be read as an SMPL model"),
-    (lambda p: p.write_bytes(pickle.dumps({"v_template": np.zeros((3, 3))})), "missing f, J_regressor"),
-    (lambda p: p.write_bytes(pickle.dumps([1, 2])), "not an SMPL model"),
-])
+@pytest.mark.parametrize(
+    "writer, problem",
+    [
+        (lambda p: p.write_bytes(pickle.dumps(_Evil())), "refusing to load"),
+        (lambda p: p.write_bytes(b"not a pickle"), "cannot be read as an SMPL model"),
+        (lambda p: p.write_bytes(pickle.dumps({"v_template": np.zeros((3, 3))})), "missing f, J_regressor"),
+        (lambda p: p.write_bytes(pickle.dumps([1, 2])), "not an SMPL model"),
+    ],
+)
 def test_bad_smpl_files(tmp_path, writer, problem):
     path = tmp_path / "bad.pkl"
     writer(path)

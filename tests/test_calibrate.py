@@ -1,18 +1,19 @@
 """``hps calibrate``: OpenCV's own reference calibration reproduced on its real photos,
 the true camera recovered from synthetic photos and video, bad views rejected with a
 reason, and bad input refused with one line and no output."""
+
 import json
 from fractions import Fraction
 
 import cv2
 import numpy as np
 import pytest
-
 from conftest import real_file, run_hps
+
 from hps_core.calibration import checkerboard as cal
-from hps_core.stages.calibrate import run_calibrate
-from hps_core.geometry.camera import PARAM_COUNT, Camera, gopro_like
 from hps_core.errors import InputError
+from hps_core.geometry.camera import PARAM_COUNT, Camera, gopro_like
+from hps_core.stages.calibrate import run_calibrate
 from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
 from hps_core.synth.headcam import write_video
 
@@ -22,18 +23,24 @@ QUIET = {"log": lambda message: None, "progress": lambda message: None}
 
 # --- OpenCV's sample set: 13 photos of a 9x6 board, and the sample's calibration of them -------------
 
+
 @pytest.fixture(scope="module")
 def reference():
     """The folder of OpenCV's left*.jpg and its left_intrinsics.yml, read with cv2.FileStorage."""
     path = real_file("opencv_calib_left/left_intrinsics.yml")
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     try:
-        ref = {"K": fs.getNode("camera_matrix").mat(), "dist": fs.getNode("distortion_coefficients").mat().ravel(),
-               "rms": fs.getNode("avg_reprojection_error").real(), "flags": int(fs.getNode("flags").real()),
-               "size": (int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real())),
-               "board": (int(fs.getNode("board_width").real()), int(fs.getNode("board_height").real())),
-               "square": fs.getNode("square_size").real(), "nframes": int(fs.getNode("nframes").real()),
-               "per_view": fs.getNode("per_view_reprojection_errors").mat().ravel()}
+        ref = {
+            "K": fs.getNode("camera_matrix").mat(),
+            "dist": fs.getNode("distortion_coefficients").mat().ravel(),
+            "rms": fs.getNode("avg_reprojection_error").real(),
+            "flags": int(fs.getNode("flags").real()),
+            "size": (int(fs.getNode("image_width").real()), int(fs.getNode("image_height").real())),
+            "board": (int(fs.getNode("board_width").real()), int(fs.getNode("board_height").real())),
+            "square": fs.getNode("square_size").real(),
+            "nframes": int(fs.getNode("nframes").real()),
+            "per_view": fs.getNode("per_view_reprojection_errors").mat().ravel(),
+        }
     finally:
         fs.release()
     return path.parent, ref
@@ -114,8 +121,14 @@ def test_default_opencv_model_on_the_real_set(reference, tmp_path):
 def test_full_opencv_output(reference, tmp_path):
     folder, ref = reference
     out = tmp_path / "camera.json"
-    run_calibrate(out, images=folder, board="9x6", square=0.025,
-                      conf=cal.options(model="FULL_OPENCV", fix_aspect_ratio=True), **QUIET)
+    run_calibrate(
+        out,
+        images=folder,
+        board="9x6",
+        square=0.025,
+        conf=cal.options(model="FULL_OPENCV", fix_aspect_ratio=True),
+        **QUIET,
+    )
     data = json.loads(out.read_text())
     assert data["model"] == "FULL_OPENCV" and len(data["params"]) == 12
     fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6 = data["params"]
@@ -134,6 +147,7 @@ def test_pinhole_and_zero_tangent_flags(reference):
 
 
 # --- synthetic photos of a known camera --------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def synth():
@@ -171,8 +185,12 @@ def _warp(image: np.ndarray, amplitude: float = 2.5, period: float = 40.0) -> np
     """The image bent by a wave, as a board printed on a crumpled sheet would be."""
     h, w = image.shape
     u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    return cv2.remap(image, u + amplitude * np.sin(2 * np.pi * v / period),
-                     v + amplitude * np.sin(2 * np.pi * u / period), cv2.INTER_LINEAR)
+    return cv2.remap(
+        image,
+        u + amplitude * np.sin(2 * np.pi * v / period),
+        v + amplitude * np.sin(2 * np.pi * u / period),
+        cv2.INTER_LINEAR,
+    )
 
 
 def test_bad_views_are_rejected_with_a_reason(synth, tmp_path):
@@ -181,7 +199,7 @@ def test_bad_views_are_rejected_with_a_reason(synth, tmp_path):
     cv2.imwrite(str(folder / "blank.png"), np.full_like(images[0], 90))
     covered = images[1].copy()
     h, w = covered.shape
-    covered[:, w // 3: w // 2] = 90  # a hand across the board
+    covered[:, w // 3 : w // 2] = 90  # a hand across the board
     cv2.imwrite(str(folder / "covered.png"), covered)
     cv2.imwrite(str(folder / "warped.png"), _warp(images[2]))
     camera = cal.calibrate(folder, None, "9x6", SQUARE, **QUIET)
@@ -197,8 +215,11 @@ def test_a_corrupted_view_is_dropped_and_too_few_views_is_an_error(synth):
     truth, images = synth
     conf = cal.options()
     views = [v for v, _ in (cal.find_view(image, f"v{i}", COLS, ROWS, conf) for i, image in enumerate(images)) if v]
-    bad = cal.View("bad", views[0].points + np.random.default_rng(0).normal(0, 3, views[0].points.shape)
-                   .astype(np.float32), views[0].ids)
+    bad = cal.View(
+        "bad",
+        views[0].points + np.random.default_rng(0).normal(0, 3, views[0].points.shape).astype(np.float32),
+        views[0].ids,
+    )
     _, _, _, per_view, used, dropped = cal.calibrate_views([bad, *views], (480, 270), COLS, ROWS, SQUARE, conf)
     assert [name for name, _ in dropped] == ["bad"] and len(used) == len(views)
     with pytest.raises(InputError, match="only 4 usable view"):
@@ -216,7 +237,11 @@ def test_corners_at_the_image_border_are_dropped(synth):
     assert reason is None and 0 < COLS * ROWS - len(view.ids) <= ROWS
     assert (view.points[:, 0] >= 11).all()
     view, reason = cal.find_view(cropped, "cropped", COLS, ROWS, {**conf, "min_corner_fraction": 1.0})
-    assert view is None and reason.startswith("too few corners") and reason.endswith(f"of {COLS * ROWS} away from the image border")
+    assert (
+        view is None
+        and reason.startswith("too few corners")
+        and reason.endswith(f"of {COLS * ROWS} away from the image border")
+    )
 
 
 def test_edge_blur_measures_the_blur(synth):
@@ -262,14 +287,17 @@ def test_select_views_prefers_coverage(synth):
     assert len(chosen) == 6
     assert sum(r.startswith("near-duplicate") for r in reasons.values()) == 3
     assert len(chosen) + len(reasons) == len(twins)
+
     # The chosen boards reach further into the image than the same number of the first views.
     def reach(ids):
         pts = np.concatenate([twins[i].points for i in ids])
         return np.ptp(pts[:, 0]) * np.ptp(pts[:, 1])
+
     assert reach(chosen) >= reach(range(6))
 
 
 # --- bad input ---------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("text", ["9by6", "9x", "2x6", "x"])
 def test_bad_board_strings(text):
@@ -309,6 +337,7 @@ def test_bad_input_is_an_input_error_naming_the_file(synth, tmp_path):
 
 # --- the command line --------------------------------------------------------------------------------
 
+
 def test_cli_writes_camera_json(reference, tmp_path):
     folder, _ = reference
     out = tmp_path / "X" / "camera.json"
@@ -327,9 +356,11 @@ def test_cli_bad_input_exits_2_with_one_line_and_no_output(case, reference, tmp_
     for name in ("left01.jpg", "left03.jpg"):
         (photos / name).write_bytes((folder / name).read_bytes())
     (photos / "left04.jpg").write_bytes(b"not a jpeg")
-    args = {"unreadable": ["--images", str(photos), "--board", "9x6"],
-            "missing": ["--images", str(tmp_path / "nowhere"), "--board", "9x6"],
-            "board": ["--images", str(photos), "--board", "nine-by-six"]}[case]
+    args = {
+        "unreadable": ["--images", str(photos), "--board", "9x6"],
+        "missing": ["--images", str(tmp_path / "nowhere"), "--board", "9x6"],
+        "board": ["--images", str(photos), "--board", "nine-by-six"],
+    }[case]
     named = {"unreadable": "left04.jpg", "missing": "nowhere", "board": "--board"}[case]
     out = tmp_path / "X" / "camera.json"
     result = run_hps("calibrate", *args, "--square", "0.025", "--out", str(out))

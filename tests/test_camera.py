@@ -1,12 +1,13 @@
 """Camera models: rays and projection are inverses for every model, the OpenCV models
 match OpenCV, and OCAM follows OCamCalib's conventions. (camera.json reading and writing
 is tested in test_synth_checkerboard.py.)"""
+
 import cv2
 import numpy as np
 import pytest
 
-from hps_core.geometry.camera import Camera, equidistant_ocam, gopro_like, ocam_from_calib_results, remap_maps
 from hps_core.errors import InputError
+from hps_core.geometry.camera import Camera, equidistant_ocam, gopro_like, ocam_from_calib_results, remap_maps
 
 
 def affine_ocam() -> Camera:
@@ -18,11 +19,13 @@ def affine_ocam() -> Camera:
 CAMERAS = {
     "PINHOLE": Camera("PINHOLE", 320, 240, [300.0, 305.0, 161.0, 118.5]),
     "OPENCV": gopro_like(640, 360),
-    "FULL_OPENCV": Camera("FULL_OPENCV", 640, 480, [420.0, 425.0, 322.0, 237.0, -0.28, 0.09, 0.0008, -0.0005,
-                                                     -0.01, 0.05, 0.012, 0.001]),
+    "FULL_OPENCV": Camera(
+        "FULL_OPENCV", 640, 480, [420.0, 425.0, 322.0, 237.0, -0.28, 0.09, 0.0008, -0.0005, -0.01, 0.05, 0.012, 0.001]
+    ),
     "OPENCV_FISHEYE": Camera("OPENCV_FISHEYE", 240, 240, [122.8, 122.8, 119.5, 119.5, 0.02, -0.01, 0.002, 0.0]),
-    "OPENCV_FISHEYE_190": Camera("OPENCV_FISHEYE", 600, 600,
-                                 [300 / np.radians(95)] * 2 + [299.5, 299.5, 0.01, 0, 0, 0]),
+    "OPENCV_FISHEYE_190": Camera(
+        "OPENCV_FISHEYE", 600, 600, [300 / np.radians(95)] * 2 + [299.5, 299.5, 0.01, 0, 0, 0]
+    ),
     "OCAM": equidistant_ocam(640, 640, 180.0),  # 180 degrees across, 254 along the diagonal
     "OCAM_AFFINE": affine_ocam(),
 }
@@ -95,7 +98,7 @@ def test_fisheye_beyond_90_degrees():
     f = cam.params[0]
     pts = np.stack([np.sin(theta), np.zeros(5), np.cos(theta)], 1)
     r = cam.project(pts)[:, 0] - cam.params[2]
-    np.testing.assert_allclose(r, f * theta * (1 + 0.01 * theta ** 2), rtol=1e-12)
+    np.testing.assert_allclose(r, f * theta * (1 + 0.01 * theta**2), rtol=1e-12)
 
 
 def test_ocam_resembles_a_180_degree_equidistant_fisheye():
@@ -128,12 +131,13 @@ def test_ocam_reads_ocamcalib_calib_results(tmp_path):
         "#polynomial coefficients for the inverse mapping function (ocam_model.invpol in MATLAB). "
         "These are used by world2cam\n\n"
         "3 300.0 100.0 10.0 \n\n"
-        "#center: \"row\" and \"column\" coordinates (x and y) of the distortion center in pixels\n\n"
+        '#center: "row" and "column" coordinates (x and y) of the distortion center in pixels\n\n'
         f"{cy + 1:.15f} {cx + 1:.15f} \n\n"
-        "#affine parameters \"c\", \"d\", and \"e\"\n\n"
+        '#affine parameters "c", "d", and "e"\n\n'
         f"{c:.15f} {d:.15f} {e:.15f} \n\n"
-        "#image size: \"height\" and \"width\"\n\n"
-        f"{cam.height} {cam.width}\n")
+        '#image size: "height" and "width"\n\n'
+        f"{cam.height} {cam.width}\n"
+    )
     back = ocam_from_calib_results(path)
     assert (back.model, back.width, back.height) == ("OCAM", cam.width, cam.height)
     np.testing.assert_allclose(back.params, cam.params, rtol=1e-12)

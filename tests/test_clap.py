@@ -6,21 +6,20 @@ attack and an exponential decay) in white and pink noise and in speech-like audi
 hands swinging while walking, with heel-strike shocks, and clapping. The video tests
 write small files with PyAV and read them back.
 """
+
 from fractions import Fraction
 
+import av  # noqa: E402  (a dependency: CI must not skip these)
 import numpy as np
 import pytest
 from scipy import signal
 
-from hps_core.media.audio import read_audio, video_frame_times
-from hps_core.sync.clap import (Clap, ClockFit, SyncError, detect_audio_claps, detect_imu_claps, fit_clock,
-                           manual_clap)
 from hps_core.errors import InputError
-
-import av  # noqa: E402  (a dependency: CI must not skip these)
-
+from hps_core.media.audio import read_audio, video_frame_times
+from hps_core.sync.clap import Clap, ClockFit, SyncError, detect_audio_claps, detect_imu_claps, fit_clock, manual_clap
 
 # --------------------------------------------------------------------------- signals
+
 
 def clap_burst(rng, rate, t0, n, rms, tau=0.004, attack=0.0003, length=0.02):
     """A clap starting at t0 seconds (anywhere between samples): band-limited noise under
@@ -109,8 +108,18 @@ def walking_hands(rng, rate, duration, claps=(), start=0.0, noise=0.3):
     return t, acc
 
 
-def write_video(path, audio, audio_rate, *, acodec="aac", bit_rate=192000, frames=90, rate=Fraction(30000, 1001),
-                audio_start=0, drop=()):
+def write_video(
+    path,
+    audio,
+    audio_rate,
+    *,
+    acodec="aac",
+    bit_rate=192000,
+    frames=90,
+    rate=Fraction(30000, 1001),
+    audio_start=0,
+    drop=(),
+):
     """A 64x48 mpeg4 video at ``rate`` with a mono audio track ``audio`` (N,) in [-1, 1]
     (none when None), starting ``audio_start`` samples late, without the 1024-sample
     blocks whose start lies in ``drop`` (a range of sample indices).
@@ -134,10 +143,12 @@ def write_video(path, audio, audio_rate, *, acodec="aac", bit_rate=192000, frame
         for k in range(0, len(audio), 1024):
             if k in drop:
                 continue
-            block = audio[k:k + 1024]
-            frame = (av.AudioFrame.from_ndarray(block.astype(np.float32)[None], format="fltp", layout="mono") if planar
-                     else av.AudioFrame.from_ndarray((block * 32767).astype(np.int16)[None], format="s16",
-                                                     layout="mono"))
+            block = audio[k : k + 1024]
+            frame = (
+                av.AudioFrame.from_ndarray(block.astype(np.float32)[None], format="fltp", layout="mono")
+                if planar
+                else av.AudioFrame.from_ndarray((block * 32767).astype(np.int16)[None], format="s16", layout="mono")
+            )
             frame.sample_rate, frame.pts, frame.time_base = audio_rate, audio_start + k, Fraction(1, audio_rate)
             out.mux(sound.encode(frame))
         out.mux(sound.encode())
@@ -145,6 +156,7 @@ def write_video(path, audio, audio_rate, *, acodec="aac", bit_rate=192000, frame
 
 
 # --------------------------------------------------------------------------- audio
+
 
 @pytest.mark.parametrize("noise", ["white", "pink"])
 @pytest.mark.parametrize("rate", [48000, 16000])
@@ -169,7 +181,7 @@ def test_speech_gives_no_clap_and_a_clap_inside_speech_is_found(rate):
         talk = 0.1 * speech(rng, rate, n) + 0.001 * white_noise(rng, n)
         assert detect_audio_claps(talk, rate) == [], f"seed {seed}: speech taken for a clap"
         # The clap lands in the loudest 100 ms of the speech, 20 dB above its RMS.
-        loud = np.convolve(talk ** 2, np.ones(rate // 10), mode="same")
+        loud = np.convolve(talk**2, np.ones(rate // 10), mode="same")
         t0 = (rate + np.argmax(loud[rate:-rate])) / rate + rng.uniform(0, 1 / rate)
         claps = detect_audio_claps(talk + clap_burst(rng, rate, t0, n, rms=10 * rms(talk)), rate)
         assert len(claps) == 1, f"seed {seed}: {claps}"
@@ -207,6 +219,7 @@ def test_audio_without_a_clap_is_a_sync_error_naming_the_stream():
 
 # --------------------------------------------------------------------------- IMU
 
+
 @pytest.mark.parametrize("rate", [100, 120, 240])
 def test_imu_claps_are_found_within_half_a_sample(rate):
     rng = np.random.default_rng(rate)
@@ -243,6 +256,7 @@ def test_imu_input_problems():
 
 
 # --------------------------------------------------------------------------- fitting
+
 
 def test_sync_end_to_end_with_a_large_unknown_offset():
     # The IMU started 37.3 s before the video: imu_time = video_time + 37.3.
@@ -284,8 +298,8 @@ def test_missing_and_spurious_claps_do_not_break_the_match():
     rng = np.random.default_rng(9)
     video_times = 20.0 + np.arange(13) * 300.0 + rng.uniform(-15, 15, 13)
     video, imu = _clap_lists(rng, video_times, offset=37.3, drift_ms_per_hour=87.0)
-    del video[6]          # a clap the microphone missed
-    del imu[0], imu[-1]   # claps outside the IMU recording
+    del video[6]  # a clap the microphone missed
+    del imu[0], imu[-1]  # claps outside the IMU recording
     video += [Clap(float(x), 16.0) for x in rng.uniform(0, 3900, 25)]  # a door, a cup, footsteps
     fit = fit_clock(video, imu)
     assert len(fit.pairs) == 10
@@ -342,6 +356,7 @@ def test_manual_clap():
 
 # --------------------------------------------------------------------------- files
 
+
 def _clap_audio(rate, seconds, t0, seed):
     rng = np.random.default_rng(seed)
     n = int(seconds * rate)
@@ -376,12 +391,18 @@ def test_a_late_audio_track_with_a_gap_keeps_its_times(tmp_path):
     path = tmp_path / "late.mkv"
     rate, t0 = 48000, 1.5
     # The sound starts 0.25 s into the file and loses a 0.1 s packet run before the clap.
-    write_video(path, _clap_audio(rate, 2.5, t0, seed=32), rate, acodec="pcm_s16le", audio_start=rate // 4,
-                drop=range(int(0.5 * rate), int(0.6 * rate)))
+    write_video(
+        path,
+        _clap_audio(rate, 2.5, t0, seed=32),
+        rate,
+        acodec="pcm_s16le",
+        audio_start=rate // 4,
+        drop=range(int(0.5 * rate), int(0.6 * rate)),
+    )
     samples, rate_read = read_audio(path, target_rate=16000)
     claps = detect_audio_claps(samples, rate_read)
     assert len(claps) == 1 and abs(claps[0].time_s - (t0 + 0.25)) < 0.002
-    assert np.abs(samples[:int(0.2 * rate_read)]).max() == 0.0  # silence before the track starts
+    assert np.abs(samples[: int(0.2 * rate_read)]).max() == 0.0  # silence before the track starts
 
 
 def test_file_problems_are_input_errors_naming_the_file(tmp_path):

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import run_hps
+
 from hps_core import cli
 
 
@@ -71,13 +71,16 @@ def test_inspect_glb_scene(scenes):
     assert summary["bounds_max"][2] == pytest.approx(2.0) and summary["bounds_max"][1] == pytest.approx(1.5)
 
 
-@pytest.mark.parametrize("name, content, problem", [
-    ("missing.ply", None, "file does not exist"),
-    ("empty.ply", b"", "file is empty"),
-    ("garbage.ply", b"ply\nformat nonsense\n\x00\x01\x02", "cannot be read as PLY"),
-    ("truncated.glb", b"glTF\x02\x00\x00\x00", "cannot be read as GLB"),
-    ("scene.xyz", b"1 2 3\n", "unsupported file type"),
-])
+@pytest.mark.parametrize(
+    "name, content, problem",
+    [
+        ("missing.ply", None, "file does not exist"),
+        ("empty.ply", b"", "file is empty"),
+        ("garbage.ply", b"ply\nformat nonsense\n\x00\x01\x02", "cannot be read as PLY"),
+        ("truncated.glb", b"glTF\x02\x00\x00\x00", "cannot be read as GLB"),
+        ("scene.xyz", b"1 2 3\n", "unsupported file type"),
+    ],
+)
 def test_bad_input_exits_2_with_one_line(tmp_path, name, content, problem):
     path = tmp_path / name
     if content is not None:

@@ -26,13 +26,16 @@ def test_missing_capture_toml_gives_defaults(tmp_path):
     assert load_config(tmp_path / "capture.toml") == Config()
 
 
-@pytest.mark.parametrize("text, problem", [
-    ("[nosuch]\na = 1\n", "unknown config section"),
-    ("[body]\nnosuch = 1\n", "unknown key body.nosuch"),
-    ('[capture]\nfps = "fast"\n', "expected a number"),
-    ("[capture\n", "not valid TOML"),
-    ("capture = 3\n", r"must be a \[table\]"),
-])
+@pytest.mark.parametrize(
+    "text, problem",
+    [
+        ("[nosuch]\na = 1\n", "unknown config section"),
+        ("[body]\nnosuch = 1\n", "unknown key body.nosuch"),
+        ('[capture]\nfps = "fast"\n', "expected a number"),
+        ("[capture\n", "not valid TOML"),
+        ("capture = 3\n", r"must be a \[table\]"),
+    ],
+)
 def test_bad_capture_toml_names_the_file(tmp_path, text, problem):
     toml = tmp_path / "capture.toml"
     toml.write_text(text)
@@ -41,13 +44,16 @@ def test_bad_capture_toml_names_the_file(tmp_path, text, problem):
     assert str(toml) in str(info.value)
 
 
-@pytest.mark.parametrize("override, problem", [
-    ("body.model", "expected section.key=value"),
-    ("model=anny", "expected section.key=value"),
-    ("body.nosuch=1", "unknown key"),
-    ("capture.fps=true", "expected a number"),
-    ("body.betas=3", "expected a list"),
-])
+@pytest.mark.parametrize(
+    "override, problem",
+    [
+        ("body.model", "expected section.key=value"),
+        ("model=anny", "expected section.key=value"),
+        ("body.nosuch=1", "unknown key"),
+        ("capture.fps=true", "expected a number"),
+        ("body.betas=3", "expected a list"),
+    ],
+)
 def test_bad_overrides(override, problem):
     with pytest.raises(InputError, match=problem) as info:
         load_config(None, [override])

@@ -10,7 +10,7 @@ def stance_and_swing(frames=60):
     pose = np.zeros((frames, 24, 3))
     lift = np.sin(np.linspace(0, np.pi, frames)) ** 2
     lift[: frames // 4] = 0
-    lift[-frames // 4:] = 0
+    lift[-frames // 4 :] = 0
     pose[:, J["right_hip"], 0] = -0.8 * lift
     pose[:, J["right_knee"], 0] = 1.4 * lift
     return pose, lift

@@ -1,23 +1,27 @@
 """The demo (`make demo`): the body posed in a scene, written to a PLY and rendered."""
+
 import json
 import subprocess
 import sys
 
 import cv2
-import numpy as np
 import pytest
 import trimesh
-
 from conftest import ROOT, run_hps
 
 
 def run_demo(out, *extra):
-    return subprocess.run([sys.executable, str(ROOT / "scripts" / "demo.py"), "--out", str(out), *extra],
-                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+    return subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "demo.py"), "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
 
 
 def report_of(stdout: str) -> dict:
-    return json.loads(stdout[stdout.index("{"):])
+    return json.loads(stdout[stdout.index("{") :])
 
 
 def test_demo_poses_anny_on_the_scene(tmp_path, anny_body):

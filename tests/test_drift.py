@@ -1,16 +1,17 @@
 """`hps sync --drift-report` (the supplementary's Figure 2) on a synthetic one-hour pair: the
 head camera's audio with a clap every 5 minutes, and the IMU reduced to the hands'
 accelerations (a hand-acceleration NPZ) on a clock that drifts by a known rate."""
+
 import json
 import wave
 
 import numpy as np
 import pytest
+from conftest import run_hps
 from scipy import signal
 
-from conftest import run_hps
-from hps_core.sync.drift import drift_report
 from hps_core.errors import InputError
+from hps_core.sync.drift import drift_report
 from hps_core.synth.xsens_export import clap_spikes
 
 AUDIO_RATE, IMU_RATE = 8000, 60.0
@@ -29,7 +30,7 @@ def write_pair(folder, clap_video_s, seconds=3630.0, seed=0):
     for tc in clap_video_s:
         burst = signal.sosfilt(band, rng.standard_normal(len(t))) * envelope
         i = int(round(tc * AUDIO_RATE))
-        audio[i:i + len(t)] += (0.5 * burst / np.abs(burst).max()).astype(np.float32)
+        audio[i : i + len(t)] += (0.5 * burst / np.abs(burst).max()).astype(np.float32)
     with wave.open(str(folder / "sound.wav"), "wb") as w:
         w.setnchannels(1)
         w.setsampwidth(2)
@@ -76,13 +77,15 @@ def test_drift_report_needs_two_claps_and_fits_through_the_first():
 
 def test_a_single_clap_or_a_bad_hand_file_exits_2(tmp_path):
     audio, hands = write_pair(tmp_path, [5.0], seconds=20.0)
-    result = run_hps("sync", "--video", str(audio), "--imu", str(hands), "--out", str(tmp_path / "s.json"),
-                     "--drift-report")
+    result = run_hps(
+        "sync", "--video", str(audio), "--imu", str(hands), "--out", str(tmp_path / "s.json"), "--drift-report"
+    )
     assert result.returncode == 2
     assert "needs at least two matched claps" in result.stderr and "s.json" in result.stderr
     assert (tmp_path / "s.json").exists() and not (tmp_path / "drift_report.json").exists()
     np.savez(tmp_path / "bad.npz", times_s=np.arange(5.0))
-    result = run_hps("sync", "--video", str(audio), "--imu", str(tmp_path / "bad.npz"), "--out",
-                     str(tmp_path / "t.json"))
+    result = run_hps(
+        "sync", "--video", str(audio), "--imu", str(tmp_path / "bad.npz"), "--out", str(tmp_path / "t.json")
+    )
     assert result.returncode == 2 and "bad.npz: a hand-acceleration NPZ needs" in result.stderr
     assert not (tmp_path / "t.json").exists()

@@ -1,4 +1,5 @@
 """The energy terms of the fit against values computed by hand."""
+
 import math
 
 import numpy as np
@@ -36,10 +37,11 @@ def test_self_localization_ignores_invalid_frames_and_averages_the_valid():
     cam_rot = rot([[0, 0, 0]] * 3)
     loc_rot = rot([[0, 0, 0], [1, 0, 0], [0, 0.02, 0]])
     weight = torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64)
-    value, per_frame = E.self_localization(cam_pos, cam_rot, loc_pos, loc_rot, weight, delta_m=0.05,
-                                           delta_rad=0.05, rot_weight=2.0)
-    f0 = 0.5 * 0.02 ** 2 / 0.05
-    f2 = (0.2 - 0.025) + 2.0 * 0.5 * 0.02 ** 2 / 0.05
+    value, per_frame = E.self_localization(
+        cam_pos, cam_rot, loc_pos, loc_rot, weight, delta_m=0.05, delta_rad=0.05, rot_weight=2.0
+    )
+    f0 = 0.5 * 0.02**2 / 0.05
+    f2 = (0.2 - 0.025) + 2.0 * 0.5 * 0.02**2 / 0.05
     np.testing.assert_allclose(per_frame.numpy(), [f0 / 2, 0.0, f2 / 2], rtol=1e-6)
     assert value.item() == pytest.approx((f0 + f2) / 2)
 
@@ -92,12 +94,12 @@ def test_smoothness_hinge_and_turn_relative_to_the_imu():
     imu_root = rot([[0, 0, 1.0], [0, 0, 1.0], [0, 0, 1.05]])
     value, per_frame = E.smoothness(trans, imu_trans, root, imu_root, rot_weight=3.0)
     # pair 0-1: moved 0.1, the IMU 0.04 -> hinge 0.06; no turn. pair 1-2: no move; turn error 0.15.
-    np.testing.assert_allclose(per_frame.numpy(), [0.0, 0.06 / 3, 3.0 * 0.15 ** 2 / 3], rtol=1e-6)
+    np.testing.assert_allclose(per_frame.numpy(), [0.0, 0.06 / 3, 3.0 * 0.15**2 / 3], rtol=1e-6)
     # The tie to a previous frame adds the pair (prev, 0).
     prev = (torch.tensor([-0.5, 0, 0], dtype=torch.float64), rot([0, 0, 0]))
     prev_imu = (torch.tensor([5.0, -0.1, 0], dtype=torch.float64), rot([0, 0, 1.0]))
     value, per_frame = E.smoothness(trans, imu_trans, root, imu_root, rot_weight=3.0, prev=prev, prev_imu=prev_imu)
-    np.testing.assert_allclose(per_frame.numpy(), [0.4 / 3, 0.06 / 3, 3.0 * 0.15 ** 2 / 3], rtol=1e-6)
+    np.testing.assert_allclose(per_frame.numpy(), [0.4 / 3, 0.06 / 3, 3.0 * 0.15**2 / 3], rtol=1e-6)
 
 
 def test_interpenetration_points_inside_a_cube_and_the_mean_occupancy():
@@ -119,6 +121,6 @@ def test_smoothness_acceleration_follows_the_imu_second_differences():
     base, _ = E.smoothness(trans, imu, root, root)
     value, per_frame = E.smoothness(trans, imu, root, root, accel_weight=50.0)
     # Second differences: body (0.01, 0), IMU (0, 0) -> one term 50 * 0.01² / 4, at frame 2.
-    assert (value - base).item() == pytest.approx(50.0 * 0.01 ** 2 / 4)
+    assert (value - base).item() == pytest.approx(50.0 * 0.01**2 / 4)
     hinge = torch.tensor([0.0, 0.0, 0.01, 0.01], dtype=torch.float64) / 4
     np.testing.assert_allclose(per_frame.numpy(), hinge.numpy() + [0, 0, 50.0 * 1e-4 / 4, 0], atol=1e-12)

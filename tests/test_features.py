@@ -1,9 +1,10 @@
 """Local features, matching, VLAD retrieval, lifting keypoints and pose errors: known answers."""
+
 import numpy as np
 import pytest
 
-from hps_core.localization.features import SiftExtractor, resize_max_side
 from hps_core.geometry.pose_error import apply_similarity, pose_errors, umeyama
+from hps_core.localization.features import SiftExtractor, resize_max_side
 from hps_core.localization.retrieval import top_k, train_codebook, vlad
 
 
@@ -75,7 +76,9 @@ def test_lift_keypoints_on_a_plane_and_at_an_edge():
     g = np.arange(-2, 2, 0.005)
     wall = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
     box = wall[(wall[:, 0] < 0) & (np.abs(wall[:, 1]) < 1)] / 2
-    points = np.concatenate([np.c_[wall, np.full(len(wall), 2.0)], np.c_[box, np.full(len(box), 1.0)]]).astype(np.float32)
+    points = np.concatenate([np.c_[wall, np.full(len(wall), 2.0)], np.c_[box, np.full(len(box), 1.0)]]).astype(
+        np.float32
+    )
     camera = Camera("PINHOLE", 160, 120, [100, 100, 79.5, 59.5])
     index = render_splats(points, None, camera, np.eye(4), point_size=0.005).index
     kp = np.array([[120.3, 40.7], [30.2, 60.1], [79.5, 59.5], [100.0, 30.0]], np.float32)

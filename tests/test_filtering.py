@@ -1,9 +1,10 @@
 """Algorithm 1 (camera localization filtering) on constructed walks with known answers."""
+
 import numpy as np
 import pytest
 
-from hps_core.fusion.alignment import best_yaw, rot_z
 from hps_core.errors import InputError
+from hps_core.fusion.alignment import best_yaw, rot_z
 from hps_core.fusion.filtering import filter_localization
 
 FPS = 30.0
@@ -16,8 +17,10 @@ def walk(n: int = 900, seed: int = 0, noise: float = 0.0115, heading_drift: floa
     (truth plus noise, ~2 cm 3-D RMS at the default)."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) / FPS
-    truth = np.stack([3 * np.sin(0.25 * t) + 0.4 * t, 2 * np.sin(0.4 * t + 1) + 0.3 * t,
-                      1.6 + 0.02 * np.sin(2 * np.pi * 1.8 * t)], axis=1)  # 0.05 .. 1.45 m/s
+    truth = np.stack(
+        [3 * np.sin(0.25 * t) + 0.4 * t, 2 * np.sin(0.4 * t + 1) + 0.3 * t, 1.6 + 0.02 * np.sin(2 * np.pi * 1.8 * t)],
+        axis=1,
+    )  # 0.05 .. 1.45 m/s
     steps = np.diff(truth, axis=0, prepend=truth[:1])
     imu = np.cumsum(np.einsum("nij,nj->ni", rot_z(IMU_YAW + heading_drift * t), steps), axis=0) + IMU_ORIGIN
     cam = truth + rng.normal(0.0, noise, truth.shape)

@@ -1,6 +1,7 @@
 """`hps fit`, `hps run` and `hps evaluate` end to end on a synthetic capture: the tiny
 capture's scene, IMU recording and ground truth, with a simulated localization (1 cm noise per axis,
 10 % missing, 3 % wrong) instead of its video, so that the fit runs in seconds."""
+
 import json
 import shutil
 import signal
@@ -10,9 +11,8 @@ import time
 
 import numpy as np
 import pytest
-
-from conftest import FIT_STEPS as STEPS, ROOT, run_hps
-
+from conftest import FIT_STEPS as STEPS
+from conftest import ROOT, run_hps
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +44,15 @@ def test_fit_beats_imu_only_and_smooths_the_camera(fitted):
     cap, _, _ = fitted
     metrics = json.loads((cap / "work" / "metrics.json").read_text())["methods"]
     assert set(metrics) == {"imu_only", "camera_only", "hps_main", "hps_modified"}
-    keys = {"root_error_m", "mpjpe_mm", "head_pos_error_m", "head_rot_error_deg", "foot_skate_m", "penetration_m",
-            "jitter"}
+    keys = {
+        "root_error_m",
+        "mpjpe_mm",
+        "head_pos_error_m",
+        "head_rot_error_deg",
+        "foot_skate_m",
+        "penetration_m",
+        "jitter",
+    }
     for m in metrics.values():
         assert keys <= set(m)
     for name in ("hps_main", "hps_modified"):
@@ -76,8 +83,12 @@ def test_a_killed_fit_resumes_to_the_same_result(fitted, tmp_path):
     (clone / "work").mkdir()
     for name in ("imu.npz", "localization.json", "sync.json"):
         shutil.copy2(work / name, clone / "work" / name)
-    proc = subprocess.Popen([sys.executable, "-m", "hps_core.cli", "fit", str(clone), "--algorithm", "modified",
-                             "--set", STEPS], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hps_core.cli", "fit", str(clone), "--algorithm", "modified", "--set", STEPS],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     ckpt = clone / "work" / "fit" / "modified" / "window_0001.npz"
     deadline = time.time() + 240
     while not ckpt.exists() and proc.poll() is None and time.time() < deadline:

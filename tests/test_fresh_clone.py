@@ -2,6 +2,7 @@
 (no HPS or Anny caches, no HPS_MOTION_LIBRARY), installed as the README says (`make
 install`, with a warm pip cache), runs the demo's whole chain on the tiny preset: `hps
 synth`, `hps run` and the result video."""
+
 from __future__ import annotations
 
 import os
@@ -11,7 +12,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT
 
 pytestmark = pytest.mark.slow
@@ -19,8 +19,16 @@ pytestmark = pytest.mark.slow
 
 def _clone(dest: Path) -> None:
     """The files a clone of this working tree has: tracked, plus new files git does not ignore."""
-    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
-                            capture_output=True, check=True).stdout.decode().split("\0")
+    listed = (
+        subprocess.run(
+            ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+        )
+        .stdout.decode()
+        .split("\0")
+    )
     for rel in filter(None, listed):
         src = ROOT / rel
         if src.is_file():  # a tracked file deleted in the working tree is not part of it
@@ -47,7 +55,9 @@ def test_a_fresh_clone_runs_the_demo_chain_on_its_own(tmp_path):
 
     def run(*command, timeout):
         result = subprocess.run(command, cwd=clone, env=env, capture_output=True, text=True, timeout=timeout)
-        assert result.returncode == 0, f"{' '.join(map(str, command))}:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+        assert result.returncode == 0, (
+            f"{' '.join(map(str, command))}:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+        )
         return result
 
     run("make", "install", f"PYTHON={base_python}", timeout=1800)

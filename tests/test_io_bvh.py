@@ -2,14 +2,13 @@ import re
 
 import numpy as np
 import pytest
+from conftest import real_file
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from conftest import real_file
 from hps_core.errors import InputError
-from hps_core.io.bvh import (BvhMotion, axis_rotations, format_bvh_summary, read_bvh, summarize_bvh,
-                             write_bvh)
+from hps_core.io.bvh import BvhMotion, axis_rotations, format_bvh_summary, read_bvh, summarize_bvh, write_bvh
 
 WALK = "cmu_bvh/walk.bvh"
 JUMP = "cmu_bvh/jump.bvh"
@@ -109,7 +108,7 @@ def test_walk_rotations_are_intrinsic_euler_in_channel_order():
     m = read_bvh(real_file(WALK))
     start = 0
     for j, chans in enumerate(m.channels):
-        angles = m.frames[:, start + len(chans) - 3:start + len(chans)]  # ZYX are the last three
+        angles = m.frames[:, start + len(chans) - 3 : start + len(chans)]  # ZYX are the last three
         expected = Rotation.from_euler("ZYX", angles, degrees=True).as_matrix()
         np.testing.assert_allclose(m.local_rotations[:, j], expected, atol=1e-12)
         start += len(chans)
@@ -122,10 +121,12 @@ def test_walk_global_transforms_keep_bone_lengths():
     assert rot.shape == (344, 31, 3, 3) and pos.shape == (344, 31, 3)
     child = np.flatnonzero(m.parents >= 0)
     lengths = np.linalg.norm(pos[:, child] - pos[:, m.parents[child]], axis=-1)
-    np.testing.assert_allclose(lengths, np.broadcast_to(np.linalg.norm(m.offsets[child], axis=-1), lengths.shape),
-                               atol=1e-9)
-    np.testing.assert_allclose(np.einsum("tjab,tjcb->tjac", rot, rot), np.broadcast_to(np.eye(3), rot.shape),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        lengths, np.broadcast_to(np.linalg.norm(m.offsets[child], axis=-1), lengths.shape), atol=1e-9
+    )
+    np.testing.assert_allclose(
+        np.einsum("tjab,tjcb->tjac", rot, rot), np.broadcast_to(np.eye(3), rot.shape), atol=1e-12
+    )
     np.testing.assert_array_equal(pos[:, 0], m.frames[:, :3])  # the root offset is zero
 
 
@@ -171,12 +172,15 @@ def test_tiny_arm_by_hand(tmp_path):
     np.testing.assert_array_equal(m.end_sites[2], [0, 0.5, 0])
     np.testing.assert_array_equal(m.rest_positions(), [[0, 0, 0], [0, 1, 0], [0, 3, 0]])
     rot, pos = m.global_transforms()
-    expected = np.array([
-        [[0, 0, 0], [0, 1, 0], [0, 3, 0]],       # rest
-        [[1, 2, 3], [0, 2, 3], [-2, 2, 3]],      # root moved and turned 90 about Z: +Y goes to -X
-        [[0, 0, 0], [0, 0, 1], [0, 0, 3]],       # Z then X (intrinsic): +Y -> +Z
-        [[0, 0, 0], [0, 1, 0], [-2, 1, 0]],      # only the elbow turns 90 about Z
-    ], dtype=float)
+    expected = np.array(
+        [
+            [[0, 0, 0], [0, 1, 0], [0, 3, 0]],  # rest
+            [[1, 2, 3], [0, 2, 3], [-2, 2, 3]],  # root moved and turned 90 about Z: +Y goes to -X
+            [[0, 0, 0], [0, 0, 1], [0, 0, 3]],  # Z then X (intrinsic): +Y -> +Z
+            [[0, 0, 0], [0, 1, 0], [-2, 1, 0]],  # only the elbow turns 90 about Z
+        ],
+        dtype=float,
+    )
     np.testing.assert_allclose(pos, expected, atol=1e-12)
     # Rz(90) @ Rx(90): the columns are the images of X, Y, Z.
     np.testing.assert_allclose(rot[2, 0], [[0, 0, 1], [1, 0, 0], [0, 1, 0]], atol=1e-12)
@@ -189,8 +193,14 @@ def test_tiny_arm_by_hand(tmp_path):
 def test_any_channel_order_is_intrinsic(order):
     rng = np.random.default_rng(len(order))
     angles = rng.uniform(-180, 180, (20, len(order)))
-    m = BvhMotion.from_frames(["A"], [-1], [[0, 0, 0]], [[f"{a}rotation" for a in order] + ["Xposition"]],
-                              np.concatenate([angles, np.ones((20, 1))], axis=1), 0.01)
+    m = BvhMotion.from_frames(
+        ["A"],
+        [-1],
+        [[0, 0, 0]],
+        [[f"{a}rotation" for a in order] + ["Xposition"]],
+        np.concatenate([angles, np.ones((20, 1))], axis=1),
+        0.01,
+    )
     expected = Rotation.from_euler(order, angles, degrees=True).as_matrix() if order else np.eye(3)
     np.testing.assert_allclose(m.local_rotations[:, 0], np.broadcast_to(expected, (20, 3, 3)), atol=1e-12)
     np.testing.assert_array_equal(m.local_translations[:, 0], np.broadcast_to([1, 0, 0], (20, 3)))
@@ -204,11 +214,13 @@ def test_axis_rotations_are_right_handed():
 
 
 def test_position_channels_on_a_child_and_interleaved(tmp_path):
-    text = TINY.replace("CHANNELS 3 Zrotation Xrotation Yrotation",
-                        "CHANNELS 4 Xrotation Yposition Zrotation Xposition")
+    text = TINY.replace(
+        "CHANNELS 3 Zrotation Xrotation Yrotation", "CHANNELS 4 Xrotation Yposition Zrotation Xposition"
+    )
     text = text.replace("0 0 0 0 0 0 0 0 0\n", "0 0 0 0 0 0 90 0.5 90 2\n", 1)
-    text = re.sub(r"(?m)^(\d [^\n]*)$", lambda mt: mt.group(1) if len(mt.group(1).split()) == 10
-                  else mt.group(1) + " 0", text)
+    text = re.sub(
+        r"(?m)^(\d [^\n]*)$", lambda mt: mt.group(1) if len(mt.group(1).split()) == 10 else mt.group(1) + " 0", text
+    )
     m = read_bvh(tiny_file(tmp_path, text))
     assert m.channels[1] == ["Xrotation", "Yposition", "Zrotation", "Xposition"]
     np.testing.assert_array_equal(m.local_translations[0, 1], [2, 1.5, 0])
@@ -233,14 +245,15 @@ def test_several_roots(tmp_path):
 def test_xsens_style_yxz_file_written_and_read_back(tmp_path):
     names = [j[0] for j in XSENS_JOINTS]
     parents = [-1 if p is None else names.index(p) for _, p, _, _ in XSENS_JOINTS]
-    channels = [["Xposition", "Yposition", "Zposition"] * (j == 0) + ["Yrotation", "Xrotation", "Zrotation"]
-                for j in range(len(names))]
+    channels = [
+        ["Xposition", "Yposition", "Zposition"] * (j == 0) + ["Yrotation", "Xrotation", "Zrotation"]
+        for j in range(len(names))
+    ]
     rng = np.random.default_rng(7)
     T = 60
     frames = np.concatenate([rng.normal(0, 50, (T, 3)), rng.uniform(-180, 180, (T, 3 * len(names)))], axis=1)
     end_sites = {j: np.array(e, float) for j, (_, _, _, e) in enumerate(XSENS_JOINTS) if e is not None}
-    motion = BvhMotion.from_frames(names, parents, [j[2] for j in XSENS_JOINTS], channels, frames, 1 / 60,
-                                   end_sites)
+    motion = BvhMotion.from_frames(names, parents, [j[2] for j in XSENS_JOINTS], channels, frames, 1 / 60, end_sites)
     path = tmp_path / "xsens.bvh"
     write_bvh(path, motion)
     assert path.read_text().count("CHANNELS 3 Yrotation Xrotation Zrotation") == len(names) - 1
@@ -252,9 +265,10 @@ def test_xsens_style_yxz_file_written_and_read_back(tmp_path):
     assert back.frame_time == 1 / 60 and sorted(back.end_sites) == sorted(end_sites)
     assert summarize_bvh(path)["rotation_orders"] == ["YXZ"]
     for j in range(len(names)):
-        angles = frames[:, 3 + 3 * j:6 + 3 * j]
-        np.testing.assert_allclose(back.local_rotations[:, j],
-                                   Rotation.from_euler("YXZ", angles, degrees=True).as_matrix(), atol=1e-12)
+        angles = frames[:, 3 + 3 * j : 6 + 3 * j]
+        np.testing.assert_allclose(
+            back.local_rotations[:, j], Rotation.from_euler("YXZ", angles, degrees=True).as_matrix(), atol=1e-12
+        )
     rot, pos = back.global_transforms()
     head, hips, chest4 = names.index("Head"), 0, names.index("Chest4")
     # Hips -> Head is a chain, so the head's global rotation is the product down the chain.
@@ -269,8 +283,9 @@ def test_xsens_style_yxz_file_written_and_read_back(tmp_path):
 
 def test_from_frames_rejects_inconsistent_pieces():
     with pytest.raises(ValueError, match="depth-first"):
-        BvhMotion.from_frames(["a", "b", "c", "d"], [-1, 0, 0, 1], np.zeros((4, 3)),
-                              [["Xrotation"]] * 4, np.zeros((1, 4)), 0.1)
+        BvhMotion.from_frames(
+            ["a", "b", "c", "d"], [-1, 0, 0, 1], np.zeros((4, 3)), [["Xrotation"]] * 4, np.zeros((1, 4)), 0.1
+        )
     with pytest.raises(ValueError, match="frames must be"):
         BvhMotion.from_frames(["a"], [-1], np.zeros((1, 3)), [["Xrotation"]], np.zeros((1, 2)), 0.1)
     with pytest.raises(ValueError, match="unique"):
@@ -287,13 +302,23 @@ def replace_line(text: str, lineno: int, new: str) -> str:
 
 
 TINY_ERRORS = [  # (edit of TINY, expected line, expected words in the problem)
-    (lambda t: t.replace("Yrotation\n  JOINT", "Wrotation\n  JOINT"), 5, "unknown channel 'Wrotation' in ROOT Shoulder"),
-    (lambda t: t.replace("Zrotation Xrotation Yrotation\n    JOINT", "Zrotation Wrotation Yrotation\n    JOINT"),
-     9, "unknown channel 'Wrotation' in JOINT Elbow"),
+    (
+        lambda t: t.replace("Yrotation\n  JOINT", "Wrotation\n  JOINT"),
+        5,
+        "unknown channel 'Wrotation' in ROOT Shoulder",
+    ),
+    (
+        lambda t: t.replace("Zrotation Xrotation Yrotation\n    JOINT", "Zrotation Wrotation Yrotation\n    JOINT"),
+        9,
+        "unknown channel 'Wrotation' in JOINT Elbow",
+    ),
     (lambda t: t.replace("CHANNELS 3", "CHANNELS 4"), 9, "declares 4 channels but lists 3"),
     (lambda t: t.replace("CHANNELS 3", "CHANNELS x"), 9, "count 'x', not a whole number"),
-    (lambda t: t.replace("Xrotation Yrotation\n    JOINT", "Xrotation Xrotation\n    JOINT"), 9,
-     "channel Xrotation appears twice in JOINT Elbow"),
+    (
+        lambda t: t.replace("Xrotation Yrotation\n    JOINT", "Xrotation Xrotation\n    JOINT"),
+        9,
+        "channel Xrotation appears twice in JOINT Elbow",
+    ),
     (lambda t: t.replace("OFFSET 0 1 0", "OFFSET 0 1"), 8, "OFFSET of JOINT Elbow needs 3 numbers, found 2"),
     (lambda t: t.replace("OFFSET 0 1 0", "OFFSET 0 one 0"), 8, "OFFSET of JOINT Elbow has 'one', not a number"),
     (lambda t: t.replace("OFFSET 0 2 0", "OFFSET 0 nan 0"), 12, "OFFSET of JOINT Wrist is not finite"),
@@ -304,11 +329,15 @@ TINY_ERRORS = [  # (edit of TINY, expected line, expected words in the problem)
     (lambda t: t.replace("HIERARCHY", "HIERARCHIE"), 1, "expected HIERARCHY at the start"),
     (lambda t: t.replace("MOTION", "MOVEMENT"), 20, "expected ROOT or MOTION, found 'MOVEMENT'"),
     (lambda t: t.split("MOTION")[0], 19, "unexpected end of file: no MOTION section"),
-    (lambda t: t[:t.index("JOINT Wrist")] + "JOINT Wrist\n    {\n", 11, "unexpected end of file inside JOINT Wrist"),
-    (lambda t: t[:t.index("End Site") + 20], 14, "unexpected end of file inside End Site of JOINT Wrist"),
-    (lambda t: t.replace("OFFSET 0 1 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n",
-                         "OFFSET 0 1 0\n") .replace("      }\n    }\n", "      }\n    }\n    CHANNELS 1 Xrotation\n", 1),
-     17, "CHANNELS of JOINT Elbow must come before its children"),
+    (lambda t: t[: t.index("JOINT Wrist")] + "JOINT Wrist\n    {\n", 11, "unexpected end of file inside JOINT Wrist"),
+    (lambda t: t[: t.index("End Site") + 20], 14, "unexpected end of file inside End Site of JOINT Wrist"),
+    (
+        lambda t: t.replace("OFFSET 0 1 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n", "OFFSET 0 1 0\n").replace(
+            "      }\n    }\n", "      }\n    }\n    CHANNELS 1 Xrotation\n", 1
+        ),
+        17,
+        "CHANNELS of JOINT Elbow must come before its children",
+    ),
     (lambda t: t.replace("Frame Time: 0.04", "Frame Time: -0.04"), 22, "Frame Time must be positive"),
     (lambda t: t.replace("Frame Time: 0.04", "Frame Time: 0"), 22, "Frame Time must be positive"),
     (lambda t: t.replace("Frame Time: 0.04", "Frame Time: soon"), 22, "Frame Time 'soon' is not a number"),
@@ -335,7 +364,7 @@ def test_malformed_files_name_line_and_element(tmp_path, edit, line, words):
 
 def test_real_file_with_a_short_frame(tmp_path):
     lines = real_file(WALK).read_bytes().split(b"\n")
-    first = next(i for i, l in enumerate(lines) if l.startswith(b"Frame Time")) + 1
+    first = next(i for i, line in enumerate(lines) if line.startswith(b"Frame Time")) + 1
     lines[first + 12] = b" ".join(lines[first + 12].split()[:-1])
     path = tmp_path / "walk.bvh"
     path.write_bytes(b"\n".join(lines))
@@ -367,8 +396,8 @@ def short_walk() -> bytes:
     text = real_file(WALK).read_bytes()
     head, motion = text.split(b"MOTION", 1)
     lines = motion.split(b"\n")
-    at = next(i for i, l in enumerate(lines) if l.startswith(b"Frame Time"))
-    return head + b"MOTION\nFrames: 6\n" + b"\n".join(lines[at:at + 7]) + b"\n"
+    at = next(i for i, line in enumerate(lines) if line.startswith(b"Frame Time"))
+    return head + b"MOTION\nFrames: 6\n" + b"\n".join(lines[at : at + 7]) + b"\n"
 
 
 @pytest.fixture(scope="module")
@@ -384,8 +413,11 @@ def mutations(data: bytes):
         st.tuples(st.just("delete"), pos, st.integers(1, 40)),
         st.tuples(st.just("insert"), pos, st.binary(min_size=1, max_size=8)),
         st.tuples(st.just("replace"), pos, st.binary(min_size=1, max_size=8)),
-        st.tuples(st.just("garbage"), st.integers(0, 10_000),
-                  st.sampled_from([b"x", b"nan", b"-", b"1e999", b"", b"1.2.3", b"{", b"}", b"0x1f", b"\xff"])),
+        st.tuples(
+            st.just("garbage"),
+            st.integers(0, 10_000),
+            st.sampled_from([b"x", b"nan", b"-", b"1e999", b"", b"1.2.3", b"{", b"}", b"0x1f", b"\xff"]),
+        ),
         st.tuples(st.just("dropline"), st.integers(0, 10_000), st.just(b"")),
     )
 
@@ -395,17 +427,17 @@ def apply(data: bytes, op) -> bytes:
     if kind == "truncate":
         return data[:where]
     if kind == "delete":
-        return data[:where] + data[where + what:]
+        return data[:where] + data[where + what :]
     if kind == "insert":
         return data[:where] + what + data[where:]
     if kind == "replace":
-        return data[:where] + what + data[where + len(what):]
+        return data[:where] + what + data[where + len(what) :]
     if kind == "garbage":
         numbers = list(re.finditer(rb"-?\d+(\.\d+)?", data))
         if not numbers:
             return data
         m = numbers[where % len(numbers)]
-        return data[:m.start()] + what + data[m.end():]
+        return data[: m.start()] + what + data[m.end() :]
     lines = data.split(b"\n")
     del lines[where % len(lines)]
     return b"\n".join(lines)

@@ -8,14 +8,34 @@ from scipy.spatial.transform import Rotation
 
 from hps_core.body.skeleton import JOINT_INDEX, JOINT_NAMES
 from hps_core.errors import InputError
-from hps_core.io.hps_txt import (ORDER, TRIPLET_JOINTS, read_hps_pose, read_hps_trans, write_hps_pose,
-                                 write_hps_trans)
+from hps_core.io.hps_txt import ORDER, TRIPLET_JOINTS, read_hps_pose, read_hps_trans, write_hps_pose, write_hps_trans
 
 # The documented file layout, spelled out independently of ORDER.
 FILE_TRIPLETS = (
-    "pelvis", None, "left_hip", "left_knee", "left_ankle", "left_foot", "right_hip", "right_knee",
-    "right_ankle", "right_foot", "spine1", "spine2", "spine3", "left_collar", "left_shoulder", "left_elbow",
-    "left_wrist", "left_hand", "neck", "head", "right_collar", "right_shoulder", "right_elbow", "right_wrist",
+    "pelvis",
+    None,
+    "left_hip",
+    "left_knee",
+    "left_ankle",
+    "left_foot",
+    "right_hip",
+    "right_knee",
+    "right_ankle",
+    "right_foot",
+    "spine1",
+    "spine2",
+    "spine3",
+    "left_collar",
+    "left_shoulder",
+    "left_elbow",
+    "left_wrist",
+    "left_hand",
+    "neck",
+    "head",
+    "right_collar",
+    "right_shoulder",
+    "right_elbow",
+    "right_wrist",
     "right_hand",
 )
 
@@ -85,10 +105,13 @@ def test_unity_y_turn_on_the_left_knee(tmp_path):
     np.testing.assert_allclose(pose, expected, atol=1e-12)
 
 
-@pytest.mark.parametrize("angles,expected", [
-    ((90, 0, 0), [np.pi / 2, 0, 0]),   # X is kept by the mirror and by Y up -> Z up
-    ((0, 0, 90), [0, np.pi / 2, 0]),   # mirrored to -90 about Z (Y up), which becomes +90 about +Y (Z up)
-])
+@pytest.mark.parametrize(
+    "angles,expected",
+    [
+        ((90, 0, 0), [np.pi / 2, 0, 0]),  # X is kept by the mirror and by Y up -> Z up
+        ((0, 0, 90), [0, np.pi / 2, 0]),  # mirrored to -90 about Z (Y up), which becomes +90 about +Y (Z up)
+    ],
+)
 def test_single_axis_answers(tmp_path, angles, expected):
     pose = read_hps_pose(write_rows(tmp_path / "s_pose.txt", unity_rows({0: angles})))
     np.testing.assert_allclose(pose[0, 0], expected, atol=1e-12)
@@ -201,16 +224,16 @@ def test_fuzzed_pose_file_reads_or_raises_input_error(pose_bytes, fuzz_dir, data
         if kind == "truncate":
             mutated = mutated[:where]
         elif kind == "delete":
-            mutated = mutated[:where] + mutated[where + data.draw(st.integers(1, 20)):]
+            mutated = mutated[:where] + mutated[where + data.draw(st.integers(1, 20)) :]
         elif kind in ("insert", "replace"):
             blob = data.draw(st.binary(min_size=1, max_size=6))
-            mutated = mutated[:where] + blob + mutated[where + (len(blob) if kind == "replace" else 0):]
+            mutated = mutated[:where] + blob + mutated[where + (len(blob) if kind == "replace" else 0) :]
         elif kind == "garbage":
             numbers = list(re.finditer(rb"-?\d+(\.\d+)?(e-?\d+)?", mutated))
             if numbers:
                 m = numbers[where % len(numbers)]
                 junk = data.draw(st.sampled_from([b"x", b"nan", b"inf", b"1e999", b"", b"--1", b"\xff", b"1,5"]))
-                mutated = mutated[:m.start()] + junk + mutated[m.end():]
+                mutated = mutated[: m.start()] + junk + mutated[m.end() :]
         else:
             lines = mutated.split(b"\n")
             del lines[where % len(lines)]

@@ -8,26 +8,65 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT, real_file
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import ROOT, real_file
 from hps_core.errors import InputError
-from hps_core.io.mvnx import (LEG_SEGMENTS, MvnxRecording, _numbers, _parse_fixed_point, _strict_numbers,
-                              format_mvnx_summary, infer_configuration, read_mvnx, summarize_mvnx, write_mvnx)
+from hps_core.io.mvnx import (
+    LEG_SEGMENTS,
+    MvnxRecording,
+    _numbers,
+    _parse_fixed_point,
+    _strict_numbers,
+    format_mvnx_summary,
+    infer_configuration,
+    read_mvnx,
+    summarize_mvnx,
+    write_mvnx,
+)
 
 MERI = "xsens_mvnx_full_body/Meri-020.mvnx"
 
-SEGMENTS = ["Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head",
-            "RightShoulder", "RightUpperArm", "RightForeArm", "RightHand",
-            "LeftShoulder", "LeftUpperArm", "LeftForeArm", "LeftHand",
-            "RightUpperLeg", "RightLowerLeg", "RightFoot", "RightToe",
-            "LeftUpperLeg", "LeftLowerLeg", "LeftFoot", "LeftToe"]
+SEGMENTS = [
+    "Pelvis",
+    "L5",
+    "L3",
+    "T12",
+    "T8",
+    "Neck",
+    "Head",
+    "RightShoulder",
+    "RightUpperArm",
+    "RightForeArm",
+    "RightHand",
+    "LeftShoulder",
+    "LeftUpperArm",
+    "LeftForeArm",
+    "LeftHand",
+    "RightUpperLeg",
+    "RightLowerLeg",
+    "RightFoot",
+    "RightToe",
+    "LeftUpperLeg",
+    "LeftLowerLeg",
+    "LeftFoot",
+    "LeftToe",
+]
 SHAPES = {  # channel -> shape per frame in the real file
-    "orientation": (23, 4), "position": (23, 3), "velocity": (23, 3), "acceleration": (23, 3),
-    "angularVelocity": (23, 3), "angularAcceleration": (23, 3),
-    "sensorAcceleration": (17, 3), "sensorAngularVelocity": (17, 3), "sensorMagneticField": (17, 3),
-    "sensorOrientation": (17, 4), "jointAngle": (22, 3), "jointAngleXZY": (22, 3), "centerOfMass": (3,),
+    "orientation": (23, 4),
+    "position": (23, 3),
+    "velocity": (23, 3),
+    "acceleration": (23, 3),
+    "angularVelocity": (23, 3),
+    "angularAcceleration": (23, 3),
+    "sensorAcceleration": (17, 3),
+    "sensorAngularVelocity": (17, 3),
+    "sensorMagneticField": (17, 3),
+    "sensorOrientation": (17, 4),
+    "jointAngle": (22, 3),
+    "jointAngleXZY": (22, 3),
+    "centerOfMass": (3,),
 }
 
 
@@ -116,9 +155,14 @@ def test_real_file_calibration(meri):
     assert npose.type == "npose"
     # In the N-pose the arms hang down: every segment is at identity except the arms, the upper
     # arms turned 90 degrees about the forward axis and the forearms and hands as well about Z.
-    arms = {"RightUpperArm": [0.707107, -0.707107, 0, 0], "RightForeArm": [0.5, -0.5, 0.5, 0.5],
-            "RightHand": [0.5, -0.5, 0.5, 0.5], "LeftUpperArm": [0.707107, 0.707107, 0, 0],
-            "LeftForeArm": [0.5, 0.5, 0.5, -0.5], "LeftHand": [0.5, 0.5, 0.5, -0.5]}
+    arms = {
+        "RightUpperArm": [0.707107, -0.707107, 0, 0],
+        "RightForeArm": [0.5, -0.5, 0.5, 0.5],
+        "RightHand": [0.5, -0.5, 0.5, 0.5],
+        "LeftUpperArm": [0.707107, 0.707107, 0, 0],
+        "LeftForeArm": [0.5, 0.5, 0.5, -0.5],
+        "LeftHand": [0.5, 0.5, 0.5, -0.5],
+    }
     expected = np.array([arms.get(s, [1.0, 0, 0, 0]) for s in SEGMENTS])
     np.testing.assert_array_equal(npose.orientation, expected)
     np.testing.assert_array_equal(npose.position[0], [0.0, 0.0, 0.915696])
@@ -145,10 +189,21 @@ def test_channels_restriction_gives_only_those_and_the_same_values(meri, meri_pa
 def test_summary(meri_path):
     summary = summarize_mvnx(meri_path)
     assert summary == {
-        "file": str(meri_path), "format": "MVNX", "version": "3", "mvn_version": "4.2.4",
-        "configuration": "FullBody", "frame_rate": 240.0, "frames": 4, "duration_s": 4 / 240,
-        "segments": 23, "segment_names": SEGMENTS, "sensors": 17, "joints": 22,
-        "channels": list(SHAPES), "calibration": ["npose", "tpose"], "foot_contacts": False,
+        "file": str(meri_path),
+        "format": "MVNX",
+        "version": "3",
+        "mvn_version": "4.2.4",
+        "configuration": "FullBody",
+        "frame_rate": 240.0,
+        "frames": 4,
+        "duration_s": 4 / 240,
+        "segments": 23,
+        "segment_names": SEGMENTS,
+        "sensors": 17,
+        "joints": 22,
+        "channels": list(SHAPES),
+        "calibration": ["npose", "tpose"],
+        "foot_contacts": False,
     }
     json.dumps(summary)  # what `hps inspect --json` prints
     text = format_mvnx_summary(summary)
@@ -191,21 +246,37 @@ def upper_body(rec: MvnxRecording) -> MvnxRecording:
     legs = set(LEG_SEGMENTS)
     seg = [i for i, s in enumerate(rec.segment_names) if s not in legs]
     sen = [i for i, s in enumerate(rec.sensor_names) if s not in legs]
-    joi = [i for i, j in enumerate(rec.joint_names)
-           if not any(j.startswith(f"j{side}{part}") for side in ("Left", "Right")
-                      for part in ("Hip", "Knee", "Ankle", "BallFoot"))]
+    joi = [
+        i
+        for i, j in enumerate(rec.joint_names)
+        if not any(
+            j.startswith(f"j{side}{part}")
+            for side in ("Left", "Right")
+            for part in ("Hip", "Knee", "Ankle", "BallFoot")
+        )
+    ]
     pick = {"segments": seg, "sensors": sen, "joints": joi}
-    groups = {name: ("segments" if shape[0] == 23 else "sensors" if shape[0] == 17 else "joints")
-              for name, shape in SHAPES.items() if len(shape) == 2}
+    groups = {
+        name: ("segments" if shape[0] == 23 else "sensors" if shape[0] == 17 else "joints")
+        for name, shape in SHAPES.items()
+        if len(shape) == 2
+    }
     channels = {name: (v[:, pick[groups[name]]] if name in groups else v) for name, v in rec.channels.items()}
-    calibration = {k: replace(p, orientation=p.orientation[seg], position=p.position[seg])
-                   for k, p in rec.calibration.items()}
+    calibration = {
+        k: replace(p, orientation=p.orientation[seg], position=p.position[seg]) for k, p in rec.calibration.items()
+    }
     segments = [rec.segment_names[i] for i in seg]
-    return replace(rec, configuration="UpperBody", segment_names=segments,
-                   sensor_names=[rec.sensor_names[i] for i in sen], joint_names=[rec.joint_names[i] for i in joi],
-                   points={s: rec.points[s] for s in segments}, calibration=calibration, channels=channels,
-                   joint_connectors={j: c for j, c in rec.joint_connectors.items()
-                                     if j in {rec.joint_names[i] for i in joi}})
+    return replace(
+        rec,
+        configuration="UpperBody",
+        segment_names=segments,
+        sensor_names=[rec.sensor_names[i] for i in sen],
+        joint_names=[rec.joint_names[i] for i in joi],
+        points={s: rec.points[s] for s in segments},
+        calibration=calibration,
+        channels=channels,
+        joint_connectors={j: c for j, c in rec.joint_connectors.items() if j in {rec.joint_names[i] for i in joi}},
+    )
 
 
 def test_upper_body_v4(meri, tmp_path):
@@ -236,8 +307,12 @@ def test_full_body_v4_with_foot_contacts(meri, tmp_path):
     channels["sensorFreeAcceleration"] = np.round(rng.normal(size=(4, 17, 3)), 6)
     # MVN 2019+ writes the centre of mass with its velocity and acceleration: 9 values.
     channels["centerOfMass"] = np.round(rng.normal(size=(4, 9)), 6)
-    rec = replace(meri, channels=channels, configuration="FullBody",
-                  subject_attributes={**meri.subject_attributes, "recDateMSecsSinceEpoch": "1478188786272"})
+    rec = replace(
+        meri,
+        channels=channels,
+        configuration="FullBody",
+        subject_attributes={**meri.subject_attributes, "recDateMSecsSinceEpoch": "1478188786272"},
+    )
     out = tmp_path / "full.mvnx"
     write_mvnx(out, rec, version="4")
     text = out.read_text(encoding="utf-8")
@@ -254,8 +329,8 @@ def test_full_body_v4_with_foot_contacts(meri, tmp_path):
     assert_same_recording(rec, back)
     # MVN's channel order within a frame, foot contacts after the segment kinematics.
     first_frame = text.index('type="normal"')
-    names = re.findall(r"<(\w+)>", text[first_frame:text.index("</frame>", first_frame)])
-    assert names[names.index("angularAcceleration") + 1:][:2] == ["footContacts", "sensorFreeAcceleration"]
+    names = re.findall(r"<(\w+)>", text[first_frame : text.index("</frame>", first_frame)])
+    assert names[names.index("angularAcceleration") + 1 :][:2] == ["footContacts", "sensorFreeAcceleration"]
     assert summarize_mvnx(out)["foot_contacts"] is True
 
 
@@ -263,10 +338,20 @@ def test_synthetic_recording_gets_timecodes_and_stamps(meri, tmp_path):
     frames = 300
     rate = 60.0
     time_ms = np.floor(np.arange(frames) * 1000 / rate)
-    channels = {"orientation": np.tile(meri.channels["orientation"][:1], (frames, 1, 1)),
-                "position": np.tile(meri.channels["position"][:1], (frames, 1, 1))}
-    rec = replace(meri, frame_rate=rate, time_ms=time_ms, index=np.arange(frames), timecode=[""] * frames,
-                  ms=None, channels=channels, subject_attributes={"recDateMSecsSinceEpoch": "1000"})
+    channels = {
+        "orientation": np.tile(meri.channels["orientation"][:1], (frames, 1, 1)),
+        "position": np.tile(meri.channels["position"][:1], (frames, 1, 1)),
+    }
+    rec = replace(
+        meri,
+        frame_rate=rate,
+        time_ms=time_ms,
+        index=np.arange(frames),
+        timecode=[""] * frames,
+        ms=None,
+        channels=channels,
+        subject_attributes={"recDateMSecsSinceEpoch": "1000"},
+    )
     out = tmp_path / "synthetic.mvnx"
     write_mvnx(out, rec)
     back = read_mvnx(out)
@@ -346,9 +431,11 @@ def test_wrong_root_and_namespace(meri_text, tmp_path):
 
 def test_missing_or_bad_frame_rate(meri_text, tmp_path):
     line = line_of(meri_text, "<subject ")
-    for attr, problem in (('frameRate="240" ', "no frameRate attribute"),
-                          ('frameRate="fast" ', "frameRate 'fast' is not a number"),
-                          ('frameRate="0" ', "frameRate '0' is not a positive frame rate")):
+    for attr, problem in (
+        ('frameRate="240" ', "no frameRate attribute"),
+        ('frameRate="fast" ', "frameRate 'fast' is not a number"),
+        ('frameRate="0" ', "frameRate '0' is not a positive frame rate"),
+    ):
         text = meri_text.replace('frameRate="240" ', "" if "no " in problem else attr, 1)
         path = write(tmp_path, text)
         with pytest.raises(InputError) as err:
@@ -359,7 +446,7 @@ def test_missing_or_bad_frame_rate(meri_text, tmp_path):
 def replace_in_last_frame(text: str, old: str, new: str) -> str:
     start = last_frame(text)
     at = text.index(old, start)
-    return text[:at] + new + text[at + len(old):]
+    return text[:at] + new + text[at + len(old) :]
 
 
 def test_wrong_count_names_element_frame_and_layout(meri_text, tmp_path):
@@ -419,8 +506,12 @@ def test_frames_before_segments(meri_text, tmp_path):
     seg_start = meri_text.index("        <segments>")
     frames_start = meri_text.index("        <frames")
     frames_end = meri_text.index("</frames>") + len("</frames>\n")
-    text = (meri_text[:seg_start] + meri_text[frames_start:frames_end] + meri_text[seg_start:frames_start]
-            + meri_text[frames_end:])
+    text = (
+        meri_text[:seg_start]
+        + meri_text[frames_start:frames_end]
+        + meri_text[seg_start:frames_start]
+        + meri_text[frames_end:]
+    )
     path = write(tmp_path, text)
     with pytest.raises(InputError, match="comes before <segments>") as err:
         read_mvnx(path)
@@ -496,7 +587,7 @@ def test_block_conversion_is_exact_or_declines(data):
     n, size = data.draw(st.integers(1, 6)), data.draw(st.integers(1, 8))
     decimals = data.draw(st.integers(1, 9))
     values = data.draw(st.lists(st.floats(-1e5, 1e5), min_size=n * size, max_size=n * size))
-    texts = [" ".join(f"{v:.{decimals}f}" for v in values[i * size:(i + 1) * size]) for i in range(n)]
+    texts = [" ".join(f"{v:.{decimals}f}" for v in values[i * size : (i + 1) * size]) for i in range(n)]
     got = _parse_fixed_point(texts, size)
     want = reference_rows(texts, size)
     assert got is not None  # MVN's layout: the fast path must take it
@@ -506,7 +597,9 @@ def test_block_conversion_is_exact_or_declines(data):
     i = data.draw(st.integers(0, n - 1))
     if texts[i]:
         at = data.draw(st.integers(0, len(texts[i]) - 1))
-        texts[i] = texts[i][:at] + data.draw(st.sampled_from(list("0123456789.- e,\t+") + ["", "  "])) + texts[i][at + 1:]
+        texts[i] = (
+            texts[i][:at] + data.draw(st.sampled_from(list("0123456789.- e,\t+") + ["", "  "])) + texts[i][at + 1 :]
+        )
         got = _parse_fixed_point(texts, size)
         if got is not None:
             want = reference_rows(texts, size)
@@ -517,6 +610,7 @@ def test_block_conversion_is_exact_or_declines(data):
 
 def test_other_number_layouts_read_the_same(meri, meri_text, tmp_path):
     """Exponents, tabs and line breaks are not MVN's layout; the slow path reads them alike."""
+
     def relayout(match):
         values = np.fromstring(match.group(2), sep=" ")
         return f"<{match.group(1)}>\n\t" + "\t ".join(f"{v:.10e}" for v in values) + f"\n</{match.group(1)}>"
@@ -531,8 +625,27 @@ def test_other_number_layouts_read_the_same(meri, meri_text, tmp_path):
 
 # --------------------------------------------------------------------------- fuzzing
 
-GARBAGE = ["abc", "", " ", "1e999", "nan", "-", "1.2.3", "0x10", "\u0663", "9" * 40, "1,5", "&amp;", "<", "]]>",
-           "&#0;", "\u00a0", "1_0", "-inf", "99999999999999999999999"]
+GARBAGE = [
+    "abc",
+    "",
+    " ",
+    "1e999",
+    "nan",
+    "-",
+    "1.2.3",
+    "0x10",
+    "\u0663",
+    "9" * 40,
+    "1,5",
+    "&amp;",
+    "<",
+    "]]>",
+    "&#0;",
+    "\u00a0",
+    "1_0",
+    "-inf",
+    "99999999999999999999999",
+]
 
 
 def mutate(data: bytes, draw) -> bytes:
@@ -544,9 +657,9 @@ def mutate(data: bytes, draw) -> bytes:
         if kind == "truncate":
             data = data[:at]
         elif kind == "flip":
-            data = data[:at] + bytes([draw(st.integers(0, 255))]) + data[at + 1:]
+            data = data[:at] + bytes([draw(st.integers(0, 255))]) + data[at + 1 :]
         elif kind == "delete":
-            data = data[:at] + data[at + draw(st.integers(1, 64)):]
+            data = data[:at] + data[at + draw(st.integers(1, 64)) :]
         elif kind == "insert":
             data = data[:at] + draw(st.binary(min_size=1, max_size=16)) + data[at:]
         else:
@@ -557,8 +670,12 @@ def mutate(data: bytes, draw) -> bytes:
     return data
 
 
-@settings(max_examples=150, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=150,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(st.data())
 def test_fuzz_damaged_files_raise_input_error_only(data):
     original = real_file(MERI).read_bytes()
@@ -605,7 +722,9 @@ def tile_frames(text: str, frames: int) -> str:
     assert len(blocks) == 4
     body = "".join(
         f'            <frame time="{i * 1000 // 240}" index="{i}" tc="00:00:00:000" ms="{i}" type="normal">\n'
-        f"{blocks[i % 4]}            </frame>\n" for i in range(frames))
+        f"{blocks[i % 4]}            </frame>\n"
+        for i in range(frames)
+    )
     return text[:start] + body + text[end:]
 
 
@@ -615,15 +734,18 @@ def test_long_file_streams_in_bounded_memory(meri, meri_text, tmp_path):
     path = write(tmp_path, tile_frames(meri_text, frames), "long.mvnx")
     size = path.stat().st_size
     assert size > 95e6
-    run = subprocess.run([sys.executable, "-c", MEMORY_PROBE, str(path)], capture_output=True, text=True,
-                         cwd=ROOT, timeout=300)
+    run = subprocess.run(
+        [sys.executable, "-c", MEMORY_PROBE, str(path)], capture_output=True, text=True, cwd=ROOT, timeout=300
+    )
     assert run.returncode == 0, run.stderr
     count, grown, output, last_z = run.stdout.split()
     assert int(count) == frames
     assert float(last_z) == meri.channels["position"][(frames - 1) % 4, 0, 2]
     # Holding the document would cost several times its size; streaming costs the output
     # arrays (15 MB here) and a block of frames.
-    assert int(grown) < int(output) + 40e6, f"peak memory grew by {int(grown) / 1e6:.0f} MB for a {size / 1e6:.0f} MB file"
+    assert int(grown) < int(output) + 40e6, (
+        f"peak memory grew by {int(grown) / 1e6:.0f} MB for a {size / 1e6:.0f} MB file"
+    )
     full = read_mvnx(path, channels=["orientation"])
     np.testing.assert_array_equal(full.channels["orientation"][4:8], meri.channels["orientation"])
     np.testing.assert_array_equal(full.index, np.arange(frames))

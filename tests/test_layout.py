@@ -1,4 +1,5 @@
 """The package layout the design fixes: a bpy-free core, a valid Blender extension."""
+
 import importlib.util
 import re
 import subprocess
@@ -11,16 +12,21 @@ BPY_IMPORT = re.compile(r"^\s*(import\s+bpy\b|from\s+bpy\b|import\s+mathutils\b|
 
 
 def test_core_source_never_imports_bpy():
-    offenders = [str(p.relative_to(ROOT)) for p in (ROOT / "hps_core").rglob("*.py")
-                 if BPY_IMPORT.search(p.read_text(encoding="utf-8"))]
+    offenders = [
+        str(p.relative_to(ROOT))
+        for p in (ROOT / "hps_core").rglob("*.py")
+        if BPY_IMPORT.search(p.read_text(encoding="utf-8"))
+    ]
     assert offenders == []
 
 
 def test_core_imports_with_bpy_unavailable():
     # bpy set to None in sys.modules makes any `import bpy` raise ImportError.
-    code = ("import sys, pkgutil, importlib; sys.modules['bpy'] = None; import hps_core; "
-            "[importlib.import_module(m.name) for m in pkgutil.walk_packages(hps_core.__path__, 'hps_core.')]; "
-            "print('ok')")
+    code = (
+        "import sys, pkgutil, importlib; sys.modules['bpy'] = None; import hps_core; "
+        "[importlib.import_module(m.name) for m in pkgutil.walk_packages(hps_core.__path__, 'hps_core.')]; "
+        "print('ok')"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "ok"
@@ -35,8 +41,9 @@ def _blender_ext_cli() -> Path:
 
 
 def test_manifest_passes_blenders_validator():
-    result = subprocess.run([sys.executable, str(_blender_ext_cli()), "validate", str(ROOT)],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, str(_blender_ext_cli()), "validate", str(ROOT)], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     assert "Success" in result.stdout
 
@@ -48,8 +55,9 @@ def test_validator_rejects_a_broken_manifest(tmp_path):
     (broken / "__init__.py").write_text("")
     text = (ROOT / "blender_manifest.toml").read_text()
     (broken / "blender_manifest.toml").write_text(text.replace('blender_version_min = "4.2.0"', ""))
-    result = subprocess.run([sys.executable, str(_blender_ext_cli()), "validate", str(broken)],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, str(_blender_ext_cli()), "validate", str(broken)], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode != 0
 
 
@@ -82,8 +90,10 @@ def test_every_registered_blender_class_and_operator_has_the_prefix():
 
 def test_extension_modules_import_only_bpy_at_the_top():
     # Heavy modules (numpy, torch, hps_core) load inside operators, not at registration.
-    code = ("import sys, bpy, hps_blender; hps_blender.register(); "
-            "print(sorted(m for m in ('numpy', 'torch', 'hps_core', 'scipy') if m in sys.modules))")
+    code = (
+        "import sys, bpy, hps_blender; hps_blender.register(); "
+        "print(sorted(m for m in ('numpy', 'torch', 'hps_core', 'scipy') if m in sys.modules))"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "torch" not in result.stdout and "hps_core" not in result.stdout, result.stdout
@@ -91,18 +101,31 @@ def test_extension_modules_import_only_bpy_at_the_top():
 
 # What Blender's side imports from the core: it must load in a Blender whose Python has
 # numpy and nothing else (tests/test_blender_zip.py checks the whole extension there).
-BLENDER_FACING = ("hps_core.body", "hps_core.body.anny_model", "hps_core.body.vertex_sets", "hps_core.geometry.camera",
-                  "hps_core.capture", "hps_core.config", "hps_core.errors", "hps_core.outputs", "hps_core.render.playback",
-                  "hps_core.geometry.rotations", "hps_core.geometry.scene_field", "hps_core.geometry.scene_io")
+BLENDER_FACING = (
+    "hps_core.body",
+    "hps_core.body.anny_model",
+    "hps_core.body.vertex_sets",
+    "hps_core.geometry.camera",
+    "hps_core.capture",
+    "hps_core.config",
+    "hps_core.errors",
+    "hps_core.outputs",
+    "hps_core.render.playback",
+    "hps_core.geometry.rotations",
+    "hps_core.geometry.scene_field",
+    "hps_core.geometry.scene_io",
+)
 
 
 def test_blender_facing_core_modules_import_with_numpy_only():
-    code = ("import sys, importlib\n"
-            "for name in ('torch', 'roma', 'scipy', 'cv2', 'pycolmap', 'anny', 'h5py', 'av', 'sklearn'):\n"
-            "    sys.modules[name] = None\n"
-            f"for name in {BLENDER_FACING!r}:\n"
-            "    importlib.import_module(name)\n"
-            "print('ok')\n")
+    code = (
+        "import sys, importlib\n"
+        "for name in ('torch', 'roma', 'scipy', 'cv2', 'pycolmap', 'anny', 'h5py', 'av', 'sklearn'):\n"
+        "    sys.modules[name] = None\n"
+        f"for name in {BLENDER_FACING!r}:\n"
+        "    importlib.import_module(name)\n"
+        "print('ok')\n"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "ok"
@@ -123,8 +146,9 @@ def test_manifest_and_pyproject_agree(tmp_path):
     assert wheels["hps_core"] == tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     manifest = tomllib.loads((ROOT / "blender_manifest.toml").read_text())
     assert manifest["platforms"] == ["linux-x64"] and "files" in manifest["permissions"]
-    (tmp_path / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text().replace(
-        'version = "0.1.0"', 'version = "0.2.0"'))
+    (tmp_path / "pyproject.toml").write_text(
+        (ROOT / "pyproject.toml").read_text().replace('version = "0.1.0"', 'version = "0.2.0"')
+    )
     (tmp_path / "blender_manifest.toml").write_text((ROOT / "blender_manifest.toml").read_text())
     try:
         builder.manifest_wheels(tmp_path)
@@ -134,6 +158,7 @@ def test_manifest_and_pyproject_agree(tmp_path):
 
 
 # ---------------------------------------------------------------- the core's own structure
+
 
 def _core_modules() -> dict[str, Path]:
     modules = {}
@@ -204,8 +229,11 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 
 def test_core_never_names_the_blender_package():
-    offenders = [str(p.relative_to(ROOT)) for p in (ROOT / "hps_core").rglob("*.py")
-                 if "hps_blender" in p.read_text(encoding="utf-8")]
+    offenders = [
+        str(p.relative_to(ROOT))
+        for p in (ROOT / "hps_core").rglob("*.py")
+        if "hps_blender" in p.read_text(encoding="utf-8")
+    ]
     assert offenders == []
 
 
@@ -222,10 +250,18 @@ def test_the_cycle_check_can_fail():
 
 def test_stages_are_leaves():
     graph = _import_graph()
-    offenders = {name: sorted(d for d in deps if d.startswith("hps_core.stages."))
-                 for name, deps in graph.items() if name.startswith("hps_core.stages.")}
+    offenders = {
+        name: sorted(d for d in deps if d.startswith("hps_core.stages."))
+        for name, deps in graph.items()
+        if name.startswith("hps_core.stages.")
+    }
     assert {k: v for k, v in offenders.items() if v} == {}
     # Only the CLI and the workflows that chain stages import them.
-    users = sorted(name for name, deps in graph.items() if any(d.startswith("hps_core.stages.") for d in deps)
-                   and not name.startswith(("hps_core.stages", "hps_core.workflows")) and name != "hps_core.cli")
+    users = sorted(
+        name
+        for name, deps in graph.items()
+        if any(d.startswith("hps_core.stages.") for d in deps)
+        and not name.startswith(("hps_core.stages", "hps_core.workflows"))
+        and name != "hps_core.cli"
+    )
     assert users == []

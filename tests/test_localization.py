@@ -1,16 +1,17 @@
 """`hps map` and `hps localize`: the database of a synthetic capture in scan, COLMAP and
 SfM modes, and localization of rendered frames against their true poses."""
+
 import json
 import shutil
 
 import h5py
 import numpy as np
 import pytest
-
 from conftest import run_hps
+
 from hps_core.geometry.camera import Camera, pose_from_json
-from hps_core.localization.database import FeatureDatabase
 from hps_core.geometry.rotations import matrix_to_wxyz
+from hps_core.localization.database import FeatureDatabase
 from hps_core.synth.queries import localization_errors, near_database_queries
 
 pytestmark = pytest.mark.slow
@@ -31,8 +32,18 @@ def queries(tmp_path_factory, tiny_capture):
 
 
 def _localize_images(db, queries, out, *extra):
-    return run_hps("localize", "--db", str(db), "--camera", str(queries / "query_camera.json"),
-                   "--images", str(queries / "images"), "--out", str(out), *extra)
+    return run_hps(
+        "localize",
+        "--db",
+        str(db),
+        "--camera",
+        str(queries / "query_camera.json"),
+        "--images",
+        str(queries / "images"),
+        "--out",
+        str(out),
+        *extra,
+    )
 
 
 def test_scan_database_points_lie_on_the_scan(mapped):
@@ -67,9 +78,15 @@ def test_map_reruns_are_incremental(mapped, tmp_path):
     shutil.copy(mapped / "work" / "database.h5", tmp_path / "db.h5")
     photo = sorted((tmp_path / "database" / "images").iterdir())[3]
     photo.write_bytes(photo.read_bytes())  # a newer photo: recomputed; the others are reused
-    summary = map_scan(mapped / "scene" / "scan.ply", tmp_path / "database" / "images",
-                       tmp_path / "database" / "cameras.json", tmp_path / "database" / "poses.json",
-                       tmp_path / "db.h5", MapSection(), log=lambda *_: None)
+    summary = map_scan(
+        mapped / "scene" / "scan.ply",
+        tmp_path / "database" / "images",
+        tmp_path / "database" / "cameras.json",
+        tmp_path / "database" / "poses.json",
+        tmp_path / "db.h5",
+        MapSection(),
+        log=lambda *_: None,
+    )
     assert summary["reused"] == summary["images"] - 1
     again = FeatureDatabase.load(tmp_path / "db.h5")
     first = FeatureDatabase.load(mapped / "work" / "database.h5")
@@ -101,16 +118,18 @@ def test_localize_near_database_photos(mapped, queries, tmp_path):
 
 def test_localize_every_and_range(mapped, queries, tmp_path):
     out = tmp_path / "loc.json"
-    result = _localize_images(mapped / "work" / "database.h5", queries, out, "--every", "3", "--first", "2",
-                              "--last", "11", "--workers", "2")
+    result = _localize_images(
+        mapped / "work" / "database.h5", queries, out, "--every", "3", "--first", "2", "--last", "11", "--workers", "2"
+    )
     assert result.returncode == 0, result.stderr
     assert sorted(json.loads(out.read_text())) == ["q002", "q005", "q008", "q011"]
 
 
 def test_min_inlier_ratio_rejects_with_a_reason(mapped, queries, tmp_path):
     out = tmp_path / "loc.json"
-    result = _localize_images(mapped / "work" / "database.h5", queries, out, "--last", "3",
-                              "--set", "localize.min_inlier_ratio=0.99")
+    result = _localize_images(
+        mapped / "work" / "database.h5", queries, out, "--last", "3", "--set", "localize.min_inlier_ratio=0.99"
+    )
     assert result.returncode == 0, result.stderr
     assert all(v is None for v in json.loads(out.read_text()).values())
     stats = json.loads((tmp_path / "loc_stats.json").read_text())["frames"]
@@ -190,11 +209,23 @@ def test_colmap_mode_triangulates_with_the_model_poses(tiny_capture, tmp_path):
             shutil.copy(db_dir / "images" / name, images / name)
     cams = json.loads((db_dir / "cameras.json").read_text())
     Camera(**cams["front"]).save(tmp_path / "front.json")
-    result = run_hps("localize", "--db", str(db), "--camera", str(tmp_path / "front.json"), "--images", str(images),
-                     "--out", str(tmp_path / "loc.json"), "--min-inliers", "15")
+    result = run_hps(
+        "localize",
+        "--db",
+        str(db),
+        "--camera",
+        str(tmp_path / "front.json"),
+        "--images",
+        str(images),
+        "--out",
+        str(tmp_path / "loc.json"),
+        "--min-inliers",
+        "15",
+    )
     assert result.returncode == 0, result.stderr
-    errors = localization_errors(json.loads((tmp_path / "loc.json").read_text()),
-                                 {n[:-4]: p for n, p in poses.items() if n.startswith("front_")})
+    errors = localization_errors(
+        json.loads((tmp_path / "loc.json").read_text()), {n[:-4]: p for n, p in poses.items() if n.startswith("front_")}
+    )
     assert errors["localized_fraction"] >= 0.75 and errors["position_median_m"] < 0.02, errors
     assert errors["rotation_median_deg"] < 0.3, errors
 
@@ -226,8 +257,17 @@ def test_sfm_mode_matches_the_true_poses_up_to_a_similarity(tiny_capture, tmp_pa
     assert np.median(dp) < 0.02 * extent and np.median(dr) < 1.0, (np.median(dp), np.median(dr))
 
     out = tmp_path / "loc.json"
-    result = run_hps("localize", "--db", str(db), "--camera", str(tmp_path / "query" / "query_camera.json"),
-                     "--images", str(tmp_path / "query" / "images"), "--out", str(out))
+    result = run_hps(
+        "localize",
+        "--db",
+        str(db),
+        "--camera",
+        str(tmp_path / "query" / "query_camera.json"),
+        "--images",
+        str(tmp_path / "query" / "images"),
+        "--out",
+        str(out),
+    )
     assert result.returncode == 0, result.stderr
     found = {k: v for k, v in json.loads(out.read_text()).items() if v is not None}
     assert len(found) >= 6
@@ -251,17 +291,36 @@ def test_bad_inputs_exit_2_and_write_nothing(mapped, queries, tmp_path):
     assert result.returncode == 2 and "not an HPS localization database" in result.stderr
     # A camera.json of another size than the frames: named, and nothing written.
     Camera("PINHOLE", 640, 480, [500, 500, 320, 240]).save(tmp_path / "wrong.json")
-    result = run_hps("localize", "--db", str(mapped / "work" / "database.h5"), "--camera", str(tmp_path / "wrong.json"),
-                     "--images", str(queries / "images"), "--out", str(out))
+    result = run_hps(
+        "localize",
+        "--db",
+        str(mapped / "work" / "database.h5"),
+        "--camera",
+        str(tmp_path / "wrong.json"),
+        "--images",
+        str(queries / "images"),
+        "--out",
+        str(out),
+    )
     assert result.returncode == 2 and "wrong.json is 640x480" in result.stderr and not out.exists()
     db_dir = mapped / "scene" / "database"
     poses = json.loads((db_dir / "poses.json").read_text())
     first = sorted(poses)[0]
     poses[first]["camera"] = "nonexistent"
     (tmp_path / "poses.json").write_text(json.dumps(poses))
-    result = run_hps("map", "--scan", str(mapped / "scene" / "scan.ply"), "--images", str(db_dir / "images"),
-                     "--cameras", str(db_dir / "cameras.json"), "--poses", str(tmp_path / "poses.json"),
-                     "--out", str(tmp_path / "db.h5"))
+    result = run_hps(
+        "map",
+        "--scan",
+        str(mapped / "scene" / "scan.ply"),
+        "--images",
+        str(db_dir / "images"),
+        "--cameras",
+        str(db_dir / "cameras.json"),
+        "--poses",
+        str(tmp_path / "poses.json"),
+        "--out",
+        str(tmp_path / "db.h5"),
+    )
     assert result.returncode == 2 and "nonexistent" in result.stderr and not (tmp_path / "db.h5").exists()
     result = run_hps("map", "--sfm", "--images", str(tmp_path / "no_such_dir"), "--out", str(tmp_path / "db.h5"))
     assert result.returncode == 2 and "no_such_dir" in result.stderr

@@ -1,5 +1,6 @@
 """The evaluation metrics (hps_core.evaluation.metrics) on constructed motions with known answers,
 and `hps evaluate` (hps_core.stages.evaluate) on a small constructed capture."""
+
 import json
 import math
 
@@ -9,8 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from hps_core.evaluation import metrics
 
-
 # -- the metric functions ------------------------------------------------------------------
+
 
 def test_root_error_of_a_constant_offset_is_its_length():
     rng = np.random.default_rng(0)
@@ -51,8 +52,12 @@ def test_head_camera_errors_are_mean_position_and_geodesic_angle():
     gt = _poses(rot, pos)
     # Frames 0-4 turned by 4 degrees about the camera's own z, frames 5-9 by 8 degrees about
     # a world axis, positions off by 3 cm: means 0.03 m and 6 degrees.
-    turned = np.concatenate([rot[:5] @ Rotation.from_euler("z", 4, degrees=True).as_matrix(),
-                             Rotation.from_euler("x", 8, degrees=True).as_matrix() @ rot[5:]])
+    turned = np.concatenate(
+        [
+            rot[:5] @ Rotation.from_euler("z", 4, degrees=True).as_matrix(),
+            Rotation.from_euler("x", 8, degrees=True).as_matrix() @ rot[5:],
+        ]
+    )
     est = _poses(turned, pos + [0.0, 0.0, 0.03])
     dpos, drot = metrics.head_camera_errors(est, gt)
     assert dpos == pytest.approx(0.03, abs=1e-12)
@@ -81,9 +86,13 @@ def test_foot_skate_counts_horizontal_motion_in_contact_frame_pairs_only():
 
 
 def test_penetration_is_the_mean_depth_of_the_vertices_inside():
-    sd = np.array([[0.10, -0.02, -0.04],   # two inside: mean depth 3 cm
-                   [0.30, 0.20, 0.10],     # none inside: 0
-                   [-0.01, 0.50, 0.50]])   # one inside, 1 cm deep
+    sd = np.array(
+        [
+            [0.10, -0.02, -0.04],  # two inside: mean depth 3 cm
+            [0.30, 0.20, 0.10],  # none inside: 0
+            [-0.01, 0.50, 0.50],
+        ]
+    )  # one inside, 1 cm deep
     assert metrics.penetration_m(sd) == pytest.approx(0.04 / 3, abs=1e-12)
     assert metrics.penetration_m(np.abs(sd)) == 0.0
 
@@ -96,11 +105,11 @@ def test_jitter_is_the_third_derivative():
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     start = rng.normal(size=(24, 3))
     # Constant velocity plus constant acceleration: no jerk at all.
-    smooth = start + (0.7 * t + 2.0 * t ** 2)[:, None, None] * directions
+    smooth = start + (0.7 * t + 2.0 * t**2)[:, None, None] * directions
     assert metrics.jitter(smooth, fps) == pytest.approx(0.0, abs=1e-6)
     # x = a t^3 along each joint's direction: jerk 6a everywhere (finite differences of a cubic
     # are exact); half the joints cubic with a = 0.5, the others still: mean 3 / 2 m/s^3.
-    cubic = smooth + (0.5 * t ** 3)[:, None, None] * directions
+    cubic = smooth + (0.5 * t**3)[:, None, None] * directions
     cubic[:, 12:] = start[12:]
     assert metrics.jitter(cubic, fps) == pytest.approx(1.5, rel=1e-6)
     assert math.isnan(metrics.jitter(cubic[:3], fps))
@@ -142,9 +151,16 @@ def _expected_skate(trans):
 
 def _write_result(path, pose, trans, offset_rotation, offset_translation, body_model="capsule", **extra):
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, pose=np.asarray(pose, np.float32), trans=np.asarray(trans, np.float32),
-             body_model=np.array(body_model), camera_offset_rotation=offset_rotation,
-             camera_offset_translation=offset_translation, fps=np.float64(FPS), **extra)
+    np.savez(
+        path,
+        pose=np.asarray(pose, np.float32),
+        trans=np.asarray(trans, np.float32),
+        body_model=np.array(body_model),
+        camera_offset_rotation=offset_rotation,
+        camera_offset_translation=offset_translation,
+        fps=np.float64(FPS),
+        **extra,
+    )
 
 
 def _make_capture(root, body, gt=True, main=False, modified_frames=FRAMES, modified_model="capsule"):
@@ -166,18 +182,32 @@ def _make_capture(root, body, gt=True, main=False, modified_frames=FRAMES, modif
     r_off, p_off = mount_rotation(), MOUNT_OFFSET
     if gt:
         (root / "gt").mkdir(exist_ok=True)
-        np.savez(root / "gt" / "motion.npz", pose=pose, trans=trans, contacts=contacts,
-                 frame_times=np.arange(FRAMES) / FPS, fps=np.float64(FPS), body_model=np.array("capsule"))
+        np.savez(
+            root / "gt" / "motion.npz",
+            pose=pose,
+            trans=trans,
+            contacts=contacts,
+            frame_times=np.arange(FRAMES) / FPS,
+            fps=np.float64(FPS),
+            body_model=np.array("capsule"),
+        )
         cams = headcam_poses(body, pose, trans)
         (root / "gt" / "headcam_poses.json").write_text(
-            json.dumps({str(k): pose_to_json(m, digits=8) for k, m in enumerate(cams)}))
+            json.dumps({str(k): pose_to_json(m, digits=8) for k, m in enumerate(cams)})
+        )
     work = root / "work"
     bent = pose.copy()
     bent[:, 18] = ELBOW
     _write_result(work / "init.npz", pose, trans, r_off, p_off, imu_only_pose=bent, imu_only_trans=trans)
     tilted = r_off @ Rotation.from_euler("x", TILT_DEG, degrees=True).as_matrix()
-    _write_result(work / "fit" / "modified" / "result.npz", pose[:modified_frames],
-                  (trans + OFFSET)[:modified_frames], tilted, p_off, body_model=modified_model)
+    _write_result(
+        work / "fit" / "modified" / "result.npz",
+        pose[:modified_frames],
+        (trans + OFFSET)[:modified_frames],
+        tilted,
+        p_off,
+        body_model=modified_model,
+    )
     if main:
         _write_result(work / "fit" / "main" / "result.npz", pose, trans, r_off, p_off)
     return root
@@ -272,8 +302,9 @@ def test_evaluate_penetration_on_a_frame_subsample(tmp_path, body, monkeypatch):
     root = _make_capture(tmp_path / "capture", body)
     from hps_core.config import BodySection
 
-    report = evaluate.evaluate(root / "gt", root / "scene" / "scan.ply", root / "work", BodySection(model="capsule"),
-                               log=lambda *a: None)
+    report = evaluate.evaluate(
+        root / "gt", root / "scene" / "scan.ply", root / "work", BodySection(model="capsule"), log=lambda *a: None
+    )
     assert "14 of 40" in report["notes"]["penetration_frames"]
     z = body.rest_vertices[:, 2] - 0.05
     assert report["methods"]["hps_modified"]["penetration_m"] == pytest.approx(float(np.mean(-z[z < 0])), abs=1e-3)
@@ -286,13 +317,19 @@ def test_evaluate_bad_input_names_the_file_and_writes_nothing(tmp_path, body, ca
     from hps_core.errors import InputError
     from hps_core.stages import evaluate
 
-    kwargs = {"no_gt": dict(gt=False), "frames": dict(modified_frames=FRAMES - 1),
-              "body_model": dict(modified_model="anny")}[case]
+    kwargs = {
+        "no_gt": dict(gt=False),
+        "frames": dict(modified_frames=FRAMES - 1),
+        "body_model": dict(modified_model="anny"),
+    }[case]
     root = _make_capture(tmp_path / "capture", body, **kwargs)
     with pytest.raises(InputError) as err:
         evaluate.run_capture(Capture.open(root), log=lambda *a: None)
-    expected = {"no_gt": "gt/motion.npz", "frames": "work/fit/modified/result.npz",
-                "body_model": "work/fit/modified/result.npz"}[case]
+    expected = {
+        "no_gt": "gt/motion.npz",
+        "frames": "work/fit/modified/result.npz",
+        "body_model": "work/fit/modified/result.npz",
+    }[case]
     assert err.value.source.endswith(expected)
     problem = {"no_gt": "no ground truth", "frames": f"{FRAMES - 1} frames", "body_model": "anny"}[case]
     assert problem in err.value.problem
@@ -306,8 +343,16 @@ def test_scan_distance_is_exact_near_the_scan_and_outside_beyond(tmp_path, body)
     root = _make_capture(tmp_path / "capture", body)
     surface = ScanDistance(*load_scan_with_normals(root / "scene" / "scan.ply"))
     # Over the floor, at a sample (0.3, 0.2) and between samples (0.3025, 0.2025: 3.5 mm off).
-    query = np.array([[0.3, 0.2, 0.02], [0.3, 0.2, -0.05], [0.3025, 0.2025, -0.08],
-                      [0.3, 0.2, -0.3], [0.3, 0.2, 1.5], [0.3, 0.2, NEAR_M + 0.01]])
+    query = np.array(
+        [
+            [0.3, 0.2, 0.02],
+            [0.3, 0.2, -0.05],
+            [0.3025, 0.2025, -0.08],
+            [0.3, 0.2, -0.3],
+            [0.3, 0.2, 1.5],
+            [0.3, 0.2, NEAR_M + 0.01],
+        ]
+    )
     sd = surface.signed_distance(query)
     assert sd[:2] == pytest.approx([0.02, -0.05], abs=1e-6)
     assert sd[2] == pytest.approx(-np.hypot(0.08, 0.0025 * np.sqrt(2)), abs=1e-6)
@@ -333,7 +378,8 @@ def test_evaluate_results_that_stop_short_on_the_ground_truths_clock(tmp_path, b
     _, trans, _ = _gt_motion()
     step = np.linalg.norm(np.diff(trans[:short, :2].astype(np.float64), axis=0), axis=1)
     assert report["methods"]["camera_only"]["foot_skate_m"] == pytest.approx(
-        (step.sum() + step[:29].sum()) / (len(step) + 29), abs=2e-5)
+        (step.sum() + step[:29].sum()) / (len(step) + 29), abs=2e-5
+    )
     # The same count on another clock (half a frame late) is not the ground truth's frames.
     path = root / "work" / "fit" / "modified" / "result.npz"
     with np.load(path) as z:

@@ -1,4 +1,5 @@
 """The MVNX XML Schema (hps_core/io/schema/mvnx.xsd) and validate_mvnx."""
+
 from __future__ import annotations
 
 import re
@@ -36,7 +37,7 @@ def v4_text(recording, tmp_path) -> str:
 
 
 def _line_of(text: str, needle: str) -> int:
-    return text[:text.index(needle)].count("\n") + 1
+    return text[: text.index(needle)].count("\n") + 1
 
 
 def _rejected(tmp_path: Path, text: str, line: int | None = None) -> InputError:
@@ -116,7 +117,7 @@ def test_channel_out_of_order_is_rejected(v4_text, tmp_path):
     first = v4_text.index('type="normal"')
     ori = re.compile(r"( *<orientation>[^<]*</orientation>\n)( *<position>[^<]*</position>\n)")
     match = ori.search(v4_text, first)
-    text = v4_text[:match.start()] + match.group(2) + match.group(1) + v4_text[match.end():]
+    text = v4_text[: match.start()] + match.group(2) + match.group(1) + v4_text[match.end() :]
     error = _rejected(tmp_path, text, _line_of(v4_text, '<frame time="0" index="0"') + 2)
     assert "orientation" in error.problem
 
@@ -134,12 +135,15 @@ def test_segment_without_label_is_rejected(v4_text, tmp_path):
     assert "label" in error.problem
 
 
-@pytest.mark.parametrize("damage", [
-    ("<pos_b>", "<pos_x>"),                        # neither pos_s nor pos_b
-    ('version="4">', 'version="7">'),              # unknown MVNX version
-    (' segmentCount="23"', ""),                  # subject without segmentCount
-    ("<sensors>", "<sensorz>"),                    # header element renamed
-])
+@pytest.mark.parametrize(
+    "damage",
+    [
+        ("<pos_b>", "<pos_x>"),  # neither pos_s nor pos_b
+        ('version="4">', 'version="7">'),  # unknown MVNX version
+        (' segmentCount="23"', ""),  # subject without segmentCount
+        ("<sensors>", "<sensorz>"),  # header element renamed
+    ],
+)
 def test_other_structural_damage_is_rejected(v4_text, tmp_path, damage):
     old, new = damage
     assert old in v4_text

@@ -1,4 +1,5 @@
 """hps_core.render.playback: what Blender shows, without bpy."""
+
 import json
 
 import numpy as np

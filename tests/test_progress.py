@@ -1,4 +1,5 @@
 """Progress lines of the long stages when their output is not a terminal (hps_core.progress)."""
+
 from hps_core.progress import Progress
 
 
@@ -12,8 +13,9 @@ class Clock:
 
 def test_plain_lines_every_few_seconds_and_one_at_the_end():
     clock, lines = Clock(), []
-    with Progress("localize", total=100, unit="frame", log=lines.append, every_s=10, terminal=False,
-                  clock=clock) as bar:
+    with Progress(
+        "localize", total=100, unit="frame", log=lines.append, every_s=10, terminal=False, clock=clock
+    ) as bar:
         for _ in range(100):
             clock.t += 0.5  # 2 frames/s
             bar.set_postfix("localized 7")

@@ -22,8 +22,9 @@ def test_matches_scipy_slerp_and_linear(imu_rate, fps):
         expected = Slerp(times, Rotation.from_rotvec(pose[:, j]))(frames[inside])
         got = Rotation.from_rotvec(out.pose[inside, j])
         assert np.degrees((expected.inv() * got).magnitude()).max() < 1e-6
-    np.testing.assert_allclose(out.trans[inside], np.stack([np.interp(frames[inside], times, trans[:, k])
-                                                             for k in range(3)], 1), atol=1e-12)
+    np.testing.assert_allclose(
+        out.trans[inside], np.stack([np.interp(frames[inside], times, trans[:, k]) for k in range(3)], 1), atol=1e-12
+    )
     nearest = np.abs(frames[inside, None] - times[None]).argmin(axis=1)
     np.testing.assert_array_equal(out.flags[inside], flags[nearest])
 

@@ -1,16 +1,40 @@
 """Retargeting: a motion made with the body model, exported as Xsens-style segment
 orientations in another frame with arbitrary segment axes, comes back exactly."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from hps_core.body import tpose_pose
-from hps_core.body.skeleton import JOINT_INDEX as J, JOINT_NAMES
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import JOINT_NAMES
 from hps_core.imu.retarget import XSENS_SEGMENTS, SourceMotion, global_joint_rotations, retarget
 
-XSENS_NAMES = ["Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head", "RightShoulder", "RightUpperArm", "RightForeArm",
-               "RightHand", "LeftShoulder", "LeftUpperArm", "LeftForeArm", "LeftHand", "RightUpperLeg",
-               "RightLowerLeg", "RightFoot", "RightToe", "LeftUpperLeg", "LeftLowerLeg", "LeftFoot", "LeftToe"]
+XSENS_NAMES = [
+    "Pelvis",
+    "L5",
+    "L3",
+    "T12",
+    "T8",
+    "Neck",
+    "Head",
+    "RightShoulder",
+    "RightUpperArm",
+    "RightForeArm",
+    "RightHand",
+    "LeftShoulder",
+    "LeftUpperArm",
+    "LeftForeArm",
+    "LeftHand",
+    "RightUpperLeg",
+    "RightLowerLeg",
+    "RightFoot",
+    "RightToe",
+    "LeftUpperLeg",
+    "LeftLowerLeg",
+    "LeftFoot",
+    "LeftToe",
+]
 # The Xsens world: the subject faces +X with its left towards +Y at calibration.
 XSENS_TO_WORLD = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
@@ -42,9 +66,15 @@ def export_xsens(model, pose, trans, rng, names=XSENS_NAMES):
         rotations[:, i] = a.T @ glob[:, j] @ g_cal[j].T @ a @ conventions[i]
         calib_rot[i] = conventions[i]
         calib_pos[i] = a.T @ cal_joints[j]
-    return SourceMotion(names=list(names), rotations=rotations, root_positions=trans @ a,
-                        calib_rotations=calib_rot, calib_positions=calib_pos, up=np.array([0.0, 0.0, 1.0]),
-                        root="Pelvis")
+    return SourceMotion(
+        names=list(names),
+        rotations=rotations,
+        root_positions=trans @ a,
+        calib_rotations=calib_rot,
+        calib_positions=calib_pos,
+        up=np.array([0.0, 0.0, 1.0]),
+        root="Pelvis",
+    )
 
 
 def angle_deg(pose_a, pose_b):

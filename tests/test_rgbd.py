@@ -1,5 +1,6 @@
 """The RGB-D ground truth (hps_core.evaluation.rgbd, `hps gt`): known answers on hand-made inputs, then
 end to end on the synthetic Kinect capture (the `rgbd_capture` fixture)."""
+
 import json
 import math
 import shutil
@@ -7,12 +8,12 @@ import shutil
 import cv2
 import numpy as np
 import pytest
+from conftest import run_hps
 
-from hps_core.evaluation import rgbd
-from hps_core.geometry.camera import Camera, look_at
 from hps_core.config import RgbdSection
 from hps_core.errors import InputError
-from conftest import run_hps
+from hps_core.evaluation import rgbd
+from hps_core.geometry.camera import Camera, look_at
 
 
 def rgbd_camera(model="PINHOLE", width=64, height=48) -> rgbd.RgbdCamera:
@@ -26,10 +27,11 @@ def rgbd_camera(model="PINHOLE", width=64, height=48) -> rgbd.RgbdCamera:
 
 # ------------------------------------------------------------------ background, unprojection
 
+
 def test_empty_model_is_the_mean_of_the_valid_frames():
-    frames = np.array([[[1000, 0, 0], [2000, 3000, 0]],
-                       [[1200, 500, 0], [0, 3003, 0]],
-                       [[1400, 0, 0], [0, 3006, 0]]], np.uint16)
+    frames = np.array(
+        [[[1000, 0, 0], [2000, 3000, 0]], [[1200, 500, 0], [0, 3003, 0]], [[1400, 0, 0], [0, 3006, 0]]], np.uint16
+    )
     mean, count = rgbd.empty_model(frames, 0.001)
     np.testing.assert_allclose(mean, [[1.2, 0.5, 0.0], [2.0, 3.003, 0.0]], atol=1e-6)
     np.testing.assert_array_equal(count, [[3, 1, 0], [1, 3, 0]])
@@ -69,9 +71,11 @@ def test_unprojection_round_trips_through_project(model):
 
 # ------------------------------------------------------------------------------ clustering
 
+
 @pytest.mark.parametrize("voxel", [0.0, 0.03])
 def test_dbscan_keeps_the_largest_cluster_and_drops_outliers(voxel):
     rng = np.random.default_rng(1)
+
     def cylinder(centre, radius, height, n):  # a surface sampled like a depth camera's points
         angle, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-height / 2, height / 2, n)
         return np.stack([radius * np.cos(angle), radius * np.sin(angle), z], axis=1) + centre
@@ -83,8 +87,8 @@ def test_dbscan_keeps_the_largest_cluster_and_drops_outliers(voxel):
     flying = flying[np.linalg.norm(flying - [4.0, 3.0, 0.5], axis=1) > 1.0]
     points = np.concatenate([body, chair, flying]).astype(np.float32)
     keep = rgbd.largest_cluster(points, eps=0.12, min_samples=30, voxel=voxel)
-    assert keep[:len(body)].all()
-    assert not keep[len(body):].any()
+    assert keep[: len(body)].all()
+    assert not keep[len(body) :].any()
     assert not rgbd.largest_cluster(flying, eps=0.12, min_samples=30, voxel=voxel).any()  # all noise
     assert rgbd.largest_cluster(np.zeros((0, 3)), 0.12, 30, voxel).shape == (0,)
 
@@ -99,15 +103,21 @@ def test_voxel_reduce_means_and_counts():
 
 # ---------------------------------------------------------------------------- registration
 
+
 def synthetic_room():
     """A 5 x 4 x 2.6 m room with a sofa, a cupboard and a table, as one trimesh mesh."""
     import trimesh
 
-    parts = [((5.0, 4.0, 2.6), (2.5, 2.0, 1.3)), ((1.8, 0.8, 0.8), (1.2, 3.4, 0.4)),
-             ((0.6, 0.5, 1.9), (4.5, 0.6, 0.95)), ((1.0, 0.7, 0.05), (2.8, 1.6, 0.74)),
-             ((0.08, 0.08, 0.72), (2.4, 1.35, 0.36))]
-    meshes = [trimesh.creation.box(extents=e, transform=trimesh.transformations.translation_matrix(c))
-              for e, c in parts]
+    parts = [
+        ((5.0, 4.0, 2.6), (2.5, 2.0, 1.3)),
+        ((1.8, 0.8, 0.8), (1.2, 3.4, 0.4)),
+        ((0.6, 0.5, 1.9), (4.5, 0.6, 0.95)),
+        ((1.0, 0.7, 0.05), (2.8, 1.6, 0.74)),
+        ((0.08, 0.08, 0.72), (2.4, 1.35, 0.36)),
+    ]
+    meshes = [
+        trimesh.creation.box(extents=e, transform=trimesh.transformations.translation_matrix(c)) for e, c in parts
+    ]
     return trimesh.util.concatenate(meshes)
 
 
@@ -161,6 +171,7 @@ def test_correction_rotates_about_the_camera_centre():
 
 # ------------------------------------------------------------------------------- Chamfer
 
+
 def test_point_to_triangle_regions():
     a, b, c = np.array([0.0, 0, 0]), np.array([1.0, 0, 0]), np.array([0.0, 1, 0])
     p = np.array([[0.2, 0.2, 0.5], [-1, -1, 0], [2, -0.5, 0], [0.5, -1, 1], [1, 1, 0], [-1, 0.5, 0], [0, 3, 0]])
@@ -176,11 +187,21 @@ def test_mesh_distance_matches_brute_force():
     mesh = trimesh.creation.icosphere(subdivisions=3)
     mesh.vertices *= [0.3, 0.2, 0.9]  # faces 3 to 9 cm, stretched 3:1, like a coarse body mesh's largest
     rng = np.random.default_rng(2)
-    query = np.concatenate([rng.uniform(-1.2, 1.2, (300, 3)),  # far and near the surface
-                            mesh.sample(300, seed=2) * rng.uniform(0.9, 1.1, (300, 1))])
+    query = np.concatenate(
+        [
+            rng.uniform(-1.2, 1.2, (300, 3)),  # far and near the surface
+            mesh.sample(300, seed=2) * rng.uniform(0.9, 1.1, (300, 1)),
+        ]
+    )
     tri = mesh.vertices[mesh.faces]
-    brute = np.array([np.linalg.norm(q - rgbd.closest_points_on_triangles(
-        np.tile(q, (len(tri), 1)), tri[:, 0], tri[:, 1], tri[:, 2]), axis=1).min() for q in query])
+    brute = np.array(
+        [
+            np.linalg.norm(
+                q - rgbd.closest_points_on_triangles(np.tile(q, (len(tri), 1)), tri[:, 0], tri[:, 1], tri[:, 2]), axis=1
+            ).min()
+            for q in query
+        ]
+    )
     np.testing.assert_allclose(rgbd.MeshDistance(mesh.vertices, mesh.faces).distance(query), brute, atol=1e-12)
 
 
@@ -193,8 +214,7 @@ def test_chamfer_of_points_at_a_known_offset():
     bary = rng.dirichlet([4, 4, 4], 4000)
     face = rng.integers(0, len(mesh.faces), 4000)
     on = np.einsum("nk,nkj->nj", bary, mesh.vertices[mesh.faces[face]])
-    inner = np.all(np.abs(on) < np.array([0.5, 0.3, 0.9]) - 0.011 + (np.abs(on) > [0.499, 0.299, 0.899]) * 1.0,
-                   axis=1)
+    inner = np.all(np.abs(on) < np.array([0.5, 0.3, 0.9]) - 0.011 + (np.abs(on) > [0.499, 0.299, 0.899]) * 1.0, axis=1)
     gt = on[inner] + 0.01 * mesh.face_normals[face[inner]]
     to_body, to_gt = rgbd.chamfer(gt, mesh.vertices, mesh.faces)
     assert to_body == pytest.approx(1.0, abs=1e-9)
@@ -205,14 +225,22 @@ def test_chamfer_of_points_at_a_known_offset():
 
 # ---------------------------------------------------------------------------- rig and PNGs
 
+
 def rig_json(width=64, height=48) -> dict:
     cam = {"model": "PINHOLE", "width": width, "height": height, "params": [50.0, 50.0, 31.5, 23.5]}
     colour = {"model": "PINHOLE", "width": 96, "height": 54, "params": [80.0, 80.0, 47.5, 26.5]}
     c2d = np.eye(4)
     c2d[0, 3] = -0.032
-    return {"format": "hps-rgbd/1", "fps": 30.0, "start_time_s": 3.0, "depth_unit_m": 0.001,
-            "cameras": {"b": {"depth_camera": cam, "colour_camera": colour, "colour_from_depth": c2d.tolist()},
-                        "a": {"depth_camera": cam, "colour_camera": colour, "colour_from_depth": c2d.tolist()}}}
+    return {
+        "format": "hps-rgbd/1",
+        "fps": 30.0,
+        "start_time_s": 3.0,
+        "depth_unit_m": 0.001,
+        "cameras": {
+            "b": {"depth_camera": cam, "colour_camera": colour, "colour_from_depth": c2d.tolist()},
+            "a": {"depth_camera": cam, "colour_camera": colour, "colour_from_depth": c2d.tolist()},
+        },
+    }
 
 
 def test_rig_json_reads(tmp_path):
@@ -231,23 +259,32 @@ def _broken(change):
     return data
 
 
-@pytest.mark.parametrize("data, problem", [
-    ("{", "not valid JSON"),
-    (_broken(lambda d: d.update(format="hps-rgbd/9")), "format must be"),
-    (_broken(lambda d: d.update(fps=0)), "must be positive"),
-    (_broken(lambda d: d.pop("depth_unit_m")), "depth_unit_m must be a number"),
-    (_broken(lambda d: d.update(cameras={})), "cameras must be a non-empty object"),
-    (_broken(lambda d: d["cameras"]["a"].pop("colour_camera")), "cameras.a lacks colour_camera"),
-    (_broken(lambda d: d["cameras"]["a"]["depth_camera"].update(params=[1, 2])),
-     "cameras.a.depth_camera is not a camera"),
-    (_broken(lambda d: d["cameras"]["a"]["depth_camera"].update(model="OPENCV_FISHEYE", params=[1] * 8)),
-     "must be PINHOLE, OPENCV or FULL_OPENCV"),
-    (_broken(lambda d: d["cameras"]["b"].update(colour_from_depth=[[1, 0, 0], [0, 1, 0]])), "4x4"),
-    (_broken(lambda d: d["cameras"]["b"].update(colour_from_depth=(2 * np.eye(4)).tolist())), "last row"),
-    (_broken(lambda d: d["cameras"]["b"].update(colour_from_depth=np.diag([1, 1, -1, 1.0]).tolist())),
-     "orthonormal and right-handed"),
-    (_broken(lambda d: d["cameras"].update({"../x": d["cameras"]["a"]})), "not a folder name"),
-])
+@pytest.mark.parametrize(
+    "data, problem",
+    [
+        ("{", "not valid JSON"),
+        (_broken(lambda d: d.update(format="hps-rgbd/9")), "format must be"),
+        (_broken(lambda d: d.update(fps=0)), "must be positive"),
+        (_broken(lambda d: d.pop("depth_unit_m")), "depth_unit_m must be a number"),
+        (_broken(lambda d: d.update(cameras={})), "cameras must be a non-empty object"),
+        (_broken(lambda d: d["cameras"]["a"].pop("colour_camera")), "cameras.a lacks colour_camera"),
+        (
+            _broken(lambda d: d["cameras"]["a"]["depth_camera"].update(params=[1, 2])),
+            "cameras.a.depth_camera is not a camera",
+        ),
+        (
+            _broken(lambda d: d["cameras"]["a"]["depth_camera"].update(model="OPENCV_FISHEYE", params=[1] * 8)),
+            "must be PINHOLE, OPENCV or FULL_OPENCV",
+        ),
+        (_broken(lambda d: d["cameras"]["b"].update(colour_from_depth=[[1, 0, 0], [0, 1, 0]])), "4x4"),
+        (_broken(lambda d: d["cameras"]["b"].update(colour_from_depth=(2 * np.eye(4)).tolist())), "last row"),
+        (
+            _broken(lambda d: d["cameras"]["b"].update(colour_from_depth=np.diag([1, 1, -1, 1.0]).tolist())),
+            "orthonormal and right-handed",
+        ),
+        (_broken(lambda d: d["cameras"].update({"../x": d["cameras"]["a"]})), "not a folder name"),
+    ],
+)
 def test_bad_rig_json_names_the_file_and_the_problem(tmp_path, data, problem):
     path = tmp_path / "rig.json"
     path.write_text(data if isinstance(data, str) else json.dumps(data))
@@ -292,14 +329,24 @@ def test_depth_png_validation(tmp_path):
 
 def test_corrections_validation(tmp_path):
     path = tmp_path / "corrections.json"
-    path.write_text(json.dumps({"a": {"translation_m": [0, 0.02, 0], "rotation_deg": [0, 0, 1.5]},
-                                "b": {"depth_to_world": np.eye(4).tolist()}}))
+    path.write_text(
+        json.dumps(
+            {
+                "a": {"translation_m": [0, 0.02, 0], "rotation_deg": [0, 0, 1.5]},
+                "b": {"depth_to_world": np.eye(4).tolist()},
+            }
+        )
+    )
     out = rgbd.read_corrections(path, ["a", "b"])
     np.testing.assert_allclose(out["a"]["rotation_deg"], [0, 0, 1.5])
     np.testing.assert_allclose(out["b"]["depth_to_world"], np.eye(4))
-    for data, problem in [({"c": {}}, "unknown camera 'c'"), ({"a": {"translation_m": [1, 2]}}, "3 numbers"),
-                          ({"a": {"shift": [1, 2, 3]}}, "unknown key"), ([1], "expected"),
-                          ({"a": {"depth_to_world": [[1]]}}, "4x4")]:
+    for data, problem in [
+        ({"c": {}}, "unknown camera 'c'"),
+        ({"a": {"translation_m": [1, 2]}}, "3 numbers"),
+        ({"a": {"shift": [1, 2, 3]}}, "unknown key"),
+        ([1], "expected"),
+        ({"a": {"depth_to_world": [[1]]}}, "4x4"),
+    ]:
         path.write_text(json.dumps(data))
         with pytest.raises(InputError, match=problem):
             rgbd.read_corrections(path, ["a", "b"])
@@ -316,13 +363,20 @@ def test_localization_failure_names_the_colour_file_and_the_reason(tmp_path):
     colour = tmp_path / "colour.png"
     cv2.imwrite(str(colour), np.zeros((cam.colour.height, cam.colour.width, 3), np.uint8))
     with pytest.raises(InputError, match="could not localize.*too few matches.*corrections.json") as info:
-        rgbd.register_camera(cam, np.zeros((10, 3)), np.zeros((10, 3)), RgbdSection(),
-                             localize=lambda rgb: (None, {"rejected": "too few matches", "inliers": 3}),
-                             colour_path=colour, log=lambda *_: None)
+        rgbd.register_camera(
+            cam,
+            np.zeros((10, 3)),
+            np.zeros((10, 3)),
+            RgbdSection(),
+            localize=lambda rgb: (None, {"rejected": "too few matches", "inliers": 3}),
+            colour_path=colour,
+            log=lambda *_: None,
+        )
     assert info.value.source == str(colour)
 
 
 # ------------------------------------------------------------------- end to end: `hps gt`
+
 
 def _rig_truth(root):
     data = json.loads((root / "gt" / "rgbd.json").read_text())
@@ -410,8 +464,10 @@ def test_cloud_recovers_the_body_points(gt_capture):
     depth = rgbd.read_depth(rgbd.list_depth_frames(rig.depth_dir(rig.names[0]))[0], rig.cameras[rig.names[0]].depth)
     flat = depth.reshape(-1).astype(np.float32) * rig.depth_unit_m
     pix = clouds["pixel"][sel][ours]
-    true_pts = rgbd.transform(rig.cameras[rig.names[0]].rays[pix] * flat[pix, None],
-                              np.asarray(truth["cameras"][rig.names[0]]["depth_to_world"]))
+    true_pts = rgbd.transform(
+        rig.cameras[rig.names[0]].rays[pix] * flat[pix, None],
+        np.asarray(truth["cameras"][rig.names[0]]["depth_to_world"]),
+    )
     assert np.median(np.linalg.norm(true_pts - clouds["points"][sel][ours], axis=1)) < 0.01
 
 
@@ -434,9 +490,14 @@ def test_correction_is_undone_by_the_final_icp_and_manual_init_works(gt_capture,
     names = sorted(truth)
     manual = rgbd.apply_correction(truth[names[2]], [0.04, -0.03, 0.02], [1.0, 1.5, -1.0])
     corrections = tmp_path / "corrections.json"
-    corrections.write_text(json.dumps({
-        names[1]: {"translation_m": [0.03, -0.02, 0.01], "rotation_deg": [0.5, -0.5, 1.2]},
-        names[2]: {"depth_to_world": manual.tolist()}}))
+    corrections.write_text(
+        json.dumps(
+            {
+                names[1]: {"translation_m": [0.03, -0.02, 0.01], "rotation_deg": [0.5, -0.5, 1.2]},
+                names[2]: {"depth_to_world": manual.tolist()},
+            }
+        )
+    )
     result = run_hps("gt", "register", str(root), "--corrections", str(corrections))
     assert result.returncode == 0, result.stderr
     reg = _registration(root)
@@ -466,8 +527,16 @@ def _shifted_result(root, shift):
         pose, trans, times, fps, body = z["pose"], z["trans"], z["frame_times"], z["fps"], z["body_model"]
     path = root / "work" / "fit" / "modified" / "result.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, pose=pose, trans=trans + np.asarray(shift), body_model=body, fps=fps, frame_times=times,
-             camera_offset_rotation=np.eye(3), camera_offset_translation=np.zeros(3))
+    np.savez(
+        path,
+        pose=pose,
+        trans=trans + np.asarray(shift),
+        body_model=body,
+        fps=fps,
+        frame_times=times,
+        camera_offset_rotation=np.eye(3),
+        camera_offset_translation=np.zeros(3),
+    )
     return path
 
 

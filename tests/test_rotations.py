@@ -1,4 +1,5 @@
 """The numpy rotation conversions (hps_core.geometry.rotations) against scipy's Rotation."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation

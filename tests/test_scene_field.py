@@ -1,15 +1,24 @@
 """Scene field: closest-point grids, occupancy, normals, signed distance and the cache, on
 constructed scans with known answers."""
+
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from hps_core.geometry import scene_field as sf
 from hps_core.errors import InputError
-from hps_core.geometry.scene_field import (SceneField, SceneSurface, build_scene_field, estimate_normals, flat_mask,
-                                  load_scan_with_normals, scene_field_for, signed_distance)
+from hps_core.geometry import scene_field as sf
+from hps_core.geometry.scene_field import (
+    SceneField,
+    SceneSurface,
+    build_scene_field,
+    estimate_normals,
+    flat_mask,
+    load_scan_with_normals,
+    scene_field_for,
+    signed_distance,
+)
 from hps_core.synth.scene import ply_bytes
 
 BOX_LO, BOX_HI = np.array([0.2, -0.3, 0.3]), np.array([0.6, 0.1, 0.7])  # a closed box in the air
@@ -40,18 +49,24 @@ def _box(lo, hi, spacing=0.01):
 
 
 def _join(parts):
-    return (np.concatenate([p for p, _ in parts]).astype(np.float32),
-            np.concatenate([n for _, n in parts]).astype(np.float32))
+    return (
+        np.concatenate([p for p, _ in parts]).astype(np.float32),
+        np.concatenate([n for _, n in parts]).astype(np.float32),
+    )
 
 
 def open_scene():
     """A 2 x 2 m floor at z = 0, walls at x = -1 and y = 1 (1.2 m), no ceiling, and a box.
     The floor's samples are off the grid nodes' lattice (nodes are set by the walls' corner),
     so the nearest sample is not the projection."""
-    return _join([_plane([-1 + F0, -1 + F0, 0], [1.99, 0, 0], [0, 1.99, 0], [0, 0, 1]),
-                  _plane([-1, -1, 0], [0, 2, 0], [0, 0, 1.2], [1, 0, 0]),
-                  _plane([-1, 1, 0], [2, 0, 0], [0, 0, 1.2], [0, -1, 0]),
-                  *_box(BOX_LO, BOX_HI)])
+    return _join(
+        [
+            _plane([-1 + F0, -1 + F0, 0], [1.99, 0, 0], [0, 1.99, 0], [0, 0, 1]),
+            _plane([-1, -1, 0], [0, 2, 0], [0, 0, 1.2], [1, 0, 0]),
+            _plane([-1, 1, 0], [2, 0, 0], [0, 0, 1.2], [0, -1, 0]),
+            *_box(BOX_LO, BOX_HI),
+        ]
+    )
 
 
 def closed_room():
@@ -60,9 +75,11 @@ def closed_room():
     landing is: top and three sides, none against the wall, and a hole in the floor under it,
     so that its inside is the outside of the room."""
     room = [(p, -n) for i, (p, n) in enumerate(_box([-0.8, -0.8, 0.0], [0.8, 0.8, 1.0])) if i != 4]  # not the floor
-    floor = [_plane([-0.8, -0.8, 0], [1.2, 0, 0], [0, 1.6, 0], [0, 0, 1]),
-             _plane([0.4, -0.8, 0], [0.4, 0, 0], [0, 0.5, 0], [0, 0, 1]),
-             _plane([0.4, 0.3, 0], [0.4, 0, 0], [0, 0.5, 0], [0, 0, 1])]
+    floor = [
+        _plane([-0.8, -0.8, 0], [1.2, 0, 0], [0, 1.6, 0], [0, 0, 1]),
+        _plane([0.4, -0.8, 0], [0.4, 0, 0], [0, 0.5, 0], [0, 0, 1]),
+        _plane([0.4, 0.3, 0], [0.4, 0, 0], [0, 0.5, 0], [0, 0, 1]),
+    ]
     block = [(p, n) for (p, n), keep in zip(_box([0.4, -0.3, 0.0], [0.8, 0.3, 0.4]), (1, 0, 1, 1, 0, 1)) if keep]
     return _join(room + floor + block + _box([-0.4, 0.1, 0.3], [-0.1, 0.4, 0.6]))
 
@@ -96,14 +113,16 @@ def test_sampling_follows_the_axes_of_an_asymmetric_grid():
     occ.sum().backward()
     np.testing.assert_allclose(xt.grad.numpy(), np.tile(np.array([1, 3, 7]) / 78 / voxel, (200, 1)), rtol=1e-3)
     np.testing.assert_allclose(field.closest_at(_t(x)).numpy(), x @ A.T + [0.1, 0.2, 0.3], atol=1e-4)
-    np.testing.assert_allclose(field.closest_at(_t(x), flat=True).numpy(), (x @ A.T + [0.1, 0.2, 0.3])[:, ::-1],
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        field.closest_at(_t(x), flat=True).numpy(), (x @ A.T + [0.1, 0.2, 0.3])[:, ::-1], atol=1e-4
+    )
     # Batched shapes and float64 queries; outside the grid: the border value.
     x64 = torch.tensor(x.reshape(10, 20, 3))
     assert field.closest_at(x64).shape == (10, 20, 3) and field.closest_at(x64).dtype == torch.float64
     far = origin + voxel * np.array([[-3.0, 2.0, 4.0], [9.0, 2.0, 4.0], [2.0, 2.0, 50.0]])
-    np.testing.assert_allclose(field.occupancy_at(_t(far)).numpy(),
-                               [(0 + 6 + 28) / 78, (4 + 6 + 28) / 78, (2 + 6 + 56) / 78], atol=1e-5)
+    np.testing.assert_allclose(
+        field.occupancy_at(_t(far)).numpy(), [(0 + 6 + 28) / 78, (4 + 6 + 28) / 78, (2 + 6 + 56) / 78], atol=1e-5
+    )
 
 
 def test_closest_point_on_the_floor_is_the_projection(scene):
@@ -120,13 +139,16 @@ def test_closest_point_on_the_floor_is_the_projection(scene):
 def test_closest_point_on_the_box_and_flat_grid_ignores_the_wall(scene):
     _, _, field = scene
     above_box = np.array([[0.33, -0.17, 0.75], [0.51, 0.02, 0.8]])
-    np.testing.assert_allclose(field.closest_at(_t(above_box)).numpy(), [[0.33, -0.17, 0.7], [0.51, 0.02, 0.7]],
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        field.closest_at(_t(above_box)).numpy(), [[0.33, -0.17, 0.7], [0.51, 0.02, 0.7]], atol=1e-4
+    )
     by_wall = np.array([[-0.95, 0.013, 0.3], [-0.93, -0.4, 0.6]])
-    np.testing.assert_allclose(field.closest_at(_t(by_wall)).numpy(), [[-1.0, 0.013, 0.3], [-1.0, -0.4, 0.6]],
-                               atol=1e-4)
-    np.testing.assert_allclose(field.closest_at(_t(by_wall), flat=True).numpy(),
-                               [[-0.95, 0.013, 0.0], [-0.93, -0.4, 0.0]], atol=1e-4)
+    np.testing.assert_allclose(
+        field.closest_at(_t(by_wall)).numpy(), [[-1.0, 0.013, 0.3], [-1.0, -0.4, 0.6]], atol=1e-4
+    )
+    np.testing.assert_allclose(
+        field.closest_at(_t(by_wall), flat=True).numpy(), [[-0.95, 0.013, 0.0], [-0.93, -0.4, 0.0]], atol=1e-4
+    )
 
 
 def test_flat_mask():
@@ -142,8 +164,16 @@ def test_occupancy_is_one_inside_and_zero_in_the_air(scene):
     inside_box = [centre, BOX_LO + 0.05, BOX_HI - 0.05, [0.25, 0.0, 0.4], [0.55, -0.25, 0.65]]
     under_floor = [[0.0, 0.0, -0.05], [0.8, -0.8, -0.08], [-0.7, 0.7, -0.03], [0.4, -0.1, -0.06]]
     behind_wall = [[-1.05, 0.0, 0.5], [0.3, 1.06, 0.9]]
-    air = [[0.0, 0.0, 0.1], [0.0, 0.0, 0.5], [-0.5, 0.5, 1.0], [0.4, -0.1, 0.75], [0.4, -0.1, 0.2],
-           [0.9, 0.9, 0.03], [-0.95, 0.0, 0.5], [0.7, -0.1, 0.5]]
+    air = [
+        [0.0, 0.0, 0.1],
+        [0.0, 0.0, 0.5],
+        [-0.5, 0.5, 1.0],
+        [0.4, -0.1, 0.75],
+        [0.4, -0.1, 0.2],
+        [0.9, 0.9, 0.03],
+        [-0.95, 0.0, 0.5],
+        [0.7, -0.1, 0.5],
+    ]
     assert field.occupancy_at(_t(inside_box)).min() > 0.99
     assert field.occupancy_at(_t(under_floor)).min() > 0.99
     assert field.occupancy_at(_t(behind_wall)).min() > 0.99
@@ -172,8 +202,15 @@ def test_occupancy_gradient_points_into_the_scene(scene):
 def test_closed_room_air_is_free_and_outside_occupied():
     points, normals = closed_room()
     room_air = [[0.0, 0.0, 0.5], [-0.6, -0.6, 0.1], [0.6, 0.6, 0.9], [-0.25, 0.25, 0.7], [0.6, 0.0, 0.5]]
-    occupied = [[-0.25, 0.25, 0.45], [0.0, 0.0, -0.05], [0.0, 0.0, 1.05], [0.85, 0.6, 0.5], [-0.85, 0.85, 0.5],
-                [0.6, 0.0, 0.35], [0.45, 0.2, 0.2]]
+    occupied = [
+        [-0.25, 0.25, 0.45],
+        [0.0, 0.0, -0.05],
+        [0.0, 0.0, 1.05],
+        [0.85, 0.6, 0.5],
+        [-0.85, 0.85, 0.5],
+        [0.6, 0.0, 0.35],
+        [0.45, 0.2, 0.2],
+    ]
     # Inside the block near the wall, the nearest surface is the wall, facing the room: only
     # the seeds tell that this is the outside.
     landing = [[0.75, 0.0, 0.1], [0.7, -0.2, 0.2], [0.6, 0.0, -0.05]]
@@ -188,8 +225,10 @@ def test_closed_room_air_is_free_and_outside_occupied():
 def test_estimated_normals_agree_with_the_true_ones(tmp_path):
     points, normals = open_scene()
     path = tmp_path / "scan.ply"  # a PLY without normals
-    header = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\n" \
-             "property float x\nproperty float y\nproperty float z\nend_header\n"
+    header = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {len(points)}\n"
+        "property float x\nproperty float y\nproperty float z\nend_header\n"
+    )
     path.write_bytes(header.encode() + points.astype("<f4").tobytes())
     got_points, seeded = load_scan_with_normals(path, free_seeds=[[0.0, 0.0, 0.8]], log=lambda m: None)
     np.testing.assert_array_equal(got_points, points)
@@ -212,8 +251,9 @@ def test_estimated_normals_agree_with_the_true_ones(tmp_path):
 
 def test_signed_distance_known_values():
     points, normals = open_scene()
-    query = np.array([[0.3 + F0, 0.5 + F0, 0.2], [0.3 + F0, 0.5 + F0, -0.05], [0.4, -0.1, 0.5], [-1.1, 0.0, 0.6],
-                      [0.4, -0.1, 0.8]])
+    query = np.array(
+        [[0.3 + F0, 0.5 + F0, 0.2], [0.3 + F0, 0.5 + F0, -0.05], [0.4, -0.1, 0.5], [-1.1, 0.0, 0.6], [0.4, -0.1, 0.8]]
+    )
     expected = [0.2, -0.05, -0.2, -0.1, 0.1]
     surface = SceneSurface(points, normals)
     np.testing.assert_allclose(surface.signed_distance(query), expected, atol=1e-6)
@@ -270,11 +310,18 @@ def test_bad_scans_raise_input_errors(tmp_path):
     truncated = tmp_path / "truncated.ply"
     truncated.write_bytes(data[: len(data) // 2])
     empty = tmp_path / "empty.ply"
-    empty.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\n"
-                      b"property float y\nproperty float z\nend_header\n")
+    empty.write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\n"
+        b"property float y\nproperty float z\nend_header\n"
+    )
     stray = tmp_path / "stray.ply"  # one point 5 km away: no grid can cover it
-    stray.write_bytes(ply_bytes(np.vstack([points, [[5000.0, 0, 0]]]), np.zeros((len(points) + 1, 3), np.uint8),
-                                np.vstack([normals, [[0, 0, 1.0]]])))
+    stray.write_bytes(
+        ply_bytes(
+            np.vstack([points, [[5000.0, 0, 0]]]),
+            np.zeros((len(points) + 1, 3), np.uint8),
+            np.vstack([normals, [[0, 0, 1.0]]]),
+        )
+    )
     for path in (garbage, truncated, empty, stray, tmp_path / "missing.ply"):
         with pytest.raises(InputError) as err:
             scene_field_for(path, log=lambda m: None)
@@ -285,9 +332,11 @@ def test_bad_scans_raise_input_errors(tmp_path):
 
 def test_ascii_ply_normals_are_read(tmp_path):
     path = tmp_path / "ascii.ply"
-    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
-                    "property float z\nproperty float nx\nproperty float ny\nproperty float nz\nend_header\n"
-                    "0 0 0 0 0 2\n1 0 0 0 0 1\n0 1 0 1 0 0\n")
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        "property float z\nproperty float nx\nproperty float ny\nproperty float nz\nend_header\n"
+        "0 0 0 0 0 2\n1 0 0 0 0 1\n0 1 0 1 0 0\n"
+    )
     points, normals = load_scan_with_normals(Path(path), log=lambda m: None)
     np.testing.assert_allclose(points, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
     np.testing.assert_allclose(normals, [[0, 0, 1], [0, 0, 1], [1, 0, 0]])

@@ -1,13 +1,20 @@
 """Point-cloud splatting: the z-buffer keeps the nearest covering point at every pixel
 (against a brute-force z-buffer), known scenes render as they must, every camera model
 renders, and fisheye images and index maps undistort onto a perspective camera."""
+
 import numpy as np
 import pytest
 
 import hps_core.geometry.splat as splat
 from hps_core.geometry.camera import Camera, equidistant_ocam, gopro_like
-from hps_core.geometry.splat import (perspective_camera, render_splats, splat_radius, undistort_image, undistort_index_map,
-                            undistortion_maps)
+from hps_core.geometry.splat import (
+    perspective_camera,
+    render_splats,
+    splat_radius,
+    undistort_image,
+    undistort_index_map,
+    undistortion_maps,
+)
 
 PINHOLE = Camera("PINHOLE", 64, 48, [60.0, 61.0, 31.5, 23.5])
 FISHEYE = Camera("OPENCV_FISHEYE", 60, 60, [30.7, 30.7, 29.5, 29.5, 0.02, -0.01, 0.002, 0.0])  # the rig's lens
@@ -43,8 +50,9 @@ def brute_force(cam_points: np.ndarray, camera: Camera, point_size: float, max_r
     index = np.full((h, w), -1)
     centre = np.floor(camera.project(cam_points) + 0.5).astype(int)
     ranges = np.linalg.norm(cam_points, axis=1)
-    near = (np.abs(centre[:, 0] - (w - 1) / 2) <= (w - 1) / 2 + max_radius) & \
-           (np.abs(centre[:, 1] - (h - 1) / 2) <= (h - 1) / 2 + max_radius)
+    near = (np.abs(centre[:, 0] - (w - 1) / 2) <= (w - 1) / 2 + max_radius) & (
+        np.abs(centre[:, 1] - (h - 1) / 2) <= (h - 1) / 2 + max_radius
+    )
     k = np.zeros(len(cam_points), int)
     k[near] = splat_radius(camera, centre[near], ranges[near], point_size, max_radius)
     for i in np.flatnonzero(near):
@@ -123,7 +131,7 @@ def test_plane_and_occluder_known_answer():
     seen = out.index >= 0
     assert seen[5:54, 15:65].all() and not seen[:, :14].any() and not seen[:, 66:].any()
     # The card, 0.4 m wide at 1 m, hides the wall over 20 px; the depth map is 1 there, 2 round it.
-    on_card = (out.index >= len(wall))
+    on_card = out.index >= len(wall)
     assert on_card[20:40, 30:50].all() and on_card.sum() <= 21 * 21
     np.testing.assert_array_equal(out.depth[on_card], 1.0)
     np.testing.assert_array_equal(out.depth[seen & ~on_card], 2.0)
@@ -160,8 +168,9 @@ def room(spacing: float, size=(5.0, 4.0, 3.0), seed: int = 0) -> tuple[np.ndarra
 ALL_MODELS = {
     "PINHOLE": Camera("PINHOLE", 96, 72, [60.0, 60.0, 47.5, 35.5]),
     "OPENCV": gopro_like(96, 72),
-    "FULL_OPENCV": Camera("FULL_OPENCV", 96, 72, [70.0, 70.0, 47.0, 36.0, -0.28, 0.09, 0.0008, -0.0005,
-                                                   -0.01, 0.05, 0.012, 0.001]),
+    "FULL_OPENCV": Camera(
+        "FULL_OPENCV", 96, 72, [70.0, 70.0, 47.0, 36.0, -0.28, 0.09, 0.0008, -0.0005, -0.01, 0.05, 0.012, 0.001]
+    ),
     "OPENCV_FISHEYE": FISHEYE,
     "OCAM": equidistant_ocam(80, 80, 200.0),
 }

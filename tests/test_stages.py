@@ -1,20 +1,20 @@
 """`hps sync` and `hps imu` on a generated capture: an MVNX recording (written by the
 product's own MVNX writer) of a motion made with the body model, with two claps in the
 hand accelerations, and a head-camera video whose audio has the same claps."""
+
 import json
 from fractions import Fraction
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation, Slerp
-
 from conftest import run_hps
+from scipy.spatial.transform import Rotation, Slerp
 from test_clap import clap_burst, pink_noise, walking_hands, write_video
 from test_retarget import XSENS_NAMES, export_xsens
 
 from hps_core.body.capsule import make_capsule_body
-from hps_core.io.mvnx import MvnxPose, MvnxRecording, write_mvnx
 from hps_core.geometry.rotations import matrix_to_wxyz
+from hps_core.io.mvnx import MvnxPose, MvnxRecording, write_mvnx
 
 IMU_RATE = 60.0
 IMU_SECONDS = 20.0
@@ -43,11 +43,19 @@ def capture(tmp_path_factory):
     acc[:, XSENS_NAMES.index("RightHand")] = hands[:, 1]
     positions = np.repeat(src.root_positions[:, None], len(XSENS_NAMES), axis=1)
     rec = MvnxRecording(
-        path=root / "sensors" / "walk.mvnx", version="4", mvn_version="2022.0.0", configuration="FullBody",
-        frame_rate=IMU_RATE, segment_names=XSENS_NAMES, sensor_names=["Pelvis", "LeftHand", "RightHand"],
-        joint_names=[], points={n: {} for n in XSENS_NAMES},
+        path=root / "sensors" / "walk.mvnx",
+        version="4",
+        mvn_version="2022.0.0",
+        configuration="FullBody",
+        frame_rate=IMU_RATE,
+        segment_names=XSENS_NAMES,
+        sensor_names=["Pelvis", "LeftHand", "RightHand"],
+        joint_names=[],
+        points={n: {} for n in XSENS_NAMES},
         calibration={"tpose": MvnxPose("tpose", matrix_to_wxyz(src.calib_rotations), src.calib_positions)},
-        time_ms=t * 1000.0, timecode=[""] * frames, index=np.arange(frames),
+        time_ms=t * 1000.0,
+        timecode=[""] * frames,
+        index=np.arange(frames),
         channels={"orientation": matrix_to_wxyz(src.rotations), "position": positions, "acceleration": acc},
     )
     write_mvnx(rec.path, rec, version="4")
@@ -57,8 +65,13 @@ def capture(tmp_path_factory):
     audio = 0.01 * pink_noise(rng, n)
     for clap in IMU_CLAPS:
         audio += clap_burst(rng, audio_rate, clap - OFFSET, n, rms=0.3)
-    write_video(root / "sensors" / "head.mp4", np.clip(audio, -1, 1), audio_rate,
-                frames=int(VIDEO_SECONDS * VIDEO_FPS), rate=VIDEO_FPS)
+    write_video(
+        root / "sensors" / "head.mp4",
+        np.clip(audio, -1, 1),
+        audio_rate,
+        frames=int(VIDEO_SECONDS * VIDEO_FPS),
+        rate=VIDEO_FPS,
+    )
     return root, model, pose, t
 
 
@@ -96,9 +109,21 @@ def test_manual_clap_overrides_detection(capture, tmp_path):
     root, *_ = capture
     out = tmp_path / "sync.json"
     frame = int(round(IMU_CLAPS[0] * IMU_RATE))
-    result = run_hps("sync", "--video", str(root / "sensors" / "head.mp4"), "--imu", str(root / "sensors" / "walk.mvnx"),
-                     "--out", str(out), "--imu-frame", str(frame), "--video-time", str(IMU_CLAPS[0] - OFFSET),
-                     "--set", "body.model=capsule")
+    result = run_hps(
+        "sync",
+        "--video",
+        str(root / "sensors" / "head.mp4"),
+        "--imu",
+        str(root / "sensors" / "walk.mvnx"),
+        "--out",
+        str(out),
+        "--imu-frame",
+        str(frame),
+        "--video-time",
+        str(IMU_CLAPS[0] - OFFSET),
+        "--set",
+        "body.model=capsule",
+    )
     assert result.returncode == 0, result.stderr
     sync = json.loads(out.read_text())
     assert sync["offset_s"] == pytest.approx(frame / IMU_RATE - (IMU_CLAPS[0] - OFFSET), abs=1e-9)

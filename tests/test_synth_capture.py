@@ -1,11 +1,12 @@
 """`hps synth`: a whole synthetic capture, and the product's own stages on it."""
+
 import json
 
 import cv2
 import numpy as np
 import pytest
-
 from conftest import run_hps
+
 from hps_core.capture import Capture
 from hps_core.io.mvnx import read_mvnx
 from hps_core.io.mvnx_schema import validate_mvnx
@@ -39,8 +40,8 @@ def test_mvnx_validates_and_reads_back(tiny):
 
 def test_video_frames_and_clap(tiny):
     from hps_core.media.audio import read_audio
-    from hps_core.sync.clap import detect_audio_claps
     from hps_core.media.video_summary import summarize_video
+    from hps_core.sync.clap import detect_audio_claps
 
     gt = np.load(tiny / "gt" / "motion.npz")
     summary = summarize_video(tiny / "sensors" / "headcam.mp4")
@@ -73,8 +74,15 @@ def test_same_seed_same_capture_other_seed_other_capture(tmp_path, anny_body):
 
     for name, seed in (("a", 5), ("b", 5), ("c", 6)):
         synthesize(tmp_path / name, "tiny", seed, render=False, log=lambda *_: None)
-    for rel in ("scene/scan.ply", "scene/mesh.glb", "gt/scene.json", "sensors/imu.mvnx", "gt/headcam_poses.json",
-                "gt/sync.json", "sensors/calibration/board_00.png"):
+    for rel in (
+        "scene/scan.ply",
+        "scene/mesh.glb",
+        "gt/scene.json",
+        "sensors/imu.mvnx",
+        "gt/headcam_poses.json",
+        "gt/sync.json",
+        "sensors/calibration/board_00.png",
+    ):
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
     a, b = np.load(tmp_path / "a" / "gt" / "motion.npz"), np.load(tmp_path / "b" / "gt" / "motion.npz")
     for key in a.files:
@@ -100,8 +108,13 @@ def test_ground_truth_contacts_touch_the_scene(tiny, anny_body):
 
     z = np.load(tiny / "gt" / "motion.npz")
     layout = SceneLayout.from_json((tiny / "gt" / "scene.json").read_text())
-    motion = GtMotion(pose=z["pose"].astype(np.float64), trans=z["trans"].astype(np.float64),
-                      contacts=z["contacts"], fps=float(z["fps"]), segments=json.loads(str(z["segments"])))
+    motion = GtMotion(
+        pose=z["pose"].astype(np.float64),
+        trans=z["trans"].astype(np.float64),
+        contacts=z["contacts"],
+        fps=float(z["fps"]),
+        segments=json.loads(str(z["segments"])),
+    )
     report = contact_report(anny_body, layout, motion)
     assert report["floor_gap_abs_mean_m"] < 0.005 and report["floor_gap_abs_max_m"] < 0.015
     assert report["foot_slide_mean_m_s"] < 0.05

@@ -1,11 +1,12 @@
 """Synthetic checkerboard photos: OpenCV finds the corners where the camera model
 puts them, and calibrating on them gives the camera back."""
+
 import cv2
 import numpy as np
 import pytest
 
-from hps_core.geometry.camera import Camera, gopro_like
 from hps_core.errors import InputError
+from hps_core.geometry.camera import Camera, gopro_like
 from hps_core.synth.checkerboard import board_corners, random_board_poses, render_checkerboard
 
 COLS, ROWS, SQUARE = 9, 6, 0.025
@@ -14,12 +15,13 @@ COLS, ROWS, SQUARE = 9, 6, 0.025
 def test_corners_land_where_the_model_projects_them():
     cam = gopro_like(640, 360)
     rng = np.random.default_rng(0)
-    (rvec, tvec), = random_board_poses(cam, COLS, ROWS, SQUARE, 1, rng)
+    ((rvec, tvec),) = random_board_poses(cam, COLS, ROWS, SQUARE, 1, rng)
     img = render_checkerboard(cam, rvec, tvec, COLS, ROWS, SQUARE, rng=rng)
     found, corners = cv2.findChessboardCorners(img, (COLS, ROWS))
     assert found
-    corners = cv2.cornerSubPix(img, corners, (3, 3), (-1, -1),
-                               (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)).reshape(-1, 2)
+    corners = cv2.cornerSubPix(
+        img, corners, (3, 3), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+    ).reshape(-1, 2)
     from scipy.spatial.transform import Rotation
 
     expected = cam.project(Rotation.from_rotvec(rvec).apply(board_corners(COLS, ROWS, SQUARE)) + tvec)
@@ -37,13 +39,13 @@ def test_calibrating_on_the_photos_recovers_the_camera():
         img = render_checkerboard(cam, rvec, tvec, COLS, ROWS, SQUARE, rng=rng)
         found, corners = cv2.findChessboardCorners(img, (COLS, ROWS))
         if found:
-            corners = cv2.cornerSubPix(img, corners, (3, 3), (-1, -1),
-                                       (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3))
+            corners = cv2.cornerSubPix(
+                img, corners, (3, 3), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+            )
             obj.append(board_corners(COLS, ROWS, SQUARE).astype(np.float32))
             img_pts.append(corners)
     assert len(obj) >= 10
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img_pts, (cam.width, cam.height), None, None,
-                                             flags=cv2.CALIB_FIX_K3)
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img_pts, (cam.width, cam.height), None, None, flags=cv2.CALIB_FIX_K3)
     assert rms < 0.3
     np.testing.assert_allclose([K[0, 0], K[1, 1], K[0, 2], K[1, 2]], cam.params[:4], rtol=0.01)
     np.testing.assert_allclose(dist.ravel()[:2], cam.params[4:6], atol=0.02)

@@ -1,4 +1,5 @@
 """Database photos of a synthetic scene: a scanner rig with fisheye cameras."""
+
 import cv2
 import numpy as np
 import pytest
@@ -33,7 +34,7 @@ def test_stations_cover_the_walkable_floor(scene):
 def test_rig_has_fisheye_cameras_and_proper_rotations():
     rig = scanner_rig(320)
     assert {c.model for c, _ in rig.values()} == {"OPENCV", "OPENCV_FISHEYE"}
-    for camera, r in rig.values():
+    for _, r in rig.values():
         np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
         assert np.linalg.det(r) == pytest.approx(1.0)
     # The front camera looks along the rig's x, its image y axis points down.

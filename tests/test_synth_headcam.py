@@ -1,5 +1,6 @@
 """Head-camera frames: Blender renders a covering pinhole view, remapped through the
 camera's distortion; the video is H.264 with the clap in its audio."""
+
 from fractions import Fraction
 
 import numpy as np
@@ -8,10 +9,9 @@ import trimesh
 from PIL import Image
 
 from hps_core.geometry.camera import gopro_like
-from hps_core.sync.clap import detect_audio_claps
 from hps_core.geometry.scene_io import export_glb
+from hps_core.sync.clap import detect_audio_claps
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps, write_video
-
 
 
 def room_with_marker(path, marker):
@@ -45,8 +45,17 @@ def test_distorted_render_puts_points_where_the_camera_model_does(tmp_path, capf
     marker = np.array([1.6, 2.0, 0.8])
     room_with_marker(tmp_path / "room.glb", marker)
     capfd.readouterr()
-    (frame,) = list(render_pinhole_views(tmp_path / "room.glb", pose[None], pinhole.width, pinhole.height, pinhole.f,
-                                         light="FLAT", blender_log=tmp_path / "logs" / "blender.log"))
+    (frame,) = list(
+        render_pinhole_views(
+            tmp_path / "room.glb",
+            pose[None],
+            pinhole.width,
+            pinhole.height,
+            pinhole.f,
+            light="FLAT",
+            blender_log=tmp_path / "logs" / "blender.log",
+        )
+    )
     # Blender's own lines (the glTF importer's, `Saved:` per frame) went to the log, not the terminal.
     seen = capfd.readouterr()
     assert "Saved:" not in seen.out + seen.err and "glTF" not in seen.out + seen.err, seen
@@ -76,7 +85,7 @@ def test_video_has_its_frames_and_the_clap(tmp_path):
     audio = np.random.default_rng(0).normal(0, 0.003, int(2 * rate)).astype(np.float32)
     clap_at = 0.8
     k = int(clap_at * rate)
-    audio[k:k + 400] += 0.6 * np.exp(-np.arange(400) / 80.0) * np.random.default_rng(1).normal(0, 1, 400)
+    audio[k : k + 400] += 0.6 * np.exp(-np.arange(400) / 80.0) * np.random.default_rng(1).normal(0, 1, 400)
     path = tmp_path / "headcam.mp4"
     assert write_video(path, iter(frames), fps, audio, rate) == 45
     summary = summarize_video(path)

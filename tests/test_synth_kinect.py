@@ -1,5 +1,6 @@
 """The synthetic Kinects (hps_core.synth.kinect): the files of the RGB-D contract, checked
 against the ground truth by independent means (the scan, a fresh ray cast, the posed body)."""
+
 import json
 import shutil
 from pathlib import Path
@@ -8,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hps_core.geometry.camera import Camera
 from hps_core.errors import InputError
+from hps_core.geometry.camera import Camera
 
 CAMS = ("kinect_0", "kinect_1", "kinect_2")
 FRAMES, EMPTY = 15, 8  # the fixture's 0.5 s at 30 fps, and its empty-scene frames
@@ -73,11 +74,16 @@ def truth(rgbd_capture):
         z[idx] = np.einsum("ij,ij->i", loc - origin[idx], dirs[idx]) * rays[idx, 2]
         cos = np.zeros(len(dirs))
         cos[idx] = np.abs(np.einsum("ij,ij->i", mesh.face_normals[tri], dirs[idx]))
-        out["cams"][name] = {"depth": dcam, "colour": Camera(**rig["cameras"][name]["colour_camera"]), "d2w": d2w,
-                             "c2w": np.array(gt["cameras"][name]["colour_to_world"]),
-                             "c_from_d": np.array(rig["cameras"][name]["colour_from_depth"]),
-                             "z": z.reshape(dcam.height, dcam.width), "cos": cos.reshape(dcam.height, dcam.width),
-                             "empty": np.stack([_depth(root, name, k, empty=True) for k in range(EMPTY)])}
+        out["cams"][name] = {
+            "depth": dcam,
+            "colour": Camera(**rig["cameras"][name]["colour_camera"]),
+            "d2w": d2w,
+            "c2w": np.array(gt["cameras"][name]["colour_to_world"]),
+            "c_from_d": np.array(rig["cameras"][name]["colour_from_depth"]),
+            "z": z.reshape(dcam.height, dcam.width),
+            "cos": cos.reshape(dcam.height, dcam.width),
+            "empty": np.stack([_depth(root, name, k, empty=True) for k in range(EMPTY)]),
+        }
     return out
 
 
@@ -99,8 +105,12 @@ def bodies(rgbd_capture, anny_body, truth):
     from hps_core.imu.resample import resample_motion
 
     with np.load(rgbd_capture / "gt" / "motion.npz") as z:
-        res = resample_motion(z["frame_times"], z["pose"].astype(np.float64), z["trans"].astype(np.float64),
-                              np.array(truth["gt"]["frame_times_s"]))
+        res = resample_motion(
+            z["frame_times"],
+            z["pose"].astype(np.float64),
+            z["trans"].astype(np.float64),
+            np.array(truth["gt"]["frame_times_s"]),
+        )
     return anny_body.posed(res.pose, res.trans, np.arange(anny_body.num_vertices))[2].astype(np.float64)
 
 
@@ -110,6 +120,7 @@ def _masks(root: Path, cam: str) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the files
+
 
 def test_files_follow_the_contract(rgbd_capture, truth):
     root = rgbd_capture
@@ -166,6 +177,7 @@ def test_colour_to_world_times_colour_from_depth_is_depth_to_world(truth):
 
 # --------------------------------------------------------------------------- depth
 
+
 def test_empty_depth_lies_on_the_scan(truth, scan):
     tree, _ = scan
     for name in CAMS:
@@ -190,7 +202,7 @@ def test_depth_noise_has_the_documented_sigma(truth):
         err.append(c["empty"][ok].astype(np.float64) - z * 1000.0)
         z_all.append(z)
     err, z = np.concatenate(err), np.concatenate(z_all)
-    sigma = np.sqrt((noise["sigma_base_mm"] + noise["sigma_quadratic_mm_per_m2"] * z ** 2) ** 2 + 1 / 12.0)
+    sigma = np.sqrt((noise["sigma_base_mm"] + noise["sigma_quadratic_mm_per_m2"] * z**2) ** 2 + 1 / 12.0)
     r = err / sigma
     inlier = np.abs(r) < 8  # the flying pixels are at random depths
     assert np.mean(~inlier) < 0.001
@@ -209,8 +221,15 @@ def _edge_band(z: np.ndarray, jump: float) -> np.ndarray:
     zz = np.where(np.isfinite(z), z, 1e3)
     h, w = z.shape
     p = np.pad(zz, 1, mode="edge")
-    return np.any([np.abs(p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] - zz) > jump
-                   for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx], axis=0)
+    return np.any(
+        [
+            np.abs(p[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] - zz) > jump
+            for dy in (-1, 0, 1)
+            for dx in (-1, 0, 1)
+            if dy or dx
+        ],
+        axis=0,
+    )
 
 
 def test_invalid_pixels_follow_the_noise_model(truth):
@@ -219,9 +238,13 @@ def test_invalid_pixels_follow_the_noise_model(truth):
     for name in CAMS:
         c = truth["cams"][name]
         z, cos = c["z"], c["cos"]
-        predicted_invalid = (~np.isfinite(z) | (z < lo) | (z > hi)
-                             | (cos < np.cos(np.radians(noise["max_incidence_deg"])))
-                             | _edge_band(z, noise["edge_jump_m"]))
+        predicted_invalid = (
+            ~np.isfinite(z)
+            | (z < lo)
+            | (z > hi)
+            | (cos < np.cos(np.radians(noise["max_incidence_deg"])))
+            | _edge_band(z, noise["edge_jump_m"])
+        )
         # the range test is on the noisy value: allow pixels within a few sigma of its ends
         near_end = np.isfinite(z) & ((np.abs(z - lo) < 0.005) | (np.abs(z - hi) < 0.02))
         zero = c["empty"] == 0
@@ -269,8 +292,11 @@ def test_each_camera_sees_the_body_from_free_space(rgbd_capture, truth, bodies):
     mesh = truth["mesh"]
     tris = np.asarray(mesh.triangles)
     centre = bodies.mean(axis=(0, 1))
-    room = [r for r in layout.rooms if r["box"][0][0] <= centre[0] <= r["box"][1][0]
-            and r["box"][0][1] <= centre[1] <= r["box"][1][1]]
+    room = [
+        r
+        for r in layout.rooms
+        if r["box"][0][0] <= centre[0] <= r["box"][1][0] and r["box"][0][1] <= centre[1] <= r["box"][1][1]
+    ]
     assert len(room) == 1
     (x0, y0), (x1, y1) = room[0]["box"]
     azimuths = []
@@ -294,6 +320,7 @@ def test_each_camera_sees_the_body_from_free_space(rgbd_capture, truth, bodies):
 
 
 # --------------------------------------------------------------------------- registration criterion
+
 
 def test_information_matrix_criterion():
     from hps_core.synth.kinect import information_matrix
@@ -334,6 +361,7 @@ def test_chosen_views_constrain_icp(truth, scan):
 
 
 # --------------------------------------------------------------------------- colour
+
 
 def test_body_shows_in_the_colour_video_where_the_mask_says(rgbd_capture, truth):
     for name in CAMS:
@@ -386,6 +414,7 @@ def test_colour_camera_matches_the_blender_render(truth, rgbd_capture):
 
 
 # --------------------------------------------------------------------------- determinism, atomicity, bad input
+
 
 def _fake_render(scene_file, cam_to_world, width, height, focal_px, **_):
     for _pose in cam_to_world:

@@ -1,12 +1,13 @@
 """Ground-truth subject motion of the synthetic captures (hps_core.synth.motion)."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from hps_core.body.skeleton import VERTEX_SET_NAMES
-from hps_core.imu.contacts import posed_vertices
 from hps_core.errors import InputError
+from hps_core.imu.contacts import posed_vertices
 from hps_core.synth.motion import GtMotion, _Grid, load_gait, make_motion
 from hps_core.synth.scene import generate_scene
 
@@ -35,7 +36,7 @@ def _sets(model, m: GtMotion):
     ids = [model.vertex_sets[n] for n in VERTEX_SET_NAMES]
     b = np.cumsum([0] + [len(i) for i in ids])
     v = posed_vertices(model, m.pose, m.trans, np.concatenate(ids))
-    return [v[:, b[k]:b[k + 1]] for k in range(5)]
+    return [v[:, b[k] : b[k + 1]] for k in range(5)]
 
 
 def test_gait_cycle(capsule_body, walk_bvh):
@@ -84,8 +85,10 @@ def test_feet_touch_the_floor_without_gliding(capsule_body, layout, motion):
         step = np.linalg.norm(np.diff(centre[:, :2], axis=0), axis=1) * motion.fps
         speeds.append(step[on[1:] & on[:-1]])
     gaps, speeds = np.abs(np.concatenate(gaps)), np.concatenate(speeds)
-    print(f"floor gap mean {gaps.mean() * 1000:.2f} mm, max {gaps.max() * 1000:.1f} mm; "
-          f"foot slide mean {speeds.mean() * 100:.2f} cm/s, p95 {np.percentile(speeds, 95) * 100:.2f} cm/s")
+    print(
+        f"floor gap mean {gaps.mean() * 1000:.2f} mm, max {gaps.max() * 1000:.1f} mm; "
+        f"foot slide mean {speeds.mean() * 100:.2f} cm/s, p95 {np.percentile(speeds, 95) * 100:.2f} cm/s"
+    )
     assert gaps.max() < 0.015 and gaps.mean() < 0.005
     assert speeds.mean() < 0.05
     # No sole vertex goes through the floor, in contact or not.
@@ -101,7 +104,7 @@ def test_stays_in_walkable_space(motion, layout):
     sitting = np.zeros(len(pelvis), bool)
     for s in motion.segments:
         if s["kind"] == "sit":
-            sitting[s["start"]:s["end"]] = True
+            sitting[s["start"] : s["end"]] = True
     assert d[~sitting].max() < 0.1  # over a walkable cell, or its neighbour
     assert d[sitting].max() < 0.8
     assert (motion.trans[:, 2] - grid.floor(pelvis)).min() > 0.3

@@ -1,4 +1,5 @@
 """The procedural indoor scene of `hps synth`: layout, textured mesh, scan and scene.json."""
+
 from collections import deque
 
 import cv2
@@ -33,8 +34,13 @@ def reachable(grid, start) -> np.ndarray:
     while todo:
         iy, ix = todo.popleft()
         for jy, jx in ((iy + 1, ix), (iy - 1, ix), (iy, ix + 1), (iy, ix - 1)):
-            if 0 <= jy < ny and 0 <= jx < nx and grid.walkable[jy, jx] and not seen[jy, jx] \
-                    and abs(grid.floor_z[jy, jx] - grid.floor_z[iy, ix]) <= grid.max_step + 1e-9:
+            if (
+                0 <= jy < ny
+                and 0 <= jx < nx
+                and grid.walkable[jy, jx]
+                and not seen[jy, jx]
+                and abs(grid.floor_z[jy, jx] - grid.floor_z[iy, ix]) <= grid.max_step + 1e-9
+            ):
                 seen[jy, jx] = True
                 todo.append((jy, jx))
     return seen
@@ -77,7 +83,7 @@ def test_same_seed_gives_identical_files_and_the_glb_keeps_its_texture(tmp_path)
 
     ply = summarize_scene(tmp_path / "a" / "scene" / "scan.ply")
     assert ply["kind"] == "point cloud" and ply["points"] == a["points"] and ply["colours"] == ["vertex"]
-    assert abs(a["points"] - a["area_m2"] / 0.02 ** 2) < 0.03 * a["points"]  # N ~ area / spacing^2
+    assert abs(a["points"] - a["area_m2"] / 0.02**2) < 0.03 * a["points"]  # N ~ area / spacing^2
     header = (tmp_path / "a" / "scene" / "scan.ply").read_bytes()[:400].decode("ascii", "replace")
     assert "binary_little_endian" in header and "property float nz" in header and "property uchar blue" in header
 
@@ -160,8 +166,11 @@ def test_seats_stand_on_the_floor_and_can_be_reached(tiny):
         under = (np.abs(u) <= depth / 2 + 1e-6) & (np.abs(w) <= width / 2 + 1e-6)
         # Its legs or end panels: upright faces from the floor to just under the top board.
         fz = v[mesh.faces, 2]
-        support = under[mesh.faces].all(axis=1) & (np.abs(fz.min(axis=1) - floor_z) < 1e-6) & \
-            (fz.max(axis=1) > seat["top_centre"][2] - 0.07)
+        support = (
+            under[mesh.faces].all(axis=1)
+            & (np.abs(fz.min(axis=1) - floor_z) < 1e-6)
+            & (fz.max(axis=1) > seat["top_centre"][2] - 0.07)
+        )
         assert support.sum() >= 8, seat
         top = under & (np.abs(v[:, 2] - seat["top_centre"][2]) < 1e-6)
         assert top.sum() >= 4, seat
@@ -197,7 +206,7 @@ def test_the_stair_climbs_to_a_walkable_landing(tiny):
 def test_scan_spacing(tiny, scan, spacing):
     mesh, layout = tiny
     points, colours, normals = scan if spacing == 0.01 else sample_scan(mesh, spacing, SEED)
-    assert abs(len(points) - mesh.area / spacing ** 2) < 0.02 * len(points)
+    assert abs(len(points) - mesh.area / spacing**2) < 0.02 * len(points)
     rng = np.random.default_rng(0)
     for surface in (normals[:, 2] > 0.99, np.abs(normals[:, 0]) > 0.99):  # floors and walls
         p = points[surface]
@@ -215,8 +224,14 @@ def test_scan_lies_on_the_mesh_with_texture_colours(tiny, scan):
     # Colours come from the textures: many per surface, not one per surface.
     assert len(np.unique(colours[::20], axis=0)) > 1000  # against ~20 surfaces
     room = layout.rooms[0]
-    floor = (normals[:, 2] > 0.99) & (points[:, 2] == 0) & (points[:, 0] > room["box"][0][0]) & \
-        (points[:, 0] < room["box"][1][0]) & (points[:, 1] > room["box"][0][1]) & (points[:, 1] < room["box"][1][1])
+    floor = (
+        (normals[:, 2] > 0.99)
+        & (points[:, 2] == 0)
+        & (points[:, 0] > room["box"][0][0])
+        & (points[:, 0] < room["box"][1][0])
+        & (points[:, 1] > room["box"][0][1])
+        & (points[:, 1] < room["box"][1][1])
+    )
     assert len(np.unique(colours[floor], axis=0)) > 500
 
 
@@ -229,7 +244,7 @@ def test_orb_finds_features_on_the_textures_and_on_a_scanned_wall(tiny):
     for i, name in enumerate(layout.textures):
         if name.startswith("poster"):
             continue
-        tile = atlas[(i // cols) * T:(i // cols + 1) * T, (i % cols) * T:(i % cols + 1) * T]
+        tile = atlas[(i // cols) * T : (i // cols + 1) * T, (i % cols) * T : (i % cols + 1) * T]
         assert len(orb.detect(cv2.cvtColor(tile, cv2.COLOR_RGB2GRAY), None)) > 200, name
     # The scan of one wall, projected to an image at 7.5 mm a pixel: what a photo would see.
     x0 = layout.rooms[0]["box"][0][0]
@@ -251,7 +266,7 @@ def test_textures_keep_their_physical_scale(tiny):
     H, W = np.asarray(mesh.visual.material.baseColorTexture).shape[:2]
     uv = mesh.visual.uv[mesh.faces] * [W, H]  # (F, 3, 2) pixels
     tri = mesh.triangles
-    ratio = (np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1) / np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1))
+    ratio = np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1) / np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1)
     x0 = layout.rooms[0]["box"][0][0]
     floors = np.abs(tri[..., 2]).max(axis=1) < 1e-9
     wall = (mesh.face_normals[:, 0] > 0.99) & (np.abs(mesh.triangles_center[:, 0] - x0) < 1e-6)

@@ -1,14 +1,14 @@
 """The synthetic Xsens export: written with the product's MVNX writer, read back by the
 reader built for real files, and retargeted back onto the body model."""
+
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
 
 from hps_core.body.skeleton import JOINT_INDEX as J
-from hps_core.sync.clap import detect_imu_claps
 from hps_core.imu.source import load_mvnx
 from hps_core.io.mvnx import read_mvnx, write_mvnx
 from hps_core.io.mvnx_schema import validate_mvnx
+from hps_core.sync.clap import detect_imu_claps
 from hps_core.synth.xsens_export import ImuErrors, export_xsens
 
 
@@ -25,8 +25,9 @@ def motion(frames=240, rate=60.0, seed=0):
 
 
 def angles_deg(a, b):
-    return np.degrees((Rotation.from_rotvec(a.reshape(-1, 3)).inv() * Rotation.from_rotvec(b.reshape(-1, 3)))
-                      .magnitude()).reshape(a.shape[:-1])
+    return np.degrees(
+        (Rotation.from_rotvec(a.reshape(-1, 3)).inv() * Rotation.from_rotvec(b.reshape(-1, 3))).magnitude()
+    ).reshape(a.shape[:-1])
 
 
 def test_exact_export_reads_back_to_the_motion(capsule_body, tmp_path):
@@ -57,8 +58,9 @@ def test_errors_look_like_a_real_suit(capsule_body, tmp_path):
     rate, frames = 60.0, 3600  # a minute
     pose, trans, contacts = motion(frames, rate)
     errors = ImuErrors(heading_drift_deg_per_min=2.0, contact_flip_rate=0.02)
-    rec = export_xsens(m, pose, trans, rate, foot_contacts=contacts, clap_times=(1.5, 42.25), errors=errors,
-                       seed=3, suit_yaw_deg=0.0)
+    rec = export_xsens(
+        m, pose, trans, rate, foot_contacts=contacts, clap_times=(1.5, 42.25), errors=errors, seed=3, suit_yaw_deg=0.0
+    )
     path = tmp_path / "imu.mvnx"
     write_mvnx(path, rec, version="4")
     out = load_mvnx(path, m)

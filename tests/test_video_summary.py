@@ -1,4 +1,5 @@
 """hps_core.media.video_summary: what `hps inspect` says about a video file."""
+
 from __future__ import annotations
 
 import json
@@ -63,12 +64,15 @@ def check_video_fields(summary: dict, path: Path, container: str, codec: str):
     json.dumps(summary)  # `hps inspect --json` prints it
 
 
-@pytest.mark.parametrize("suffix, container, codec, audio", [
-    (".mp4", "mp4", "mpeg4", "aac"),
-    (".mov", "mov", "h264", "pcm_s16le"),
-    (".mkv", "matroska", "mpeg4", "pcm_s16le"),   # no frame count in the header: packets are counted
-    (".avi", "avi", "mpeg4", "pcm_s16le"),
-])
+@pytest.mark.parametrize(
+    "suffix, container, codec, audio",
+    [
+        (".mp4", "mp4", "mpeg4", "aac"),
+        (".mov", "mov", "h264", "pcm_s16le"),
+        (".mkv", "matroska", "mpeg4", "pcm_s16le"),  # no frame count in the header: packets are counted
+        (".avi", "avi", "mpeg4", "pcm_s16le"),
+    ],
+)
 def test_video_with_mono_audio(tmp_path, suffix, container, codec, audio):
     if codec not in av.codecs_available:
         pytest.skip(f"this ffmpeg has no {codec} encoder")

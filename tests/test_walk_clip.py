@@ -1,4 +1,5 @@
 """The shipped walk clip that synthetic motion is built from (hps_core.synth.walk_clip)."""
+
 from __future__ import annotations
 
 import hashlib

@@ -20,6 +20,7 @@ phenotype is built from Anny, which takes a minute or more the first time (Anny 
 ``ANNY_CACHE_DIR``); the folded model is then cached as a small ``.npz`` under
 ``~/.cache/hps/body``, and later loads need not import Anny at all.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -32,6 +33,7 @@ import numpy as np
 
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
+from hps_core.body.vertex_sets import SHIPPED_DIR, load_vertex_sets
 from hps_core.cache import cache_dir
 from hps_core.errors import InputError
 
@@ -52,20 +54,29 @@ FINGERS = ["finger2-1", "finger3-1", "finger4-1", "finger5-1"]
 # SMPL joint -> the Anny bone(s) that define it.
 JOINT_BONES: dict[str, list[str]] = {
     "pelvis": ["root"],
-    "left_hip": ["upperleg01.L"], "right_hip": ["upperleg01.R"],
+    "left_hip": ["upperleg01.L"],
+    "right_hip": ["upperleg01.R"],
     "spine1": ["spine04"],
-    "left_knee": ["lowerleg01.L"], "right_knee": ["lowerleg01.R"],
+    "left_knee": ["lowerleg01.L"],
+    "right_knee": ["lowerleg01.R"],
     "spine2": ["spine02"],
-    "left_ankle": ["foot.L"], "right_ankle": ["foot.R"],
+    "left_ankle": ["foot.L"],
+    "right_ankle": ["foot.R"],
     "spine3": ["spine01"],
-    "left_foot": _sided(TOES, "L"), "right_foot": _sided(TOES, "R"),
+    "left_foot": _sided(TOES, "L"),
+    "right_foot": _sided(TOES, "R"),
     "neck": ["neck01"],
-    "left_collar": ["clavicle.L"], "right_collar": ["clavicle.R"],
+    "left_collar": ["clavicle.L"],
+    "right_collar": ["clavicle.R"],
     "head": ["head"],
-    "left_shoulder": ["upperarm01.L"], "right_shoulder": ["upperarm01.R"],
-    "left_elbow": ["lowerarm01.L"], "right_elbow": ["lowerarm01.R"],
-    "left_wrist": ["wrist.L"], "right_wrist": ["wrist.R"],
-    "left_hand": _sided(FINGERS, "L"), "right_hand": _sided(FINGERS, "R"),
+    "left_shoulder": ["upperarm01.L"],
+    "right_shoulder": ["upperarm01.R"],
+    "left_elbow": ["lowerarm01.L"],
+    "right_elbow": ["lowerarm01.R"],
+    "left_wrist": ["wrist.L"],
+    "right_wrist": ["wrist.R"],
+    "left_hand": _sided(FINGERS, "L"),
+    "right_hand": _sided(FINGERS, "R"),
 }
 
 
@@ -84,8 +95,10 @@ def bone_to_joint(bone_labels: list[str], bone_parents: list[int]) -> np.ndarray
         if j != 0:
             parent_joint = out[bone_parents[b]]
             if parent_joint != PARENTS[j]:
-                raise RuntimeError(f"bone {label} folds under {JOINT_NAMES[parent_joint]}, "
-                                   f"but {JOINT_NAMES[j]}'s parent is {JOINT_NAMES[PARENTS[j]]}")
+                raise RuntimeError(
+                    f"bone {label} folds under {JOINT_NAMES[parent_joint]}, "
+                    f"but {JOINT_NAMES[j]}'s parent is {JOINT_NAMES[PARENTS[j]]}"
+                )
     return out
 
 
@@ -99,7 +112,7 @@ def phenotype_dict(phenotype: dict | None) -> dict[str, float]:
 
 def make_anny(skinning_method: str = "lbs"):
     """Anny's own model, with its reference bone orientations disabled (see module doc)."""
-    import anny
+    import anny  # anny: heavy, only to build a model  # noqa: PLC0415
 
     model = anny.Anny(skinning_method=skinning_method)
     model.reference_bone_orientations = None
@@ -107,17 +120,17 @@ def make_anny(skinning_method: str = "lbs"):
 
 
 def fold_anny(anny_model, phenotype: dict[str, float]) -> BodyModel:
-    import torch
+    import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
     labels = list(anny_model.bone_labels)
     b2j = bone_to_joint(labels, list(anny_model.bone_parents))
     with torch.no_grad():
-        out = anny_model(None, phenotype_kwargs={k: torch.tensor([v], dtype=anny_model.dtype)
-                                                 for k, v in phenotype.items()})
+        out = anny_model(
+            None, phenotype_kwargs={k: torch.tensor([v], dtype=anny_model.dtype) for k, v in phenotype.items()}
+        )
     rest_vertices = out["rest_vertices"][0].double().numpy()
     heads = out["rest_bone_poses"][0, :, :3, 3].double().numpy()
-    rest_joints = np.stack([heads[[labels.index(b) for b in JOINT_BONES[name]]].mean(axis=0)
-                            for name in JOINT_NAMES])
+    rest_joints = np.stack([heads[[labels.index(b) for b in JOINT_BONES[name]]].mean(axis=0) for name in JOINT_NAMES])
 
     bone_w = anny_model.vertex_bone_weights.double().numpy()
     bone_i = anny_model.vertex_bone_indices.long().numpy()
@@ -132,25 +145,35 @@ def fold_anny(anny_model, phenotype: dict[str, float]) -> BodyModel:
     if faces.shape[1] != 3:
         faces = anny_model.get_triangular_faces().numpy()
     return BodyModel(
-        name="anny", rest_vertices=rest_vertices, faces=faces.astype(np.int64), rest_joints=rest_joints,
-        skin_joints=skin_joints.astype(np.int64), skin_weights=skin_weights,
-        meta={"anny_version": metadata.version("anny"), "phenotype": phenotype, "fold_version": FOLD_VERSION,
-              "rest_pose": "A-pose"},
+        name="anny",
+        rest_vertices=rest_vertices,
+        faces=faces.astype(np.int64),
+        rest_joints=rest_joints,
+        skin_joints=skin_joints.astype(np.int64),
+        skin_weights=skin_weights,
+        meta={
+            "anny_version": metadata.version("anny"),
+            "phenotype": phenotype,
+            "fold_version": FOLD_VERSION,
+            "rest_pose": "A-pose",
+        },
     )
 
 
 def load_anny(phenotype: dict | None = None, vertex_sets: dict | None = None) -> BodyModel:
     """The folded Anny model at ``phenotype``: the shipped file for the default phenotype,
     else from the cache or built (and cached)."""
-    from hps_core.body.vertex_sets import SHIPPED_DIR, load_vertex_sets
 
     phen = phenotype_dict(phenotype)
     if phen == DEFAULT_PHENOTYPE:
         model = BodyModel.load_npz(SHIPPED_DEFAULT)
     else:
         model = _cached_fold(phen)
-    model.vertex_sets = vertex_sets if vertex_sets is not None else load_vertex_sets(
-        SHIPPED_DIR / "anny.json", "anny", model.num_vertices)
+    model.vertex_sets = (
+        vertex_sets
+        if vertex_sets is not None
+        else load_vertex_sets(SHIPPED_DIR / "anny.json", "anny", model.num_vertices)
+    )
     return model
 
 
@@ -158,9 +181,12 @@ def _cached_fold(phen: dict[str, float]) -> BodyModel:
     try:
         version = metadata.version("anny")
     except metadata.PackageNotFoundError:
-        raise InputError("body", f"Anny's phenotype {phen} is not the shipped default: building it needs the "
-                                 "`anny` package (and torch), which this Python lacks. Run it in the hps engine "
-                                 "(`make install`), or keep the default phenotype (every value 0.5)") from None
+        raise InputError(
+            "body",
+            f"Anny's phenotype {phen} is not the shipped default: building it needs the "
+            "`anny` package (and torch), which this Python lacks. Run it in the hps engine "
+            "(`make install`), or keep the default phenotype (every value 0.5)",
+        ) from None
     key = hashlib.sha256(json.dumps([phen, FOLD_VERSION], sort_keys=True).encode()).hexdigest()[:12]
     path = cache_dir("body") / f"anny-{version}-{key}.npz"
     if path.exists():

@@ -3,40 +3,45 @@
 Fast unit tests use it; it is never a fallback for Anny. Its rest pose is a
 T-pose of a 1.75 m figure, Z up, facing -Y, feet on z = 0.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 from hps_core.body.model import BodyModel
-from hps_core.body.skeleton import JOINT_INDEX as J, NUM_JOINTS, PARENTS
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import NUM_JOINTS, PARENTS
+from hps_core.body.vertex_sets import derive_contact_sets
 
 # Rest joint positions (x left, y back, z up), metres.
-REST_JOINTS = np.array([
-    [0.00, 0.00, 0.95],   # pelvis
-    [0.09, 0.00, 0.88],   # left_hip
-    [-0.09, 0.00, 0.88],  # right_hip
-    [0.00, 0.01, 1.05],   # spine1
-    [0.10, 0.00, 0.49],   # left_knee
-    [-0.10, 0.00, 0.49],  # right_knee
-    [0.00, 0.01, 1.18],   # spine2
-    [0.10, 0.02, 0.09],   # left_ankle
-    [-0.10, 0.02, 0.09],  # right_ankle
-    [0.00, 0.00, 1.30],   # spine3
-    [0.11, -0.12, 0.035], # left_foot (ball)
-    [-0.11, -0.12, 0.035],# right_foot
-    [0.00, 0.00, 1.50],   # neck
-    [0.07, 0.00, 1.42],   # left_collar
-    [-0.07, 0.00, 1.42],  # right_collar
-    [0.00, -0.01, 1.60],  # head
-    [0.18, 0.00, 1.43],   # left_shoulder
-    [-0.18, 0.00, 1.43],  # right_shoulder
-    [0.45, 0.00, 1.43],   # left_elbow
-    [-0.45, 0.00, 1.43],  # right_elbow
-    [0.70, 0.00, 1.43],   # left_wrist
-    [-0.70, 0.00, 1.43],  # right_wrist
-    [0.78, 0.00, 1.43],   # left_hand
-    [-0.78, 0.00, 1.43],  # right_hand
-])
+REST_JOINTS = np.array(
+    [
+        [0.00, 0.00, 0.95],  # pelvis
+        [0.09, 0.00, 0.88],  # left_hip
+        [-0.09, 0.00, 0.88],  # right_hip
+        [0.00, 0.01, 1.05],  # spine1
+        [0.10, 0.00, 0.49],  # left_knee
+        [-0.10, 0.00, 0.49],  # right_knee
+        [0.00, 0.01, 1.18],  # spine2
+        [0.10, 0.02, 0.09],  # left_ankle
+        [-0.10, 0.02, 0.09],  # right_ankle
+        [0.00, 0.00, 1.30],  # spine3
+        [0.11, -0.12, 0.035],  # left_foot (ball)
+        [-0.11, -0.12, 0.035],  # right_foot
+        [0.00, 0.00, 1.50],  # neck
+        [0.07, 0.00, 1.42],  # left_collar
+        [-0.07, 0.00, 1.42],  # right_collar
+        [0.00, -0.01, 1.60],  # head
+        [0.18, 0.00, 1.43],  # left_shoulder
+        [-0.18, 0.00, 1.43],  # right_shoulder
+        [0.45, 0.00, 1.43],  # left_elbow
+        [-0.45, 0.00, 1.43],  # right_elbow
+        [0.70, 0.00, 1.43],  # left_wrist
+        [-0.70, 0.00, 1.43],  # right_wrist
+        [0.78, 0.00, 1.43],  # left_hand
+        [-0.78, 0.00, 1.43],  # right_hand
+    ]
+)
 
 
 def _segments() -> list[tuple[int, np.ndarray, np.ndarray, float]]:
@@ -80,7 +85,7 @@ def _segments() -> list[tuple[int, np.ndarray, np.ndarray, float]]:
 
 
 def make_capsule_body(sections: int = 12) -> BodyModel:
-    import trimesh
+    import trimesh  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     verts, faces, owners, params = [], [], [], []
     offset = 0
@@ -114,10 +119,15 @@ def make_capsule_body(sections: int = 12) -> BodyModel:
     w_parent = np.clip(0.4 - t, 0.0, 0.4)
     skin_joints = np.stack([owners, parent], axis=1)
     skin_weights = np.stack([1.0 - w_parent, w_parent], axis=1)
-    model = BodyModel(name="capsule", rest_vertices=rest_vertices, faces=np.concatenate(faces).astype(np.int64),
-                      rest_joints=REST_JOINTS.copy(), skin_joints=skin_joints.astype(np.int64),
-                      skin_weights=skin_weights, meta={"rest_pose": "T-pose"})
-    from hps_core.body.vertex_sets import derive_contact_sets
+    model = BodyModel(
+        name="capsule",
+        rest_vertices=rest_vertices,
+        faces=np.concatenate(faces).astype(np.int64),
+        rest_joints=REST_JOINTS.copy(),
+        skin_joints=skin_joints.astype(np.int64),
+        skin_weights=skin_weights,
+        meta={"rest_pose": "T-pose"},
+    )
 
     model.vertex_sets = derive_contact_sets(model)
     return model

@@ -10,17 +10,19 @@ Two skinning paths of one model: :func:`lbs` in torch, differentiable, for the f
 nothing else load, pose and show a body: this module imports torch only when
 :meth:`BodyModel.forward` runs.
 """
+
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
-
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from hps_core.body.skeleton import NUM_JOINTS, PARENTS, VERTEX_SET_NAMES
+from hps_core.capture import atomic_path
+from hps_core.geometry.rotations import rotvec_to_matrix
 
 if TYPE_CHECKING:
     import torch
@@ -30,9 +32,9 @@ NPZ_FORMAT = 1
 
 
 class BodyOutput(NamedTuple):
-    joints: "torch.Tensor"  # (T, 24, 3) world joint positions
-    rotations: "torch.Tensor"  # (T, 24, 3, 3) world joint rotations
-    vertices: "torch.Tensor"  # (T, N, 3) the requested vertices, in the requested order
+    joints: torch.Tensor  # (T, 24, 3) world joint positions
+    rotations: torch.Tensor  # (T, 24, 3, 3) world joint rotations
+    vertices: torch.Tensor  # (T, N, 3) the requested vertices, in the requested order
 
 
 def lbs(
@@ -58,7 +60,7 @@ def lbs(
     Returns:
         BodyOutput with joints (T, 24, 3), rotations (T, 24, 3, 3), vertices (T, N, 3).
     """
-    import torch
+    import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
     rel = rest_joints - rest_joints[torch.as_tensor(np.maximum(parents, 0))]
     glob_rot: list[torch.Tensor] = []
@@ -90,8 +92,15 @@ def lbs(
     return BodyOutput(joints=joints, rotations=rot, vertices=vertices)
 
 
-def lbs_numpy(rotations: np.ndarray, trans: np.ndarray, rest_joints: np.ndarray, parents: np.ndarray,
-              rest_vertices: np.ndarray, weights: np.ndarray, vertex_offsets: np.ndarray | None = None):
+def lbs_numpy(
+    rotations: np.ndarray,
+    trans: np.ndarray,
+    rest_joints: np.ndarray,
+    parents: np.ndarray,
+    rest_vertices: np.ndarray,
+    weights: np.ndarray,
+    vertex_offsets: np.ndarray | None = None,
+):
     """:func:`lbs` in numpy (float64), for display and evaluation, where nothing is
     differentiated. Same arguments and shapes as :func:`lbs`; returns (joints (T, 24, 3),
     rotations (T, 24, 3, 3), vertices (T, N, 3)) as arrays."""
@@ -175,12 +184,15 @@ class BodyModel:
         """(N, 24) skin weights of the given vertices (all when None)."""
         idx = np.arange(self.num_vertices) if vertex_ids is None else np.asarray(vertex_ids)
         out = np.zeros((len(idx), NUM_JOINTS))
-        np.add.at(out, (np.repeat(np.arange(len(idx)), self.skin_joints.shape[1]), self.skin_joints[idx].ravel()),
-                  self.skin_weights[idx].ravel())
+        np.add.at(
+            out,
+            (np.repeat(np.arange(len(idx)), self.skin_joints.shape[1]), self.skin_joints[idx].ravel()),
+            self.skin_weights[idx].ravel(),
+        )
         return out
 
-    def _tensor(self, key: str, array: np.ndarray, dtype, device) -> "torch.Tensor":
-        import torch
+    def _tensor(self, key: str, array: np.ndarray, dtype, device) -> torch.Tensor:
+        import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
         cache_key = (key, dtype, str(device))
         if cache_key not in self._tensors:
@@ -198,13 +210,13 @@ class BodyModel:
                 del self._tensors[old]
             arrays = (self.rest_vertices[ids].astype(np.float64), self.dense_weights(ids))
             if dtype is not None:
-                import torch
+                import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
                 arrays = tuple(torch.as_tensor(a, dtype=dtype, device=device) for a in arrays)
             self._tensors[key] = arrays
         return self._tensors[key]
 
-    def forward(self, pose: "torch.Tensor", trans: "torch.Tensor", vertex_ids=None) -> BodyOutput:
+    def forward(self, pose: torch.Tensor, trans: torch.Tensor, vertex_ids=None) -> BodyOutput:
         """Differentiable forward pass.
 
         Args:
@@ -215,8 +227,8 @@ class BodyModel:
         Returns:
             joints (T, 24, 3), rotations (T, 24, 3, 3), vertices (T, N, 3).
         """
-        import roma
-        import torch
+        import roma  # roma: with torch  # noqa: PLC0415
+        import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
         _check_motion(pose, trans)
         dtype, device = pose.dtype, pose.device
@@ -228,8 +240,15 @@ class BodyModel:
             feature = (rotations[:, 1:] - torch.eye(3, dtype=dtype, device=device)).flatten(1)  # (T, 207)
             basis = torch.as_tensor(self.pose_blendshapes[ids], dtype=dtype, device=device)
             offsets = torch.einsum("nck,tk->tnc", basis, feature)
-        return lbs(rotations, trans, self._tensor("rest_joints", self.rest_joints, dtype, device),
-                   self.parents, rest_vertices, weights, offsets)
+        return lbs(
+            rotations,
+            trans,
+            self._tensor("rest_joints", self.rest_joints, dtype, device),
+            self.parents,
+            rest_vertices,
+            weights,
+            offsets,
+        )
 
     __call__ = forward
 
@@ -237,8 +256,9 @@ class BodyModel:
         """The concatenated vertex indices of the named sets."""
         return np.concatenate([self.vertex_sets[n] for n in names])
 
-    def posed(self, pose: np.ndarray, trans: np.ndarray, vertex_ids: np.ndarray | None = None,
-              chunk: int = 4096) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def posed(
+        self, pose: np.ndarray, trans: np.ndarray, vertex_ids: np.ndarray | None = None, chunk: int = 4096
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The forward pass over a whole motion in numpy (no torch), ``chunk`` frames at a
         time to bound memory: for display, playback and evaluation.
 
@@ -252,7 +272,6 @@ class BodyModel:
             coordinates of tens of metres add no noise that differentiating three times
             (jitter) would turn into m/s^3.
         """
-        from hps_core.geometry.rotations import rotvec_to_matrix
 
         pose = np.asarray(pose, np.float64)
         trans = np.asarray(trans, np.float64)
@@ -271,21 +290,32 @@ class BodyModel:
             if self.pose_blendshapes is not None and len(ids):
                 feature = (local[:, 1:] - np.eye(3)).reshape(len(local), -1)  # (t, 207)
                 offsets = np.einsum("nck,tk->tnc", self.pose_blendshapes[ids], feature)
-            j, r, v = lbs_numpy(local, np.zeros((len(local), 3)), self.rest_joints.astype(np.float64), self.parents,
-                                rest_vertices, weights, offsets)
+            j, r, v = lbs_numpy(
+                local,
+                np.zeros((len(local), 3)),
+                self.rest_joints.astype(np.float64),
+                self.parents,
+                rest_vertices,
+                weights,
+                offsets,
+            )
             shift = trans[rows, None, :]
             joints[rows], rots[rows], verts[rows] = j + shift, r, v + shift
         return joints, rots, verts
 
     # -- persistence -----------------------------------------------------------------
     def save_npz(self, path: Path) -> None:
-        from hps_core.capture import atomic_path
-        import json
 
         arrays = dict(
-            format=np.array(NPZ_FORMAT), name=np.array(self.name), rest_vertices=self.rest_vertices,
-            faces=self.faces, rest_joints=self.rest_joints, skin_joints=self.skin_joints,
-            skin_weights=self.skin_weights, parents=self.parents, meta=np.array(json.dumps(self.meta)),
+            format=np.array(NPZ_FORMAT),
+            name=np.array(self.name),
+            rest_vertices=self.rest_vertices,
+            faces=self.faces,
+            rest_joints=self.rest_joints,
+            skin_joints=self.skin_joints,
+            skin_weights=self.skin_weights,
+            parents=self.parents,
+            meta=np.array(json.dumps(self.meta)),
         )
         for k, v in self.vertex_sets.items():
             arrays[f"set_{k}"] = v
@@ -295,16 +325,21 @@ class BodyModel:
             np.savez_compressed(tmp, **arrays)
 
     @classmethod
-    def load_npz(cls, path: Path) -> "BodyModel":
-        import json
+    def load_npz(cls, path: Path) -> BodyModel:
 
         with np.load(path, allow_pickle=False) as z:
             if int(z["format"]) != NPZ_FORMAT:
                 raise ValueError(f"{path}: body-model cache format {int(z['format'])}, expected {NPZ_FORMAT}")
             sets = {k[4:]: z[k] for k in z.files if k.startswith("set_")}
             return cls(
-                name=str(z["name"]), rest_vertices=z["rest_vertices"], faces=z["faces"],
-                rest_joints=z["rest_joints"], skin_joints=z["skin_joints"], skin_weights=z["skin_weights"],
-                vertex_sets=sets, parents=z["parents"], meta=json.loads(str(z["meta"])),
+                name=str(z["name"]),
+                rest_vertices=z["rest_vertices"],
+                faces=z["faces"],
+                rest_joints=z["rest_joints"],
+                skin_joints=z["skin_joints"],
+                skin_weights=z["skin_weights"],
+                vertex_sets=sets,
+                parents=z["parents"],
+                meta=json.loads(str(z["meta"])),
                 pose_blendshapes=z["pose_blendshapes"] if "pose_blendshapes" in z.files else None,
             )

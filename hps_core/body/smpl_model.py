@@ -6,6 +6,7 @@ up; it is rotated into the world's Z up (x, y, z) -> (x, -z, y), which leaves it
 facing -Y like every body model here. Its pose blend shapes are rotated with it,
 so the Z-up model is the same function as the original.
 """
+
 from __future__ import annotations
 
 import pickle
@@ -15,6 +16,7 @@ import numpy as np
 
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import NUM_JOINTS, PARENTS
+from hps_core.body.vertex_sets import derive_contact_sets
 from hps_core.errors import InputError
 
 # Y up to Z up.
@@ -94,7 +96,6 @@ def read_smpl_file(path: Path) -> dict[str, np.ndarray]:
 
 def load_smpl(path: Path, betas=(), vertex_sets: dict | None = None) -> BodyModel:
     """An SMPL model at shape ``betas``, in the world's Z-up convention."""
-    from hps_core.body.vertex_sets import derive_contact_sets
 
     path = Path(path)
     d = read_smpl_file(path)
@@ -103,8 +104,9 @@ def load_smpl(path: Path, betas=(), vertex_sets: dict | None = None) -> BodyMode
     kintree = d["kintree_table"].astype(np.int64)
     if v.ndim != 2 or v.shape[1] != 3:
         raise InputError(path, f"v_template must be (V, 3), got {v.shape}")
-    if kintree.shape != (2, NUM_JOINTS) or not np.array_equal(np.where(kintree[0] > NUM_JOINTS, -1, kintree[0])[1:],
-                                                             PARENTS[1:]):
+    if kintree.shape != (2, NUM_JOINTS) or not np.array_equal(
+        np.where(kintree[0] > NUM_JOINTS, -1, kintree[0])[1:], PARENTS[1:]
+    ):
         raise InputError(path, "kintree_table is not the 24-joint SMPL hierarchy")
     weights = d["weights"].astype(np.float64)
     if weights.shape != (n, NUM_JOINTS):
@@ -136,8 +138,13 @@ def load_smpl(path: Path, betas=(), vertex_sets: dict | None = None) -> BodyMode
     skin_weights = np.take_along_axis(weights, skin_joints, axis=1)
     skin_weights /= skin_weights.sum(axis=1, keepdims=True)
     model = BodyModel(
-        name="smpl", rest_vertices=v @ Y_TO_Z.T, faces=d["f"].astype(np.int64), rest_joints=joints @ Y_TO_Z.T,
-        skin_joints=skin_joints.astype(np.int64), skin_weights=skin_weights, pose_blendshapes=posedirs,
+        name="smpl",
+        rest_vertices=v @ Y_TO_Z.T,
+        faces=d["f"].astype(np.int64),
+        rest_joints=joints @ Y_TO_Z.T,
+        skin_joints=skin_joints.astype(np.int64),
+        skin_weights=skin_weights,
+        pose_blendshapes=posedirs,
         meta={"source": str(path), "betas": betas.tolist(), "rest_pose": "T-pose"},
     )
     model.vertex_sets = vertex_sets if vertex_sets is not None else derive_contact_sets(model)

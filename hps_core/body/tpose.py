@@ -6,18 +6,26 @@ along +X for the left arm, -X for the right), legs straight down
 retargeting calibrates against it, or against :func:`limb_pose` with the
 directions a recording's own calibration frame shows (an N-pose, say).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from hps_core.body.skeleton import JOINT_INDEX as J, NUM_JOINTS, PARENTS
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import NUM_JOINTS, PARENTS
 from hps_core.geometry.rotations import matrix_to_rotvec, rotvec_to_matrix
 
 # The limb links a calibration pose sets, as (joint, child joint) pairs.
 LIMB_LINKS: tuple[tuple[str, str], ...] = tuple(
-    link for side in ("left", "right") for link in (
-        (f"{side}_shoulder", f"{side}_elbow"), (f"{side}_elbow", f"{side}_wrist"), (f"{side}_wrist", f"{side}_hand"),
-        (f"{side}_hip", f"{side}_knee"), (f"{side}_knee", f"{side}_ankle"))
+    link
+    for side in ("left", "right")
+    for link in (
+        (f"{side}_shoulder", f"{side}_elbow"),
+        (f"{side}_elbow", f"{side}_wrist"),
+        (f"{side}_wrist", f"{side}_hand"),
+        (f"{side}_hip", f"{side}_knee"),
+        (f"{side}_knee", f"{side}_ankle"),
+    )
 )
 
 
@@ -52,7 +60,9 @@ def local_from_global(glob: np.ndarray) -> np.ndarray:
     """(..., 24, 3, 3) local rotations from world rotations on the 24-joint chain."""
     local = np.empty_like(glob)
     for j, p in enumerate(PARENTS):
-        local[..., j, :, :] = glob[..., j, :, :] if p < 0 else np.swapaxes(glob[..., p, :, :], -1, -2) @ glob[..., j, :, :]
+        local[..., j, :, :] = (
+            glob[..., j, :, :] if p < 0 else np.swapaxes(glob[..., p, :, :], -1, -2) @ glob[..., j, :, :]
+        )
     return local
 
 

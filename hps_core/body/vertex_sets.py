@@ -17,6 +17,7 @@ in the rest pose of this product's convention (Z up, facing -Y):
   pelvis and between the pelvis and the middle of the thigh: buttocks and upper
   back thighs, which carry the weight when sitting.
 """
+
 from __future__ import annotations
 
 import json
@@ -25,7 +26,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hps_core.body.skeleton import JOINT_INDEX as J, VERTEX_SET_NAMES
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import VERTEX_SET_NAMES
+from hps_core.capture import write_atomic
 from hps_core.errors import InputError, read_json
 
 if TYPE_CHECKING:
@@ -42,8 +45,11 @@ def load_vertex_sets(path: Path, body_model: str, vertex_count: int) -> dict[str
     if data.get("body_model") != body_model:
         raise InputError(path, f"vertex sets are for body model {data.get('body_model')!r}, not {body_model!r}")
     if data.get("vertex_count") != vertex_count:
-        raise InputError(path, f"vertex sets are for a mesh of {data.get('vertex_count')} vertices, "
-                               f"this {body_model} mesh has {vertex_count}")
+        raise InputError(
+            path,
+            f"vertex sets are for a mesh of {data.get('vertex_count')} vertices, "
+            f"this {body_model} mesh has {vertex_count}",
+        )
     sets = {}
     for name in VERTEX_SET_NAMES:
         ids = data["sets"].get(name)
@@ -62,17 +68,18 @@ def load_vertex_sets(path: Path, body_model: str, vertex_count: int) -> dict[str
 def vertex_sets_json(sets: dict[str, np.ndarray], body_model: str, vertex_count: int) -> str:
     # One line per set keeps the file short and its diffs readable.
     lines = [f'    "{n}": {json.dumps([int(i) for i in np.sort(sets[n])])}' for n in VERTEX_SET_NAMES]
-    return (f'{{\n  "body_model": {json.dumps(body_model)},\n  "vertex_count": {int(vertex_count)},\n'
-            f'  "sets": {{\n' + ",\n".join(lines) + "\n  }\n}\n")
+    return (
+        f'{{\n  "body_model": {json.dumps(body_model)},\n  "vertex_count": {int(vertex_count)},\n'
+        f'  "sets": {{\n' + ",\n".join(lines) + "\n  }\n}\n"
+    )
 
 
 def save_vertex_sets(path: Path, sets: dict[str, np.ndarray], body_model: str, vertex_count: int) -> None:
-    from hps_core.capture import write_atomic
 
     write_atomic(Path(path), vertex_sets_json(sets, body_model, vertex_count))
 
 
-def foot_frame(model: "BodyModel", side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def foot_frame(model: BodyModel, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(sole vertex ids, their coordinate along the foot axis, foot axis) of one foot."""
     ankle, ball = J[f"{side}_ankle"], J[f"{side}_foot"]
     dominant = model.dense_weights().argmax(axis=1)
@@ -84,8 +91,9 @@ def foot_frame(model: "BodyModel", side: str) -> tuple[np.ndarray, np.ndarray, n
     return foot, s, axis
 
 
-def derive_contact_sets(model: "BodyModel", sole_band: float = 0.015, heel_fraction: float = 0.25,
-                        toe_fraction: float = 0.25) -> dict[str, np.ndarray]:
+def derive_contact_sets(
+    model: BodyModel, sole_band: float = 0.015, heel_fraction: float = 0.25, toe_fraction: float = 0.25
+) -> dict[str, np.ndarray]:
     v, joints = model.rest_vertices, model.rest_joints
     sets: dict[str, np.ndarray] = {}
     for side in ("left", "right"):

@@ -1,4 +1,5 @@
 """The checkerboard's geometry: its inner corners on the board plane."""
+
 from __future__ import annotations
 
 import numpy as np

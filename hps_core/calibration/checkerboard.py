@@ -13,24 +13,26 @@ error stands out, and solve again. Every view left out is listed with its reason
 
 Board size is counted in inner corners (a 10 x 7 squares board is ``9x6``).
 """
+
 from __future__ import annotations
 
 import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import cv2
 import numpy as np
 
-from hps_core.geometry.camera import PARAM_COUNT, Camera
+from hps_core.calibration.board import board_corners
 from hps_core.errors import InputError
+from hps_core.geometry.camera import PARAM_COUNT, Camera
+from hps_core.media.audio import open_media
 from hps_core.media.images import IMAGE_SUFFIXES
 from hps_core.progress import EVERY_S
-from hps_core.calibration.board import board_corners
 
 CALIBRATION_MODELS = ("OPENCV", "FULL_OPENCV", "PINHOLE")
 
@@ -57,8 +59,15 @@ DEFAULTS = {
     "duplicate_fraction": 0.02,  # video: boards closer than this share of the diagonal are duplicates
 }
 
-_FLAG_NAMES = ("CALIB_USE_INTRINSIC_GUESS", "CALIB_FIX_ASPECT_RATIO", "CALIB_FIX_PRINCIPAL_POINT",
-               "CALIB_ZERO_TANGENT_DIST", "CALIB_FIX_K1", "CALIB_FIX_K2", "CALIB_FIX_K3")
+_FLAG_NAMES = (
+    "CALIB_USE_INTRINSIC_GUESS",
+    "CALIB_FIX_ASPECT_RATIO",
+    "CALIB_FIX_PRINCIPAL_POINT",
+    "CALIB_ZERO_TANGENT_DIST",
+    "CALIB_FIX_K1",
+    "CALIB_FIX_K2",
+    "CALIB_FIX_K3",
+)
 _SUBPIX_ITERATIONS = 50
 
 
@@ -97,8 +106,11 @@ def calib_flags(model: str, fix_aspect_ratio: bool = False, zero_tangent: bool =
     calibrateCamera only frees them with CALIB_RATIONAL_MODEL."""
     if model not in CALIBRATION_MODELS:
         raise InputError("--model", f"unknown model {model!r} (expected {', '.join(CALIBRATION_MODELS)})")
-    flags = {"OPENCV": cv2.CALIB_FIX_K3, "FULL_OPENCV": 0,
-             "PINHOLE": cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST}[model]
+    flags = {
+        "OPENCV": cv2.CALIB_FIX_K3,
+        "FULL_OPENCV": 0,
+        "PINHOLE": cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST,
+    }[model]
     if fix_aspect_ratio:
         flags |= cv2.CALIB_FIX_ASPECT_RATIO
     if zero_tangent:
@@ -116,8 +128,9 @@ def flag_names(flags: int) -> list[str]:
 def corner_spacing(points: np.ndarray, cols: int, rows: int) -> float:
     """The smallest distance in pixels between neighbouring corners of a full (cols * rows, 2) grid."""
     grid = points.reshape(rows, cols, 2)
-    return float(min(np.linalg.norm(np.diff(grid, axis=0), axis=-1).min(),
-                     np.linalg.norm(np.diff(grid, axis=1), axis=-1).min()))
+    return float(
+        min(np.linalg.norm(np.diff(grid, axis=0), axis=-1).min(), np.linalg.norm(np.diff(grid, axis=1), axis=-1).min())
+    )
 
 
 def subpix_window(points: np.ndarray, cols: int, rows: int, fraction: float = DEFAULTS["window_fraction"]) -> int:
@@ -143,18 +156,21 @@ def detect_board(gray: np.ndarray, cols: int, rows: int, max_side: int = 0) -> n
     return ((corners.reshape(-1, 2) + 0.5) / scale - 0.5).astype(np.float32)
 
 
-def refine_corners(gray: np.ndarray, points: np.ndarray, window: int,
-                   eps: float = DEFAULTS["subpix_eps"]) -> np.ndarray:
+def refine_corners(
+    gray: np.ndarray, points: np.ndarray, window: int, eps: float = DEFAULTS["subpix_eps"]
+) -> np.ndarray:
     """(N, 2) float32 sub-pixel corners from (N, 2) approximate ``points`` in (H, W) uint8
     ``gray``, with a (2 window + 1)-pixel square search window."""
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, _SUBPIX_ITERATIONS, eps)
-    refined = cv2.cornerSubPix(gray, points.reshape(-1, 1, 2).astype(np.float32).copy(), (window, window), (-1, -1),
-                               criteria)
+    refined = cv2.cornerSubPix(
+        gray, points.reshape(-1, 1, 2).astype(np.float32).copy(), (window, window), (-1, -1), criteria
+    )
     return refined.reshape(-1, 2)
 
 
-def find_view(gray: np.ndarray, name: str, cols: int, rows: int, conf: dict,
-              max_side: int = 0) -> tuple[View | None, str | None]:
+def find_view(
+    gray: np.ndarray, name: str, cols: int, rows: int, conf: dict, max_side: int = 0
+) -> tuple[View | None, str | None]:
     """The view of one (H, W) uint8 image, or None and why it has none. Corners whose
     refinement window would leave the image are dropped: cornerSubPix pads the image by
     repeating its border there, which pulls those corners off."""
@@ -164,8 +180,12 @@ def find_view(gray: np.ndarray, name: str, cols: int, rows: int, conf: dict,
     window = conf["subpix_window"] or subpix_window(coarse, cols, rows, conf["window_fraction"])
     points = refine_corners(gray, coarse, window, conf["subpix_eps"])
     h, w = gray.shape
-    inside = ((points[:, 0] >= window) & (points[:, 0] <= w - 1 - window) &
-              (points[:, 1] >= window) & (points[:, 1] <= h - 1 - window))
+    inside = (
+        (points[:, 0] >= window)
+        & (points[:, 0] <= w - 1 - window)
+        & (points[:, 1] >= window)
+        & (points[:, 1] <= h - 1 - window)
+    )
     count, total = int(inside.sum()), cols * rows
     if count < conf["min_corner_fraction"] * total:
         return None, f"too few corners: {count} of {total} away from the image border"
@@ -192,8 +212,10 @@ def edge_blur(gray: np.ndarray, points: np.ndarray, cols: int, rows: int) -> flo
     level = _sample(image, (grid[:-1, :-1] + grid[1:, :-1] + grid[:-1, 1:] + grid[1:, 1:]) / 4)
     # Inner edges only, those with a square on both sides: along the rows (corner j to j + 1
     # of rows 1..rows-2), then along the columns (corner i to i + 1 of columns 1..cols-2).
-    edges = (((grid[1:-1, :-1], grid[1:-1, 1:]), np.abs(level[:-1] - level[1:])),
-             ((grid[:-1, 1:-1], grid[1:, 1:-1]), np.abs(level[:, :-1] - level[:, 1:])))
+    edges = (
+        ((grid[1:-1, :-1], grid[1:-1, 1:]), np.abs(level[:-1] - level[1:])),
+        ((grid[:-1, 1:-1], grid[1:, 1:-1]), np.abs(level[:, :-1] - level[:, 1:])),
+    )
     reach = 0.3 * corner_spacing(points, cols, rows)  # inside the two squares either side
     t = np.linspace(-reach, reach, 33)
     blurs = []
@@ -242,8 +264,16 @@ def _board_distance(a: View, b: View, total: int) -> float:
     return best
 
 
-def select_views(views: list[View], blur: np.ndarray, cols: int, rows: int, width: int, height: int,
-                 max_views: int, duplicate_px: float) -> tuple[list[int], dict[int, str]]:
+def select_views(
+    views: list[View],
+    blur: np.ndarray,
+    cols: int,
+    rows: int,
+    width: int,
+    height: int,
+    max_views: int,
+    duplicate_px: float,
+) -> tuple[list[int], dict[int, str]]:
     """Indices of up to ``max_views`` of ``views`` (with edge blur (V,)), and why each other
     one was left out. Sharpest first, a view within ``duplicate_px`` of a kept one is a
     near-duplicate; then, greedily, the view that covers the most image cells (8 x 6) and
@@ -292,8 +322,9 @@ def select_views(views: list[View], blur: np.ndarray, cols: int, rows: int, widt
 # --- solving --------------------------------------------------------------------------------------
 
 
-def solve(views: list[View], object_points: np.ndarray, size: tuple[int, int],
-          flags: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+def solve(
+    views: list[View], object_points: np.ndarray, size: tuple[int, int], flags: int
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
     """cv2.calibrateCamera on ``views`` of a board with (N, 3) ``object_points``, for an
     image of ``size`` (width, height). Returns RMS in pixels, K (3, 3), the distortion
     (k1, k2, p1, p2, k3) (5,) and each view's RMS (V,)."""
@@ -301,14 +332,24 @@ def solve(views: list[View], object_points: np.ndarray, size: tuple[int, int],
     img = [v.points.reshape(-1, 1, 2).astype(np.float32) for v in views]
     # fx = fy when the aspect ratio is fixed: calibrateCamera keeps the ratio of the K it is given.
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, size, np.eye(3), np.zeros(5), flags=flags)
-    per_view = np.array([np.sqrt(np.mean(np.sum((cv2.projectPoints(o, r, t, K, dist)[0] - p) ** 2, axis=-1)))
-                         for o, p, r, t in zip(obj, img, rvecs, tvecs)])
+    per_view = np.array(
+        [
+            np.sqrt(np.mean(np.sum((cv2.projectPoints(o, r, t, K, dist)[0] - p) ** 2, axis=-1)))
+            for o, p, r, t in zip(obj, img, rvecs, tvecs)
+        ]
+    )
     return float(rms), K, dist.ravel()[:5], per_view
 
 
-def calibrate_views(views: list[View], size: tuple[int, int], cols: int, rows: int, square: float, conf: dict,
-                    source: str | os.PathLike = "views",
-                    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, list[View], list[tuple[str, str]]]:
+def calibrate_views(
+    views: list[View],
+    size: tuple[int, int],
+    cols: int,
+    rows: int,
+    square: float,
+    conf: dict,
+    source: str | os.PathLike = "views",
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, list[View], list[tuple[str, str]]]:
     """Solve, then drop the worst view while its RMS is above max(reject_factor x median,
     reject_floor_px), and solve again. Returns RMS, K (3, 3), distortion (5,), per-view RMS
     (V,) of the views kept, those views, and (name, reason) of those dropped. An input error
@@ -319,9 +360,11 @@ def calibrate_views(views: list[View], size: tuple[int, int], cols: int, rows: i
     dropped: list[tuple[str, str]] = []
     while True:
         if len(views) < conf["min_views"]:
-            raise InputError(source, f"only {len(views)} usable view(s) of the {cols}x{rows} board, "
-                                     f"need {conf['min_views']}" + (f" ({len(dropped)} dropped for reprojection "
-                                                                    f"error)" if dropped else ""))
+            raise InputError(
+                source,
+                f"only {len(views)} usable view(s) of the {cols}x{rows} board, "
+                f"need {conf['min_views']}" + (f" ({len(dropped)} dropped for reprojection error)" if dropped else ""),
+            )
         try:
             rms, K, dist, per_view = solve(views, object_points, size, flags)
         except cv2.error as exc:
@@ -334,8 +377,11 @@ def calibrate_views(views: list[View], size: tuple[int, int], cols: int, rows: i
         del views[worst]
     w, h = size
     if not (K[0, 0] > 0 and K[1, 1] > 0 and 0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):
-        raise InputError(source, f"calibration diverged (fx {K[0, 0]:.1f}, cx {K[0, 2]:.1f}): "
-                                 "give views with the board tilted and in the corners")
+        raise InputError(
+            source,
+            f"calibration diverged (fx {K[0, 0]:.1f}, cx {K[0, 2]:.1f}): "
+            "give views with the board tilted and in the corners",
+        )
     return rms, K, dist, per_view, views, dropped
 
 
@@ -352,12 +398,21 @@ def camera_params(model: str, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
 def _check_model(model: str) -> None:
     calib_flags(model)
     if model not in PARAM_COUNT:
-        raise InputError("--model", f"camera.json cannot hold {model} in this version "
-                                    f"(known: {', '.join(PARAM_COUNT)})")
+        raise InputError(
+            "--model", f"camera.json cannot hold {model} in this version (known: {', '.join(PARAM_COUNT)})"
+        )
 
 
-def make_camera(views: list[View], rejected: list[tuple[str, str]], size: tuple[int, int], cols: int, rows: int,
-                square: float, conf: dict, source: str | os.PathLike) -> Camera:
+def make_camera(
+    views: list[View],
+    rejected: list[tuple[str, str]],
+    size: tuple[int, int],
+    cols: int,
+    rows: int,
+    square: float,
+    conf: dict,
+    source: str | os.PathLike,
+) -> Camera:
     """The calibrated camera, with the residuals and every left-out view in ``extra``."""
     rms, K, dist, per_view, used, dropped = calibrate_views(views, size, cols, rows, square, conf, source)
     flags = calib_flags(conf["model"], conf["fix_aspect_ratio"], conf["zero_tangent"])
@@ -390,8 +445,13 @@ def tty_progress(message: str) -> None:
         print(message, flush=True)
 
 
-def image_views(folder: Path, cols: int, rows: int, conf: dict, progress: Callable[[str], None] = tty_progress,
-                ) -> tuple[list[View], list[tuple[str, str]], tuple[int, int]]:
+def image_views(
+    folder: Path,
+    cols: int,
+    rows: int,
+    conf: dict,
+    progress: Callable[[str], None] = tty_progress,
+) -> tuple[list[View], list[tuple[str, str]], tuple[int, int]]:
     """The views of every image in ``folder`` (sorted by name), the (name, reason) of those
     without one, and the image size. Input errors for a missing or empty folder, an
     unreadable image, or images of different sizes."""
@@ -409,8 +469,11 @@ def image_views(folder: Path, cols: int, rows: int, conf: dict, progress: Callab
         if size is None:
             size = (gray.shape[1], gray.shape[0])
         elif (gray.shape[1], gray.shape[0]) != size:
-            raise InputError(path, f"is {gray.shape[1]}x{gray.shape[0]} but {files[0].name} is {size[0]}x{size[1]}: "
-                                   "calibrate one camera mode at a time")
+            raise InputError(
+                path,
+                f"is {gray.shape[1]}x{gray.shape[0]} but {files[0].name} is {size[0]}x{size[1]}: "
+                "calibrate one camera mode at a time",
+            )
         view, reason = find_view(gray, path.name, cols, rows, conf)
         if view is None:
             rejected.append((path.name, reason))
@@ -420,13 +483,16 @@ def image_views(folder: Path, cols: int, rows: int, conf: dict, progress: Callab
     return views, rejected, size
 
 
-def video_views(path: Path, cols: int, rows: int, conf: dict, progress: Callable[[str], None] = tty_progress,
-                ) -> tuple[list[View], list[tuple[str, str]], tuple[int, int]]:
+def video_views(
+    path: Path,
+    cols: int,
+    rows: int,
+    conf: dict,
+    progress: Callable[[str], None] = tty_progress,
+) -> tuple[list[View], list[tuple[str, str]], tuple[int, int]]:
     """The chosen views of a video's frames (named ``frame N``, N the frame index), the
     (name, reason) of every sampled frame left out, and the frame size."""
-    import av
-
-    from hps_core.media.audio import open_media
+    import av  # PyAV: heavy  # noqa: PLC0415
 
     path = Path(path)
     container = open_media(path)
@@ -459,8 +525,10 @@ def video_views(path: Path, cols: int, rows: int, conf: dict, progress: Callable
                     blur.append(edge_blur(gray, view.points, cols, rows))
                 if time.monotonic() - last_shown > 0.5:
                     last_shown = time.monotonic()
-                    progress(f"calibrate: frame {index + 1}/{total or '?'}, board in {len(views)} of "
-                             f"{len(views) + len(rejected)} sampled")
+                    progress(
+                        f"calibrate: frame {index + 1}/{total or '?'}, board in {len(views)} of "
+                        f"{len(views) + len(rejected)} sampled"
+                    )
         except av.FFmpegError as exc:
             raise InputError(path, f"the video cannot be decoded at frame {index + 1}: {exc}") from None
     finally:
@@ -471,8 +539,9 @@ def video_views(path: Path, cols: int, rows: int, conf: dict, progress: Callable
     return chosen, rejected + left_out, size
 
 
-def choose_video_views(views: list[View], blur: np.ndarray, cols: int, rows: int, size: tuple[int, int],
-                       conf: dict) -> tuple[list[View], list[tuple[str, str]]]:
+def choose_video_views(
+    views: list[View], blur: np.ndarray, cols: int, rows: int, size: tuple[int, int], conf: dict
+) -> tuple[list[View], list[tuple[str, str]]]:
     """The views worth solving on, of ``views`` of whole boards with edge blur (V,) in an
     image of ``size``: blurry ones skipped (motion blur shifts corners along the motion),
     then near-duplicates and the views not needed for coverage (:func:`select_views`).
@@ -481,17 +550,26 @@ def choose_video_views(views: list[View], blur: np.ndarray, cols: int, rows: int
         return [], []
     limit = max(conf["blur_factor"] * float(np.median(blur)), conf["blur_floor_px"])
     sharp = np.flatnonzero(blur <= limit)
-    left_out = [(views[i].name, f"blurry: edge blur {blur[i]:.1f} px > {limit:.1f} px")
-                for i in np.flatnonzero(blur > limit)]
+    left_out = [
+        (views[i].name, f"blurry: edge blur {blur[i]:.1f} px > {limit:.1f} px") for i in np.flatnonzero(blur > limit)
+    ]
     duplicate_px = conf["duplicate_fraction"] * math.hypot(*size)
-    chosen, reasons = select_views([views[i] for i in sharp], blur[sharp], cols, rows, size[0], size[1],
-                                   conf["max_views"], duplicate_px)
+    chosen, reasons = select_views(
+        [views[i] for i in sharp], blur[sharp], cols, rows, size[0], size[1], conf["max_views"], duplicate_px
+    )
     left_out += [(views[sharp[k]].name, r) for k, r in sorted(reasons.items())]
     return [views[sharp[k]] for k in chosen], left_out
 
 
-def calibrate(images: Path | None, video: Path | None, board: str, square: float, conf: dict | None = None,
-              log: Callable[[str], None] = print, progress: Callable[[str], None] = tty_progress) -> Camera:
+def calibrate(
+    images: Path | None,
+    video: Path | None,
+    board: str,
+    square: float,
+    conf: dict | None = None,
+    log: Callable[[str], None] = print,
+    progress: Callable[[str], None] = tty_progress,
+) -> Camera:
     """The camera calibrated from a folder of ``images`` or a ``video`` of a ``board``
     (``"COLSxROWS"`` inner corners) with ``square``-metre squares. ``log`` gets the
     outcome, ``progress`` a running status (see :func:`tty_progress`)."""
@@ -513,13 +591,17 @@ def calibrate(images: Path | None, video: Path | None, board: str, square: float
     finally:
         progress("")
     if not views:
-        raise InputError(source, f"no {cols}x{rows} checkerboard found in any "
-                                 f"{'image' if images is not None else 'sampled frame'} "
-                                 "(COLSxROWS counts inner corners)")
+        raise InputError(
+            source,
+            f"no {cols}x{rows} checkerboard found in any "
+            f"{'image' if images is not None else 'sampled frame'} "
+            "(COLSxROWS counts inner corners)",
+        )
     camera = make_camera(views, rejected, size, cols, rows, square, conf, source)
     p = camera.params
-    log(f"calibrate: {camera.model} {camera.width}x{camera.height}: fx {p[0]:.2f} fy {p[1]:.2f} cx {p[2]:.2f} "
+    log(
+        f"calibrate: {camera.model} {camera.width}x{camera.height}: fx {p[0]:.2f} fy {p[1]:.2f} cx {p[2]:.2f} "
         f"cy {p[3]:.2f}, RMS {camera.extra['rms_px']:.3f} px over {len(camera.extra['per_view'])} views "
-        f"({len(camera.extra['rejected'])} left out)")
+        f"({len(camera.extra['rejected'])} left out)"
+    )
     return camera
-

@@ -9,6 +9,7 @@ frames for jitter) is NaN, which ``hps evaluate`` writes as null.
 - physical plausibility, no ground truth needed: :func:`foot_skate_m`,
   :func:`penetration_m`, :func:`jitter`.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -40,6 +40,7 @@ The algorithms (numpy, scipy, scikit-learn and small_gicp; no bpy):
   body meshes in the tests);
   body -> GT is from every mesh vertex to the nearest GT point. Both in cm.
 """
+
 from __future__ import annotations
 
 import json
@@ -48,15 +49,22 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
-from hps_core.geometry.camera import Camera
+from hps_core.capture import write_atomic
 from hps_core.errors import InputError, read_json
+from hps_core.geometry.camera import Camera
+from hps_core.geometry.pose_error import pose_errors
+from hps_core.media.images import read_rgb
 
 RIG_FORMAT = "hps-rgbd/1"
 
 
 # ----------------------------------------------------------------------------- the rig
+
 
 @dataclass
 class RgbdCamera:
@@ -153,8 +161,9 @@ def load_rig(path: Path) -> Rig:
         raise InputError(path, "fps and depth_unit_m must be positive")
     cams = data.get("cameras")
     if not isinstance(cams, dict) or not cams:
-        raise InputError(path, "cameras must be a non-empty object {name: {depth_camera, colour_camera, "
-                               "colour_from_depth}}")
+        raise InputError(
+            path, "cameras must be a non-empty object {name: {depth_camera, colour_camera, colour_from_depth}}"
+        )
     if len(cams) > 255:
         raise InputError(path, f"at most 255 cameras, got {len(cams)}")
     cameras = {}
@@ -169,15 +178,20 @@ def load_rig(path: Path) -> Rig:
             raise InputError(path, f"cameras.{name} lacks {', '.join(missing)}")
         depth = _camera(entry["depth_camera"], path, f"cameras.{name}.depth_camera")
         if depth.model not in ("PINHOLE", "OPENCV", "FULL_OPENCV"):
-            raise InputError(path, f"cameras.{name}.depth_camera: a depth camera must be PINHOLE, OPENCV or "
-                                   f"FULL_OPENCV (depth along z), not {depth.model}")
+            raise InputError(
+                path,
+                f"cameras.{name}.depth_camera: a depth camera must be PINHOLE, OPENCV or "
+                f"FULL_OPENCV (depth along z), not {depth.model}",
+            )
         colour = _camera(entry["colour_camera"], path, f"cameras.{name}.colour_camera")
-        cameras[name] = RgbdCamera(name, depth, colour,
-                                   rigid_matrix(entry["colour_from_depth"], path, f"cameras.{name}.colour_from_depth"))
+        cameras[name] = RgbdCamera(
+            name, depth, colour, rigid_matrix(entry["colour_from_depth"], path, f"cameras.{name}.colour_from_depth")
+        )
     return Rig(path=path, cameras=cameras, **numbers)
 
 
 # ---------------------------------------------------------------------- depth frames
+
 
 def list_depth_frames(folder: Path) -> list[Path]:
     """The PNG files of a depth folder, sorted by name; an input error when there are none."""
@@ -193,7 +207,6 @@ def list_depth_frames(folder: Path) -> list[Path]:
 def read_depth(path: Path, camera: Camera) -> np.ndarray:
     """(H, W) uint16 raw depth of one PNG; an input error unless it is a single-channel
     16-bit image of the depth camera's size."""
-    import cv2
 
     path = Path(path)
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -201,11 +214,14 @@ def read_depth(path: Path, camera: Camera) -> np.ndarray:
         raise InputError(path, "not a readable PNG")
     if image.dtype != np.uint16 or image.ndim != 2:
         channels = 1 if image.ndim == 2 else image.shape[2]
-        raise InputError(path, f"a depth frame must be a 16-bit single-channel PNG, got {image.dtype} with "
-                               f"{channels} channel(s)")
+        raise InputError(
+            path, f"a depth frame must be a 16-bit single-channel PNG, got {image.dtype} with {channels} channel(s)"
+        )
     if image.shape != (camera.height, camera.width):
-        raise InputError(path, f"is {image.shape[1]}x{image.shape[0]}, but the depth camera in rig.json is "
-                               f"{camera.width}x{camera.height}")
+        raise InputError(
+            path,
+            f"is {image.shape[1]}x{image.shape[0]}, but the depth camera in rig.json is {camera.width}x{camera.height}",
+        )
     return image
 
 
@@ -215,14 +231,19 @@ def capture_frames(rig: Rig) -> dict[str, list[Path]]:
     first = rig.names[0]
     for name in rig.names[1:]:
         if len(frames[name]) != len(frames[first]):
-            raise InputError(rig.depth_dir(name), f"{len(frames[name])} depth frames, but {rig.depth_dir(first)} "
-                                                  f"has {len(frames[first])} (the cameras' frames must be the same "
-                                                  f"synchronized frames)")
+            raise InputError(
+                rig.depth_dir(name),
+                f"{len(frames[name])} depth frames, but {rig.depth_dir(first)} "
+                f"has {len(frames[first])} (the cameras' frames must be the same "
+                f"synchronized frames)",
+            )
         names = [p.name for p in frames[name]]
         if names != [p.name for p in frames[first]]:
             odd = next(a for a, b in zip(names, (p.name for p in frames[first])) if a != b)
-            raise InputError(rig.depth_dir(name) / odd, f"not a frame of {rig.depth_dir(first)} (the cameras' frame "
-                                                        "names must agree)")
+            raise InputError(
+                rig.depth_dir(name) / odd,
+                f"not a frame of {rig.depth_dir(first)} (the cameras' frame names must agree)",
+            )
     return frames
 
 
@@ -275,6 +296,7 @@ def transform(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------ clustering
 
+
 def voxel_reduce(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The (V, 3) mean of the points in each occupied ``voxel`` cell, the (V,) number of
     points in it, and the (N,) cell of each point."""
@@ -284,17 +306,19 @@ def voxel_reduce(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarr
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
-    sums = np.stack([np.bincount(inverse, weights=points[:, k].astype(np.float64), minlength=len(counts))
-                     for k in range(3)], axis=1)
+    sums = np.stack(
+        [np.bincount(inverse, weights=points[:, k].astype(np.float64), minlength=len(counts)) for k in range(3)], axis=1
+    )
     return sums / counts[:, None], counts, inverse
 
 
-def largest_cluster(points: np.ndarray, eps: float, min_samples: int, voxel: float = 0.0,
-                    n_jobs: int = 1) -> np.ndarray:
+def largest_cluster(
+    points: np.ndarray, eps: float, min_samples: int, voxel: float = 0.0, n_jobs: int = 1
+) -> np.ndarray:
     """(N,) bool: the points of the largest DBSCAN cluster (by points), none when every
     point is noise. ``voxel`` > 0 clusters voxel means weighted by their point counts
     (see the module docstring); 0 runs DBSCAN on every point."""
-    from sklearn.cluster import DBSCAN
+    from sklearn.cluster import DBSCAN  # scikit-learn: heavy, only for clustering  # noqa: PLC0415
 
     points = np.asarray(points)
     if len(points) == 0:
@@ -313,6 +337,7 @@ def largest_cluster(points: np.ndarray, eps: float, min_samples: int, voxel: flo
 
 # ---------------------------------------------------------------------- registration
 
+
 @dataclass
 class IcpTarget:
     """A target cloud for point-to-plane ICP: a small_gicp cloud with normals and its k-d tree."""
@@ -324,12 +349,13 @@ class IcpTarget:
     _kdtree: object = field(default=None, repr=False)  # scipy's, for the fitness, built on first use
 
     @classmethod
-    def from_points(cls, points: np.ndarray, voxel: float, threads: int = 1) -> "IcpTarget":
-        import small_gicp
+    def from_points(cls, points: np.ndarray, voxel: float, threads: int = 1) -> IcpTarget:
+        import small_gicp  # small_gicp: only for RGB-D registration  # noqa: PLC0415
 
         pts = np.ascontiguousarray(points, dtype=np.float64)
-        cloud = small_gicp.voxelgrid_sampling(pts, voxel, num_threads=threads) if voxel > 0 else \
-            small_gicp.PointCloud(pts)
+        cloud = (
+            small_gicp.voxelgrid_sampling(pts, voxel, num_threads=threads) if voxel > 0 else small_gicp.PointCloud(pts)
+        )
         tree = small_gicp.KdTree(cloud, num_threads=threads)
         small_gicp.estimate_normals(cloud, tree, num_neighbors=20, num_threads=threads)
         return cls(cloud, tree, cloud.points()[:, :3].copy(), cloud.normals()[:, :3].copy())
@@ -342,7 +368,6 @@ def crop_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 def _residuals(target: IcpTarget, source_world: np.ndarray, max_distance: float) -> tuple[float, float]:
     """Fitness (share of source points with a target point within ``max_distance``) and the
     RMS point-to-plane distance of those inliers, in metres."""
-    from scipy.spatial import cKDTree
 
     if target._kdtree is None:
         target._kdtree = cKDTree(target.points)
@@ -351,16 +376,23 @@ def _residuals(target: IcpTarget, source_world: np.ndarray, max_distance: float)
     if not inl.any():
         return 0.0, float("nan")
     plane = np.einsum("ij,ij->i", source_world[inl] - target.points[idx[inl]], target.normals[idx[inl]])
-    return float(inl.mean()), float(np.sqrt(np.mean(plane ** 2)))
+    return float(inl.mean()), float(np.sqrt(np.mean(plane**2)))
 
 
-def icp(source: np.ndarray, target: IcpTarget, init: np.ndarray, distances, iterations: int = 30,
-        voxel: float = 0.0, threads: int = 1) -> dict:
+def icp(
+    source: np.ndarray,
+    target: IcpTarget,
+    init: np.ndarray,
+    distances,
+    iterations: int = 30,
+    voxel: float = 0.0,
+    threads: int = 1,
+) -> dict:
     """Point-to-plane ICP (small_gicp ``PLANE_ICP``) of (N, 3) ``source`` points (their own
     frame) to ``target``, from the (4, 4) ``init`` (source-to-target), once per max
     correspondence distance in ``distances`` (coarse to fine). Returns ``{"matrix", "fitness",
     "rmse_m", "iterations", "converged"}``, fitness and RMSE at the last distance."""
-    import small_gicp
+    import small_gicp  # small_gicp: only for RGB-D registration  # noqa: PLC0415
 
     src = np.ascontiguousarray(source, dtype=np.float64)
     cloud = small_gicp.voxelgrid_sampling(src, voxel, num_threads=threads) if voxel > 0 else small_gicp.PointCloud(src)
@@ -369,10 +401,18 @@ def icp(source: np.ndarray, target: IcpTarget, init: np.ndarray, distances, iter
     pose = np.asarray(init, np.float64).copy()
     total, converged = 0, True
     for d in distances:
-        result = small_gicp.align(target.cloud, cloud, target.tree, init_T_target_source=pose,
-                                  registration_type="PLANE_ICP", max_correspondence_distance=float(d),
-                                  num_threads=threads, max_iterations=iterations, rotation_epsilon=1e-5,
-                                  translation_epsilon=1e-6)
+        result = small_gicp.align(
+            target.cloud,
+            cloud,
+            target.tree,
+            init_T_target_source=pose,
+            registration_type="PLANE_ICP",
+            max_correspondence_distance=float(d),
+            num_threads=threads,
+            max_iterations=iterations,
+            rotation_epsilon=1e-5,
+            translation_epsilon=1e-6,
+        )
         pose = np.asarray(result.T_target_source, np.float64)
         total += int(result.iterations)
         converged = bool(result.converged)
@@ -382,7 +422,6 @@ def icp(source: np.ndarray, target: IcpTarget, init: np.ndarray, distances, iter
 
 
 def rotation_vector_matrix(rotation_deg) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
 
     return Rotation.from_rotvec(np.radians(np.asarray(rotation_deg, np.float64))).as_matrix()
 
@@ -402,7 +441,6 @@ def apply_correction(pose: np.ndarray, translation_m=(0.0, 0.0, 0.0), rotation_d
 def pose_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """(position difference in m, geodesic rotation difference in degrees) of two (4, 4) poses
     (:func:`hps_core.geometry.pose_error.pose_errors`, whose atan2 keeps its digits near 0)."""
-    from hps_core.geometry.pose_error import pose_errors
 
     dp, dr = pose_errors(np.asarray(a, float)[None], np.asarray(b, float)[None])
     return float(dp[0]), float(dr[0])
@@ -424,8 +462,11 @@ def read_corrections(path: Path, names) -> dict[str, dict]:
             raise InputError(path, f"{name}: expected an object")
         unknown = set(entry) - {"translation_m", "rotation_deg", "depth_to_world"}
         if unknown:
-            raise InputError(path, f"{name}: unknown key(s) {', '.join(sorted(unknown))} (known: translation_m, "
-                                   "rotation_deg, depth_to_world)")
+            raise InputError(
+                path,
+                f"{name}: unknown key(s) {', '.join(sorted(unknown))} (known: translation_m, "
+                "rotation_deg, depth_to_world)",
+            )
         item = {}
         for key in ("translation_m", "rotation_deg"):
             if key in entry:
@@ -447,14 +488,25 @@ def _round(m: np.ndarray, digits: int = 8) -> list:
 
 
 def _icp_record(result: dict) -> dict:
-    return {"depth_to_world": _round(result["matrix"]), "fitness": round(result["fitness"], 5),
-            "rmse_m": None if not math.isfinite(result["rmse_m"]) else round(result["rmse_m"], 6),
-            "iterations": result["iterations"], "converged": result["converged"]}
+    return {
+        "depth_to_world": _round(result["matrix"]),
+        "fitness": round(result["fitness"], 5),
+        "rmse_m": None if not math.isfinite(result["rmse_m"]) else round(result["rmse_m"], 6),
+        "iterations": result["iterations"],
+        "converged": result["converged"],
+    }
 
 
-def register_camera(camera: RgbdCamera, empty_points: np.ndarray, scan_points: np.ndarray, conf,
-                    localize=None, colour_path: Path | None = None, correction: dict | None = None,
-                    log=print) -> dict:
+def register_camera(
+    camera: RgbdCamera,
+    empty_points: np.ndarray,
+    scan_points: np.ndarray,
+    conf,
+    localize=None,
+    colour_path: Path | None = None,
+    correction: dict | None = None,
+    log=print,
+) -> dict:
     """The three-stage registration of one camera (see the module docstring).
 
     ``empty_points``: (N, 3) the unprojected empty-scene depth in depth-camera coordinates;
@@ -464,7 +516,6 @@ def register_camera(camera: RgbdCamera, empty_points: np.ndarray, scan_points: n
     frame. Returns the registration.json entry of the camera (with ``depth_to_world``).
     Raises an input error when the localization fails or the final fitness is below
     ``conf.min_fitness``."""
-    from hps_core.media.images import read_rgb
 
     correction = correction or {}
     t0 = time.perf_counter()
@@ -475,17 +526,27 @@ def register_camera(camera: RgbdCamera, empty_points: np.ndarray, scan_points: n
     else:
         rgb = read_rgb(colour_path)
         if rgb.shape[:2] != (camera.colour.height, camera.colour.width):
-            raise InputError(colour_path, f"is {rgb.shape[1]}x{rgb.shape[0]}, but the colour camera in rig.json is "
-                                          f"{camera.colour.width}x{camera.colour.height}")
+            raise InputError(
+                colour_path,
+                f"is {rgb.shape[1]}x{rgb.shape[0]}, but the colour camera in rig.json is "
+                f"{camera.colour.width}x{camera.colour.height}",
+            )
         colour_to_world, stats = localize(rgb)
         if colour_to_world is None:
-            raise InputError(colour_path, f"the localizer could not localize {camera.name}'s empty-scene colour frame "
-                                          f"({stats.get('rejected', 'no pose')}, {stats.get('inliers', 0)} inliers); "
-                                          f"give its depth_to_world in corrections.json (manual initialization)")
+            raise InputError(
+                colour_path,
+                f"the localizer could not localize {camera.name}'s empty-scene colour frame "
+                f"({stats.get('rejected', 'no pose')}, {stats.get('inliers', 0)} inliers); "
+                f"give its depth_to_world in corrections.json (manual initialization)",
+            )
         start = colour_to_world @ camera.colour_from_depth
-        stage1 = {"source": "localizer", "depth_to_world": _round(start), "inliers": int(stats.get("inliers", 0)),
-                  "reprojection_error_px": stats.get("reprojection_error_px"),
-                  "colour_to_world": _round(colour_to_world)}
+        stage1 = {
+            "source": "localizer",
+            "depth_to_world": _round(start),
+            "inliers": int(stats.get("inliers", 0)),
+            "reprojection_error_px": stats.get("reprojection_error_px"),
+            "colour_to_world": _round(colour_to_world),
+        }
         log(f"{camera.name}: localized the empty-scene colour frame ({stats.get('inliers')} inliers)")
     t1 = time.perf_counter()
     # The scan around where this camera sees it, with room for the coarsest search.
@@ -494,9 +555,12 @@ def register_camera(camera: RgbdCamera, empty_points: np.ndarray, scan_points: n
     lo, hi = world.min(axis=0) - margin, world.max(axis=0) + margin
     near = crop_box(scan_points, lo, hi)
     if len(near) < 100:
-        raise InputError(colour_path or camera.name, f"{camera.name}: the initial pose sees almost none of the scan "
-                                                     f"({len(near)} scan points near the view); check the "
-                                                     "localization or the manual initialization")
+        raise InputError(
+            colour_path or camera.name,
+            f"{camera.name}: the initial pose sees almost none of the scan "
+            f"({len(near)} scan points near the view); check the "
+            "localization or the manual initialization",
+        )
     target = IcpTarget.from_points(near, conf.icp_voxel_m, conf.threads)
     kw = dict(iterations=conf.icp_iterations, voxel=conf.icp_voxel_m, threads=conf.threads)
     stage2 = icp(empty_points, target, start, conf.icp_distances_m, **kw)
@@ -506,28 +570,42 @@ def register_camera(camera: RgbdCamera, empty_points: np.ndarray, scan_points: n
         t = correction.get("translation_m", np.zeros(3))
         r = correction.get("rotation_deg", np.zeros(3))
         pose = apply_correction(pose, t, r)
-        applied = {"translation_m": np.round(t, 6).tolist(), "rotation_deg": np.round(r, 6).tolist(),
-                   "depth_to_world": _round(pose)}
+        applied = {
+            "translation_m": np.round(t, 6).tolist(),
+            "rotation_deg": np.round(r, 6).tolist(),
+            "depth_to_world": _round(pose),
+        }
         log(f"{camera.name}: correction {applied['translation_m']} m, {applied['rotation_deg']} deg")
     final = icp(empty_points, target, pose, conf.final_icp_distances_m, **kw)
     t2 = time.perf_counter()
-    log(f"{camera.name}: ICP fitness {stage2['fitness']:.3f}, final {final['fitness']:.3f} "
+    log(
+        f"{camera.name}: ICP fitness {stage2['fitness']:.3f}, final {final['fitness']:.3f} "
         f"(RMSE {1000 * final['rmse_m']:.1f} mm, {stage2['iterations']} + {final['iterations']} iterations, "
-        f"{t2 - t1:.1f} s)")
+        f"{t2 - t1:.1f} s)"
+    )
     if not final["fitness"] >= conf.min_fitness:
-        raise InputError(colour_path or camera.name,
-                         f"registration of {camera.name} failed: final ICP fitness {final['fitness']:.3f} is below "
-                         f"rgbd.min_fitness {conf.min_fitness} (share of empty-scene points within "
-                         f"{conf.final_icp_distances_m[-1]} m of the scan); correct it in corrections.json")
+        raise InputError(
+            colour_path or camera.name,
+            f"registration of {camera.name} failed: final ICP fitness {final['fitness']:.3f} is below "
+            f"rgbd.min_fitness {conf.min_fitness} (share of empty-scene points within "
+            f"{conf.final_icp_distances_m[-1]} m of the scan); correct it in corrections.json",
+        )
     depth_to_world = final["matrix"]
-    return {"depth_to_world": _round(depth_to_world),
-            "colour_to_world": _round(depth_to_world @ np.linalg.inv(camera.colour_from_depth)),
-            "stages": {"localize": stage1, "icp": _icp_record(stage2), "correction": applied,
-                       "final_icp": _icp_record(final)},
-            "seconds": {"localize": round(t1 - t0, 3), "icp": round(t2 - t1, 3)}}
+    return {
+        "depth_to_world": _round(depth_to_world),
+        "colour_to_world": _round(depth_to_world @ np.linalg.inv(camera.colour_from_depth)),
+        "stages": {
+            "localize": stage1,
+            "icp": _icp_record(stage2),
+            "correction": applied,
+            "final_icp": _icp_record(final),
+        },
+        "seconds": {"localize": round(t1 - t0, 3), "icp": round(t2 - t1, 3)},
+    }
 
 
 # --------------------------------------------------------------------------- Chamfer
+
 
 def closest_points_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """(M, 3) the closest point of each triangle (a, b, c) to each point p (all (M, 3)),
@@ -555,9 +633,14 @@ def closest_points_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: 
     on_ac = a + t_ac[:, None] * ac
     on_bc = b + t_bc[:, None] * (c - b)
     inside = a + v[:, None] * ab + w[:, None] * ac
-    conditions = [(d1 <= 0) & (d2 <= 0), (d3 >= 0) & (d4 <= d3), (vc <= 0) & (d1 >= 0) & (d3 <= 0),
-                  (d6 >= 0) & (d5 <= d6), (vb <= 0) & (d2 >= 0) & (d6 <= 0),
-                  (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)]
+    conditions = [
+        (d1 <= 0) & (d2 <= 0),
+        (d3 >= 0) & (d4 <= d3),
+        (vc <= 0) & (d1 >= 0) & (d3 <= 0),
+        (d6 >= 0) & (d5 <= d6),
+        (vb <= 0) & (d2 >= 0) & (d6 <= 0),
+        (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),
+    ]
     choices = [a, b, on_ab, c, on_ac, on_bc]
     out = inside.copy()
     chosen = np.zeros(len(p), bool)
@@ -584,7 +667,6 @@ class MeshDistance:
     real face, an upper bound off by a fraction of a face."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, k: int = 16):
-        from scipy.spatial import cKDTree
 
         self.tri = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]  # (F, 3, 3)
         self.tree = cKDTree(self.tri.mean(axis=1))
@@ -607,7 +689,6 @@ def chamfer(gt_points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> t
     """(GT -> body, body -> GT) mean distances in cm of one frame: the GT points' exact
     distance to the mesh surface, and the mesh vertices' distance to the nearest GT point.
     NaN for both when the frame has no GT point."""
-    from scipy.spatial import cKDTree
 
     gt = np.asarray(gt_points, np.float64).reshape(-1, 3)
     if len(gt) == 0:
@@ -623,8 +704,13 @@ def read_depth_frames(paths, camera: Camera, unit_m: float):
         yield read_depth(p, camera).astype(np.float32) * np.float32(unit_m)
 
 
-def frame_cloud(rig: Rig, poses: dict[str, np.ndarray], empties: dict[str, np.ndarray], depths: dict[str, np.ndarray],
-                tolerance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def frame_cloud(
+    rig: Rig,
+    poses: dict[str, np.ndarray],
+    empties: dict[str, np.ndarray],
+    depths: dict[str, np.ndarray],
+    tolerance_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The foreground of one synchronized frame of every camera, in the world: (P, 3) float32
     points, (P,) uint8 camera index (into rig.names), (P,) uint32 flat pixel index."""
     pts, cams, pix = [], [], []
@@ -639,6 +725,5 @@ def frame_cloud(rig: Rig, poses: dict[str, np.ndarray], empties: dict[str, np.nd
 
 
 def write_json(path: Path, data) -> None:
-    from hps_core.capture import write_atomic
 
     write_atomic(Path(path), json.dumps(data, indent=1) + "\n")

@@ -16,6 +16,7 @@ and ``R_off`` (3, 3), ``p_off`` (3,) the mount in the head joint's frame.
 Only a yaw (about +Z) is estimated, never a full rotation: both worlds have their Z axis
 along gravity, and a tilt would bend the recovered motion off the vertical.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -56,6 +57,7 @@ class Alignment:
 
 
 # -- small rotation helpers (yaw only; scipy for everything else) ---------------------
+
 
 def rot_z(yaw) -> np.ndarray:
     """(..., 3, 3) rotations about +Z by ``yaw`` (...,) radians."""
@@ -116,8 +118,13 @@ def _observations(cam_rot, cam_pos, head_rot, head_pos, valid) -> tuple[np.ndarr
     cam_rot, cam_pos = np.asarray(cam_rot, np.float64), np.asarray(cam_pos, np.float64)
     head_rot, head_pos = np.asarray(head_rot, np.float64), np.asarray(head_pos, np.float64)
     n = len(cam_pos)
-    if cam_rot.shape != (n, 3, 3) or head_rot.shape != (n, 3, 3) or cam_pos.shape != (n, 3) \
-            or head_pos.shape != (n, 3) or np.shape(valid) != (n,):
+    if (
+        cam_rot.shape != (n, 3, 3)
+        or head_rot.shape != (n, 3, 3)
+        or cam_pos.shape != (n, 3)
+        or head_pos.shape != (n, 3)
+        or np.shape(valid) != (n,)
+    ):
         raise ValueError("expected cam_rot, head_rot (T, 3, 3), cam_pos, head_pos (T, 3), valid (T,)")
     keep = np.asarray(valid, bool).copy()
     for a in (cam_rot, cam_pos, head_rot, head_pos):
@@ -125,8 +132,7 @@ def _observations(cam_rot, cam_pos, head_rot, head_pos, valid) -> tuple[np.ndarr
     return cam_rot[keep], cam_pos[keep], head_rot[keep], head_pos[keep]
 
 
-def _position_step(yaw, tau, p_off, p_prior, w, head_rot, head_pos, cam_pos, fix_yaw: bool = False,
-                   steps: int = 8):
+def _position_step(yaw, tau, p_off, p_prior, w, head_rot, head_pos, cam_pos, fix_yaw: bool = False, steps: int = 8):
     """Weighted Gauss-Newton on the camera positions over (yaw, tau, p_off).
 
     The model is linear in tau and p_off and only the yaw is not, so a few steps converge to
@@ -157,9 +163,15 @@ def _position_step(yaw, tau, p_off, p_prior, w, head_rot, head_pos, cam_pos, fix
     return float(np.arctan2(np.sin(yaw), np.cos(yaw))), tau, p_off
 
 
-def align_imu_to_scene(cam_rot: np.ndarray, cam_pos: np.ndarray, head_rot: np.ndarray, head_pos: np.ndarray,
-                       valid: np.ndarray, offset_guess: tuple[np.ndarray, np.ndarray] | None = None,
-                       iterations: int = 6) -> Alignment:
+def align_imu_to_scene(
+    cam_rot: np.ndarray,
+    cam_pos: np.ndarray,
+    head_rot: np.ndarray,
+    head_pos: np.ndarray,
+    valid: np.ndarray,
+    offset_guess: tuple[np.ndarray, np.ndarray] | None = None,
+    iterations: int = 6,
+) -> Alignment:
     """Fit the IMU-to-scene yaw and translation and the camera mount over a whole recording.
 
     Args:
@@ -185,8 +197,9 @@ def align_imu_to_scene(cam_rot: np.ndarray, cam_pos: np.ndarray, head_rot: np.nd
     """
     c_rot, c_pos, h_rot, h_pos = _observations(cam_rot, cam_pos, head_rot, head_pos, valid)
     if len(c_pos) < 3:
-        raise InputError("localization", f"only {len(c_pos)} usable localized frames; the IMU-to-scene "
-                         "alignment needs at least 3")
+        raise InputError(
+            "localization", f"only {len(c_pos)} usable localized frames; the IMU-to-scene alignment needs at least 3"
+        )
     p_prior = np.zeros(3) if offset_guess is None else np.asarray(offset_guess[1], np.float64)
     w = np.ones(len(c_pos))
     q = h_pos + h_rot @ p_prior
@@ -211,14 +224,28 @@ def align_imu_to_scene(cam_rot: np.ndarray, cam_pos: np.ndarray, head_rot: np.nd
         if w.sum() < 3:
             w = np.ones(len(c_pos))
     kept = w > 0
-    return Alignment(yaw=yaw, rotation=rot_z(yaw), translation=tau, offset_rotation=r_off,
-                     offset_translation=p_off, rms_position_m=float(np.sqrt(np.mean(pos_res[kept] ** 2))),
-                     rms_rotation_deg=float(np.sqrt(np.mean(rot_res[kept] ** 2))))
+    return Alignment(
+        yaw=yaw,
+        rotation=rot_z(yaw),
+        translation=tau,
+        offset_rotation=r_off,
+        offset_translation=p_off,
+        rms_position_m=float(np.sqrt(np.mean(pos_res[kept] ** 2))),
+        rms_rotation_deg=float(np.sqrt(np.mean(rot_res[kept] ** 2))),
+    )
 
 
-def start_alignment(cam_rot: np.ndarray, cam_pos: np.ndarray, head_rot: np.ndarray, head_pos: np.ndarray,
-                    valid: np.ndarray, offset_rotation: np.ndarray, offset_translation: np.ndarray, fps: float,
-                    seconds: float = 1.0) -> Alignment:
+def start_alignment(
+    cam_rot: np.ndarray,
+    cam_pos: np.ndarray,
+    head_rot: np.ndarray,
+    head_pos: np.ndarray,
+    valid: np.ndarray,
+    offset_rotation: np.ndarray,
+    offset_translation: np.ndarray,
+    fps: float,
+    seconds: float = 1.0,
+) -> Alignment:
     """The yaw and translation fixed at the start of the recording only (for the IMU-only
     baseline: dead reckoning from a known start), given the camera mount.
 
@@ -249,9 +276,15 @@ def start_alignment(cam_rot: np.ndarray, cam_pos: np.ndarray, head_rot: np.ndarr
     tau = np.median(c_pos - q @ r_yaw.T, axis=0)
     pos_res = np.linalg.norm(q @ r_yaw.T + tau - c_pos, axis=1)
     rot_res = rotation_angle_deg(r_yaw @ h_rot @ r_off, c_rot)
-    return Alignment(yaw=yaw, rotation=r_yaw, translation=tau, offset_rotation=r_off, offset_translation=p_off,
-                     rms_position_m=float(np.sqrt(np.mean(pos_res ** 2))),
-                     rms_rotation_deg=float(np.sqrt(np.mean(rot_res ** 2))))
+    return Alignment(
+        yaw=yaw,
+        rotation=r_yaw,
+        translation=tau,
+        offset_rotation=r_off,
+        offset_translation=p_off,
+        rms_position_m=float(np.sqrt(np.mean(pos_res**2))),
+        rms_rotation_deg=float(np.sqrt(np.mean(rot_res**2))),
+    )
 
 
 def _rotate_root(pose: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -261,8 +294,14 @@ def _rotate_root(pose: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     return out
 
 
-def initial_motion(imu_pose: np.ndarray, imu_trans: np.ndarray, head_rot: np.ndarray, head_pos: np.ndarray,
-                   alignment: Alignment, t_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def initial_motion(
+    imu_pose: np.ndarray,
+    imu_trans: np.ndarray,
+    head_rot: np.ndarray,
+    head_pos: np.ndarray,
+    alignment: Alignment,
+    t_f: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """The camera-only initialization (main paper, eq. 11): the IMU's body pose, its global
     orientation turned into the scene, and the translation that puts the head camera at t_f.
 
@@ -278,11 +317,15 @@ def initial_motion(imu_pose: np.ndarray, imu_trans: np.ndarray, head_rot: np.nda
         trans = t_f - R_yaw (head_pos - imu_trans + head_rot p_off).
     """
     r_yaw = alignment.rotation
-    cam_from_pelvis = (np.asarray(head_pos, np.float64) - np.asarray(imu_trans, np.float64)
-                       + np.asarray(head_rot, np.float64) @ alignment.offset_translation)
+    cam_from_pelvis = (
+        np.asarray(head_pos, np.float64)
+        - np.asarray(imu_trans, np.float64)
+        + np.asarray(head_rot, np.float64) @ alignment.offset_translation
+    )
     trans = np.asarray(t_f, np.float64) - cam_from_pelvis @ r_yaw.T
-    return _rotate_root(imu_pose, r_yaw).astype(np.result_type(imu_pose, np.float32)), \
-        trans.astype(np.result_type(imu_trans, np.float32))
+    return _rotate_root(imu_pose, r_yaw).astype(np.result_type(imu_pose, np.float32)), trans.astype(
+        np.result_type(imu_trans, np.float32)
+    )
 
 
 def apply_alignment(imu_pose: np.ndarray, imu_trans: np.ndarray, alignment: Alignment) -> tuple[np.ndarray, np.ndarray]:
@@ -292,12 +335,21 @@ def apply_alignment(imu_pose: np.ndarray, imu_trans: np.ndarray, alignment: Alig
     R_root' = R_yaw R_root, and trans (T, 3) = R_yaw imu_trans + tau.
     """
     trans = np.asarray(imu_trans, np.float64) @ alignment.rotation.T + alignment.translation
-    return _rotate_root(imu_pose, alignment.rotation).astype(np.result_type(imu_pose, np.float32)), \
-        trans.astype(np.result_type(imu_trans, np.float32))
+    return _rotate_root(imu_pose, alignment.rotation).astype(np.result_type(imu_pose, np.float32)), trans.astype(
+        np.result_type(imu_trans, np.float32)
+    )
 
 
-def refine_mount(cam_pos: np.ndarray, head_rot: np.ndarray, head_pos: np.ndarray, valid: np.ndarray,
-                 alignment: Alignment, fps: float, segment_s: float = 5.0, iterations: int = 5) -> np.ndarray:
+def refine_mount(
+    cam_pos: np.ndarray,
+    head_rot: np.ndarray,
+    head_pos: np.ndarray,
+    valid: np.ndarray,
+    alignment: Alignment,
+    fps: float,
+    segment_s: float = 5.0,
+    iterations: int = 5,
+) -> np.ndarray:
     """The mount's translation p_off (3,) again, with a yaw and translation of its own for each
     ``segment_s`` of the recording instead of one for the whole of it.
 
@@ -331,8 +383,13 @@ def refine_mount(cam_pos: np.ndarray, head_rot: np.ndarray, head_pos: np.ndarray
         # c - R_s h_pos - tau_s = R_s R_head p_off, with tau_s eliminated by centring per segment.
         lhs = r @ hr  # (N, 3, 3)
         rhs = c - np.einsum("nij,nj->ni", r, hp)
-        lhs_c = lhs - (np.stack([np.bincount(seg, lhs[:, i, j]) for i in range(3) for j in range(3)], 1)
-                       .reshape(n_seg, 3, 3) / np.bincount(seg)[:, None, None])[seg]
+        lhs_c = (
+            lhs
+            - (
+                np.stack([np.bincount(seg, lhs[:, i, j]) for i in range(3) for j in range(3)], 1).reshape(n_seg, 3, 3)
+                / np.bincount(seg)[:, None, None]
+            )[seg]
+        )
         rhs_c = rhs - (np.stack([np.bincount(seg, rhs[:, i]) for i in range(3)], 1) / np.bincount(seg)[:, None])[seg]
         a = lhs_c.reshape(-1, 3)
         # A small ridge towards the current value for the directions the turns do not show.

@@ -6,9 +6,10 @@ Every term returns ``(value, per_frame)``: the scalar that the optimizer minimiz
 can see where a term is high. ``value == per_frame.sum()`` for every term, so the
 normalizations of the paper (1/T, 1/(5T), 1/|B_k|) live in ``per_frame``.
 """
+
 from __future__ import annotations
 
-import torch
+import torch  # the energies are torch  # noqa: TID253
 
 
 def huber(r: torch.Tensor, delta: float) -> torch.Tensor:
@@ -29,9 +30,16 @@ def rotation_angle(a: torch.Tensor, b: torch.Tensor, eps: float = 1e-12) -> torc
     return torch.atan2(sin, cos)
 
 
-def self_localization(cam_pos: torch.Tensor, cam_rot: torch.Tensor, loc_pos: torch.Tensor, loc_rot: torch.Tensor,
-                      weight: torch.Tensor, delta_m: float = 0.05, delta_rad: float = 0.05,
-                      rot_weight: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+def self_localization(
+    cam_pos: torch.Tensor,
+    cam_rot: torch.Tensor,
+    loc_pos: torch.Tensor,
+    loc_rot: torch.Tensor,
+    weight: torch.Tensor,
+    delta_m: float = 0.05,
+    delta_rad: float = 0.05,
+    rot_weight: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """E_self: the head camera the body predicts against the localized camera.
 
     Args:
@@ -56,8 +64,9 @@ def _set_means(sq: torch.Tensor, set_index: torch.Tensor, n_sets: int) -> torch.
     return sums / counts
 
 
-def contact(vertices: torch.Tensor, targets: torch.Tensor, labels: torch.Tensor,
-            set_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def contact(
+    vertices: torch.Tensor, targets: torch.Tensor, labels: torch.Tensor, set_index: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """E_contact (supplementary eq. 2): labelled contact vertices onto the scene.
 
     E = 1/(5T) Σ_k Σ_j c_j^k 1/|B_k| Σ_{n∈B_k} ||v_j(n) - v̄_j(n)||²
@@ -74,9 +83,13 @@ def contact(vertices: torch.Tensor, targets: torch.Tensor, labels: torch.Tensor,
     return per_frame.sum(), per_frame
 
 
-def slide(vertices: torch.Tensor, labels: torch.Tensor, set_index: torch.Tensor,
-          prev_vertices: torch.Tensor | None = None, prev_labels: torch.Tensor | None = None
-          ) -> tuple[torch.Tensor, torch.Tensor]:
+def slide(
+    vertices: torch.Tensor,
+    labels: torch.Tensor,
+    set_index: torch.Tensor,
+    prev_vertices: torch.Tensor | None = None,
+    prev_labels: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """E_slide (supplementary eq. 3): a set in contact in consecutive frames stays put.
 
     E = 1/(5T) Σ_k Σ_j c_j^k c_{j+1}^k 1/|B_k| Σ_{n∈B_k} ||v_{j+1}(n) - v_j(n)||²
@@ -105,10 +118,16 @@ def prior(pose: torch.Tensor, imu_pose: torch.Tensor) -> tuple[torch.Tensor, tor
     return per_frame.sum(), per_frame
 
 
-def smoothness(trans: torch.Tensor, imu_trans: torch.Tensor, root_rot: torch.Tensor, imu_root_rot: torch.Tensor,
-               rot_weight: float = 1.0, prev: tuple[torch.Tensor, torch.Tensor] | None = None,
-               prev_imu: tuple[torch.Tensor, torch.Tensor] | None = None,
-               accel_weight: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+def smoothness(
+    trans: torch.Tensor,
+    imu_trans: torch.Tensor,
+    root_rot: torch.Tensor,
+    imu_root_rot: torch.Tensor,
+    rot_weight: float = 1.0,
+    prev: tuple[torch.Tensor, torch.Tensor] | None = None,
+    prev_imu: tuple[torch.Tensor, torch.Tensor] | None = None,
+    accel_weight: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """E_sm: the translation hinge of eq. 5 and the global-orientation geodesic of eq. 6.
 
     - translation: max(||t_j - t_{j+1}|| - ||t^I_j - t^I_{j+1}||, 0): the body may not move

@@ -10,14 +10,15 @@ to metres: a jump shows up as a pair of consecutive frames whose speeds disagree
 Filling uses a yaw only (about +Z): both worlds have Z along gravity, and a full
 rotation would tilt the IMU's vertical.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from hps_core.fusion.alignment import best_yaw, rot_z
 from hps_core.errors import InputError
+from hps_core.fusion.alignment import best_yaw, rot_z
 
 # Defaults, for head motion at 30 fps with ~2 cm (3-D RMS) of localization noise per frame.
 # The noise of one speed difference is about sqrt(2) * 1.15 cm * 30 fps = 0.5 m/s per axis, so
@@ -47,8 +48,9 @@ class FilterResult:
     iterations: int
 
 
-def _pair_error(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                fps: float) -> tuple[np.ndarray, np.ndarray]:
+def _pair_error(
+    cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, lo: np.ndarray, hi: np.ndarray, fps: float
+) -> tuple[np.ndarray, np.ndarray]:
     """|speed_cam - speed_imu| and speed_cam (m/s) between kept frames ``lo`` and ``hi``
     (indices into the kept-frame arrays, any shape; lo == hi gives zeros).
 
@@ -68,8 +70,9 @@ def _pair_error(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, lo: np.nda
     return diff / base, dist_cam / dt
 
 
-def _turned_imu(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float, eta: float,
-                window_s: float = 2.0) -> np.ndarray:
+def _turned_imu(
+    cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float, eta: float, window_s: float = 2.0
+) -> np.ndarray:
     """(T, 3) the IMU track with each step turned by the local yaw between the IMU and the
     camera, for comparing displacements across gaps (see :func:`_pair_error`). The yaw of
     step k is that of the sum, over the consecutive localized frames within ``window_s``
@@ -99,8 +102,9 @@ def _agrees(bad: np.ndarray, pair: np.ndarray) -> np.ndarray:
     return (pair < 0) | (pair > len(bad) - 1) | ~bad[np.clip(pair, 0, len(bad) - 1)]
 
 
-def _reject_round(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float, eta: float, eps: float,
-                  max_run: int) -> np.ndarray | None:
+def _reject_round(
+    cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float, eta: float, eps: float, max_run: int
+) -> np.ndarray | None:
     """One round of Algorithm 1 over the n kept frames: (n,) bool of frames to reject, or
     None when every consecutive pair agrees.
 
@@ -145,10 +149,26 @@ def _reject_round(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: flo
     # i -> i+k+1. "far" is the pair between the run and the bridge's far frame, "near" and
     # "beyond" the pairs of the bridge's frames outside the bridge.
     sides = (
-        dict(lo=i - k, hi=np.broadcast_to(i + 1, shape), first=i - k + 1, last=np.broadcast_to(i, shape),
-             exists=i - k + 1 >= 0, far=i - k, near=i + 1, beyond=i - k - 1),
-        dict(lo=np.broadcast_to(i, shape), hi=i + k + 1, first=np.broadcast_to(i + 1, shape), last=i + k,
-             exists=i + k <= n - 1, far=i + k, near=i - 1, beyond=i + k + 1),
+        dict(
+            lo=i - k,
+            hi=np.broadcast_to(i + 1, shape),
+            first=i - k + 1,
+            last=np.broadcast_to(i, shape),
+            exists=i - k + 1 >= 0,
+            far=i - k,
+            near=i + 1,
+            beyond=i - k - 1,
+        ),
+        dict(
+            lo=np.broadcast_to(i, shape),
+            hi=i + k + 1,
+            first=np.broadcast_to(i + 1, shape),
+            last=i + k,
+            exists=i + k <= n - 1,
+            far=i + k,
+            near=i - 1,
+            beyond=i + k + 1,
+        ),
     )
     costs, firsts, lasts = [], [], []
     for side in sides:
@@ -159,8 +179,9 @@ def _reject_round(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: flo
         consistent = real & (e <= eta) & (s <= eps)
         cutting = consistent & _agrees(bad, side["far"])
         untrusted = ~(_agrees(bad, side["near"]) & (end | _agrees(bad, side["beyond"])))
-        cost = (k + np.where(end, 0.5, 0.5 * np.minimum(e / eta, 1.0)) + 0.25 * max_run * (end | cutting)
-                + 1.5 * untrusted)
+        cost = (
+            k + np.where(end, 0.5, 0.5 * np.minimum(e / eta, 1.0)) + 0.25 * max_run * (end | cutting) + 1.5 * untrusted
+        )
         fallback = real & ~consistent & (k == 1)
         cost = np.where(consistent | end, cost, np.where(fallback, 10.0 * max_run + np.minimum(e / eta, 1e3), np.inf))
         costs.append(cost)
@@ -192,9 +213,17 @@ def _reject_round(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: flo
     return np.cumsum(marks)[:n] > 0
 
 
-def filter_localization(cam_pos: np.ndarray, imu_pos: np.ndarray, fps: float, eta: float = ETA_M_S,
-                        eps: float = EPS_M_S, max_outlier_run_s: float = 1.0, min_baseline_m: float = 0.2,
-                        max_iterations: int = 100, close_gaps: bool = True) -> FilterResult:
+def filter_localization(
+    cam_pos: np.ndarray,
+    imu_pos: np.ndarray,
+    fps: float,
+    eta: float = ETA_M_S,
+    eps: float = EPS_M_S,
+    max_outlier_run_s: float = 1.0,
+    min_baseline_m: float = 0.2,
+    max_iterations: int = 100,
+    close_gaps: bool = True,
+) -> FilterResult:
     """Algorithm 1: the camera trajectory with wrong localizations removed and every hole
     filled from the IMU.
 

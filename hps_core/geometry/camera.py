@@ -29,6 +29,7 @@ angle from the axis (like OCamCalib's ``invpol``, but without a fit's ripple: go
 it matches ``pixel_rays`` to 1e-9 px; directions beyond the table (past the image
 corners by half their radius, or where the angle stops rising with rho) give NaN.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,7 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hps_core.capture import write_atomic
 from hps_core.errors import InputError, read_json
+from hps_core.geometry.rotations import matrix_to_wxyz, wxyz_to_matrix
 
 PARAM_COUNT = {"PINHOLE": 4, "OPENCV": 8, "FULL_OPENCV": 12, "OPENCV_FISHEYE": 8}
 OCAM_MIN_PARAMS = 7  # cx, cy, c, d, e and at least a0, a1
@@ -60,8 +63,10 @@ class Camera:
             raise ValueError(f"unknown camera model {self.model!r} (known: {', '.join(MODELS)})")
         if self.model == "OCAM":
             if self.params.ndim != 1 or len(self.params) < OCAM_MIN_PARAMS:
-                raise ValueError(f"OCAM takes at least {OCAM_MIN_PARAMS} parameters (cx, cy, c, d, e, a0, a1, ...), "
-                                 f"got {self.params.shape}")
+                raise ValueError(
+                    f"OCAM takes at least {OCAM_MIN_PARAMS} parameters (cx, cy, c, d, e, a0, a1, ...), "
+                    f"got {self.params.shape}"
+                )
             c, d, e = self.params[2:5]
             if abs(c - d * e) < 1e-9:
                 raise ValueError("OCAM affine matrix [[c, d], [e, 1]] is singular")
@@ -93,11 +98,18 @@ class Camera:
     @property
     def max_angle(self) -> float:
         """The largest angle (radians) between the optical axis and a ray of the image."""
+
         def compute():
             w, h = self.width - 1.0, self.height - 1.0
             t = np.linspace(0.0, 1.0, 257)
-            border = np.concatenate([np.stack([t * w, 0 * t], 1), np.stack([t * w, 0 * t + h], 1),
-                                     np.stack([0 * t, t * h], 1), np.stack([0 * t + w, t * h], 1)])
+            border = np.concatenate(
+                [
+                    np.stack([t * w, 0 * t], 1),
+                    np.stack([t * w, 0 * t + h], 1),
+                    np.stack([0 * t, t * h], 1),
+                    np.stack([0 * t + w, t * h], 1),
+                ]
+            )
             rays = self.pixel_rays(border)
             return float(np.arccos(np.clip(rays[:, 2], -1.0, 1.0)).max())
 
@@ -178,6 +190,7 @@ class Camera:
         polynomial on a uniform grid of the angle from the axis (so a lookup is an index,
         not a search), out to 1.5 times the farthest image corner or to where the angle
         stops rising."""
+
         def compute():
             w, h = self.width - 1.0, self.height - 1.0
             corners = np.array([[0, 0], [w, 0], [0, h], [w, h]])
@@ -187,8 +200,10 @@ class Camera:
             falling = np.flatnonzero(np.diff(angle) <= 0)
             stop = falling[0] + 1 if len(falling) else len(rho)
             if stop < 16:
-                raise ValueError("OCAM polynomial does not map the image centre's neighbourhood to rising angles "
-                                 "(a0 must be negative, as OCamCalib fits it)")
+                raise ValueError(
+                    "OCAM polynomial does not map the image centre's neighbourhood to rising angles "
+                    "(a0 must be negative, as OCamCalib fits it)"
+                )
             step = angle[stop - 1] / 8192
             return step, np.interp(np.arange(8193) * step, angle[:stop], rho[:stop])
 
@@ -219,26 +234,31 @@ class Camera:
     # camera.json -----------------------------------------------------------------------
 
     def to_json(self) -> dict:
-        return {"model": self.model, "width": int(self.width), "height": int(self.height),
-                "params": [float(p) for p in self.params], **self.extra}
+        return {
+            "model": self.model,
+            "width": int(self.width),
+            "height": int(self.height),
+            "params": [float(p) for p in self.params],
+            **self.extra,
+        }
 
     def save(self, path: Path) -> None:
-        from hps_core.capture import write_atomic
 
         write_atomic(Path(path), json.dumps(self.to_json(), indent=2) + "\n")
 
     @classmethod
-    def from_json(cls, data: dict, path: Path | str = "camera.json") -> "Camera":
+    def from_json(cls, data: dict, path: Path | str = "camera.json") -> Camera:
         """The camera of a camera.json entry; an input error naming ``path`` when it is not one."""
         try:
             extra = {k: v for k, v in data.items() if k not in ("model", "width", "height", "params")}
-            return cls(str(data["model"]), int(data["width"]), int(data["height"]), np.asarray(data["params"], float),
-                       extra)
+            return cls(
+                str(data["model"]), int(data["width"]), int(data["height"]), np.asarray(data["params"], float), extra
+            )
         except (AttributeError, KeyError, TypeError, ValueError) as exc:
             raise InputError(path, f"not a camera.json (model, width, height, params): {exc}") from None
 
     @classmethod
-    def load(cls, path: Path) -> "Camera":
+    def load(cls, path: Path) -> Camera:
         path = Path(path)
         return cls.from_json(read_json(path, "camera"), path)
 
@@ -258,9 +278,12 @@ def ocam_from_calib_results(path: Path, one_based: bool = True) -> Camera:
     ``one_based``: OCamCalib's MATLAB toolbox writes 1-based pixel coordinates."""
     path = Path(path)
     try:
-        lines = [ln.split() for ln in path.read_text(encoding="utf-8").splitlines()
-                 if ln.strip() and not ln.lstrip().startswith("#")]
-        pol = [float(v) for v in lines[0][1:1 + int(lines[0][0])]]
+        lines = [
+            ln.split()
+            for ln in path.read_text(encoding="utf-8").splitlines()
+            if ln.strip() and not ln.lstrip().startswith("#")
+        ]
+        pol = [float(v) for v in lines[0][1 : 1 + int(lines[0][0])]]
         row, col = (float(v) for v in lines[2][:2])
         c, d, e = (float(v) for v in lines[3][:3])
         height, width = (int(v) for v in lines[4][:2])
@@ -307,7 +330,6 @@ def look_at(eye, target, roll_rad: float = 0.0) -> np.ndarray:
 def pose_to_json(cam_to_world: np.ndarray, digits: int | None = None) -> dict:
     """A (4, 4) camera-to-world pose as ``{"position": [x, y, z], "quaternion": [w, x, y, z]}``,
     the pose format of DESIGN.md, numbers rounded to ``digits`` decimals when given."""
-    from hps_core.geometry.rotations import matrix_to_wxyz
 
     values = {"position": cam_to_world[:3, 3], "quaternion": matrix_to_wxyz(cam_to_world[:3, :3])}
     return {k: [float(v) if digits is None else round(float(v), digits) for v in vec] for k, vec in values.items()}
@@ -315,7 +337,6 @@ def pose_to_json(cam_to_world: np.ndarray, digits: int | None = None) -> dict:
 
 def pose_from_json(pose: dict) -> np.ndarray:
     """The (4, 4) camera-to-world matrix of a :func:`pose_to_json` pose."""
-    from hps_core.geometry.rotations import wxyz_to_matrix
 
     m = np.eye(4)
     m[:3, :3] = wxyz_to_matrix(np.asarray(pose["quaternion"], dtype=np.float64))
@@ -345,16 +366,34 @@ def _distort(x, y, k):
     return x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x), y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
 
 
-def distort_normalized(xy: np.ndarray, k1: float, k2: float, p1: float, p2: float,
-                       k3: float = 0.0, k4: float = 0.0, k5: float = 0.0, k6: float = 0.0) -> np.ndarray:
+def distort_normalized(
+    xy: np.ndarray,
+    k1: float,
+    k2: float,
+    p1: float,
+    p2: float,
+    k3: float = 0.0,
+    k4: float = 0.0,
+    k5: float = 0.0,
+    k6: float = 0.0,
+) -> np.ndarray:
     """OpenCV's radial-tangential distortion of (N, 2) normalized coordinates (the rational
     model when any of k3..k6 is set)."""
     return np.stack(_distort(xy[:, 0], xy[:, 1], (k1, k2, p1, p2, k3, k4, k5, k6)), axis=1)
 
 
-def undistort_normalized(xd: np.ndarray, k1: float, k2: float, p1: float, p2: float,
-                         k3: float = 0.0, k4: float = 0.0, k5: float = 0.0, k6: float = 0.0,
-                         iterations: int = 30) -> np.ndarray:
+def undistort_normalized(
+    xd: np.ndarray,
+    k1: float,
+    k2: float,
+    p1: float,
+    p2: float,
+    k3: float = 0.0,
+    k4: float = 0.0,
+    k5: float = 0.0,
+    k6: float = 0.0,
+    iterations: int = 30,
+) -> np.ndarray:
     """Invert :func:`distort_normalized` by Newton's method. OpenCV's fixed-point
     ``undistortPoints`` diverges near the corners of a wide-angle lens; Newton with the
     analytic Jacobian converges there too, as long as the model is monotonic."""
@@ -378,8 +417,9 @@ def undistort_normalized(xd: np.ndarray, k1: float, k2: float, p1: float, p2: fl
     return xy
 
 
-def undistort_fisheye_angle(theta_d: np.ndarray, k1: float, k2: float, k3: float, k4: float,
-                            iterations: int = 30) -> np.ndarray:
+def undistort_fisheye_angle(
+    theta_d: np.ndarray, k1: float, k2: float, k3: float, k4: float, iterations: int = 30
+) -> np.ndarray:
     """The angle from the axis theta (N,) of OPENCV_FISHEYE's distorted radius
     theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8) (N,), by
     Newton's method; NaN where it does not converge to a non-negative angle."""
@@ -402,9 +442,14 @@ def gopro_like(width: int, height: int) -> Camera:
     """A GoPro-like wide head camera (strong barrel distortion, modelled with OPENCV's
     k1, k2, p1, p2, as GoPro calibrations usually are), at any resolution."""
     f = 0.42 * width  # about 110 degrees across the image through the barrel distortion
-    return Camera("OPENCV", width, height,
-                  np.array([f, f, (width - 1) / 2 + 0.004 * width, (height - 1) / 2 - 0.003 * height,
-                            -0.25, 0.065, 0.0006, -0.0004]))
+    return Camera(
+        "OPENCV",
+        width,
+        height,
+        np.array(
+            [f, f, (width - 1) / 2 + 0.004 * width, (height - 1) / 2 - 0.003 * height, -0.25, 0.065, 0.0006, -0.0004]
+        ),
+    )
 
 
 def equidistant_ocam(width: int, height: int, fov_deg: float = 180.0, degree: int = 4) -> Camera:

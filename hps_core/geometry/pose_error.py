@@ -1,5 +1,6 @@
 """Camera-pose accuracy: position and rotation errors against reference poses, and the
 similarity transform that brings a model-frame reconstruction (SfM) onto them."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -44,7 +45,9 @@ def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     atan2 of the skew part and the trace, not arccos of the trace: arccos loses half the digits
     near 0, where a float32 pose would read as hundredths of a degree off a perfect match."""
     rel = np.einsum("nji,njk->nik", a, b)
-    sin = 0.5 * np.linalg.norm(np.stack([rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0],
-                                         rel[:, 1, 0] - rel[:, 0, 1]], axis=-1), axis=-1)
+    sin = 0.5 * np.linalg.norm(
+        np.stack([rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], axis=-1),
+        axis=-1,
+    )
     cos = 0.5 * (np.trace(rel, axis1=1, axis2=2) - 1.0)
     return np.degrees(np.arctan2(sin, cos))

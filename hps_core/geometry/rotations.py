@@ -5,6 +5,7 @@ and roma work in (x, y, z, w). These functions are the one place that converts. 
 need numpy only, so that Blender's side (a Blender whose Python has numpy and nothing
 else) can use them; scipy's ``Rotation`` gives the same numbers (the tests check it).
 """
+
 from __future__ import annotations
 
 import numpy as np

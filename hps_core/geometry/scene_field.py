@@ -59,6 +59,7 @@ neighbours and orients them, in this order of trust:
    without a ceiling) towards the scan's centroid: right for the floor, walls and ceiling
    of one room, not for the faces of furniture. Pass camera positions as seeds.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -69,7 +70,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hps_core.cache import cache_dir
+from hps_core.capture import atomic_path
 from hps_core.errors import InputError, require_file
+from hps_core.geometry.scene_io import load_scene
 
 FLAT_MAX_TILT_DEG = 20.0
 OCC_MARGIN = 0.1  # m of occupancy grid around the scan: room for the outside to be a border component
@@ -110,7 +114,7 @@ class SceneField:
     def _volume(self, name: str, dtype, device):
         """The grid as a (n0 n1 n2, C) tensor (no copy for float32 on the CPU), with its
         origin, voxel size and shape, made once per dtype and device."""
-        import torch
+        import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
         key = (name, dtype, device)
         if key not in self._torch:
@@ -119,15 +123,19 @@ class SceneField:
             flat = torch.from_numpy(np.ascontiguousarray(arr).reshape(int(np.prod(shape)), -1))
             origin = self.occ_origin if name == "occupancy" else self.cp_origin
             voxel = self.occ_voxel if name == "occupancy" else self.cp_voxel
-            self._torch[key] = (flat.to(dtype=dtype, device=device), torch.as_tensor(origin, dtype=dtype, device=device),
-                                float(voxel), shape)
+            self._torch[key] = (
+                flat.to(dtype=dtype, device=device),
+                torch.as_tensor(origin, dtype=dtype, device=device),
+                float(voxel),
+                shape,
+            )
         return self._torch[key]
 
     def _sample(self, name: str, x):
         """Trilinear interpolation by gathering the 8 corner nodes of each point: on the CPU
         this is several times faster than ``grid_sample`` on a 3-D volume, forward and
         backward. Points outside the grid take the border value (coordinates clamped)."""
-        import torch
+        import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
         flat, origin, voxel, shape = self._volume(name, x.dtype, x.device)
         lead = x.shape[:-1]
@@ -156,37 +164,69 @@ class SceneField:
         exact = np.array_equal(levels.astype(np.float32) / np.float32(_LEVELS), self.occupancy)
         occ = {"occupancy_u8": levels.astype(np.uint8)} if exact else {"occupancy": self.occupancy}
         with open(path, "wb") as f:
-            np.savez(f, occ_origin=self.occ_origin, occ_voxel=self.occ_voxel, cp_origin=self.cp_origin,
-                     cp_voxel=self.cp_voxel, closest=self.closest, closest_flat=self.closest_flat,
-                     meta=json.dumps(self.meta), **occ)
+            np.savez(
+                f,
+                occ_origin=self.occ_origin,
+                occ_voxel=self.occ_voxel,
+                cp_origin=self.cp_origin,
+                cp_voxel=self.cp_voxel,
+                closest=self.closest,
+                closest_flat=self.closest_flat,
+                meta=json.dumps(self.meta),
+                **occ,
+            )
 
     @classmethod
-    def load(cls, path) -> "SceneField":
+    def load(cls, path) -> SceneField:
         """The field saved at ``path``; ValueError when the file is not one."""
         try:
             with np.load(path, allow_pickle=False) as z:
                 if "occupancy_u8" in z:
-                    occupancy = (z["occupancy_u8"].astype(np.float32) / np.float32(_LEVELS))
+                    occupancy = z["occupancy_u8"].astype(np.float32) / np.float32(_LEVELS)
                 else:
                     occupancy = z["occupancy"].astype(np.float32, copy=False)
-                out = cls(occ_origin=z["occ_origin"].astype(np.float64), occ_voxel=float(z["occ_voxel"]),
-                          occupancy=occupancy, cp_origin=z["cp_origin"].astype(np.float64),
-                          cp_voxel=float(z["cp_voxel"]), closest=z["closest"].astype(np.float32, copy=False),
-                          closest_flat=z["closest_flat"].astype(np.float32, copy=False),
-                          meta=json.loads(str(z["meta"])))
+                out = cls(
+                    occ_origin=z["occ_origin"].astype(np.float64),
+                    occ_voxel=float(z["occ_voxel"]),
+                    occupancy=occupancy,
+                    cp_origin=z["cp_origin"].astype(np.float64),
+                    cp_voxel=float(z["cp_voxel"]),
+                    closest=z["closest"].astype(np.float32, copy=False),
+                    closest_flat=z["closest_flat"].astype(np.float32, copy=False),
+                    meta=json.loads(str(z["meta"])),
+                )
         except (OSError, KeyError, ValueError, EOFError) as exc:
             raise ValueError(f"{path}: not a scene field: {exc}") from None
-        if (out.occupancy.ndim != 3 or out.closest.ndim != 4 or out.closest.shape[-1] != 3
-                or out.closest.shape != out.closest_flat.shape):
+        if (
+            out.occupancy.ndim != 3
+            or out.closest.ndim != 4
+            or out.closest.shape[-1] != 3
+            or out.closest.shape != out.closest_flat.shape
+        ):
             raise ValueError(f"{path}: not a scene field: inconsistent shapes")
         return out
 
 
 # --------------------------------------------------------------------------- reading
 
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+_PLY_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
 
 
 def read_ply_vertices(path: Path) -> dict[str, np.ndarray] | None:
@@ -243,8 +283,6 @@ def _read_scan(path) -> tuple[np.ndarray, np.ndarray | None]:
     if path.suffix.lower() == ".ply":
         props = read_ply_vertices(path)
     if props is None:
-        from hps_core.geometry.scene_io import load_scene
-
         try:
             cloud = load_scene(path)
         except Exception as exc:  # trimesh raises many types on a damaged file
@@ -296,27 +334,30 @@ def flat_mask(normals: np.ndarray, max_tilt_deg: float = FLAT_MAX_TILT_DEG) -> n
 
 # --------------------------------------------------------------------------- normals
 
-def estimate_normals(points: np.ndarray, k: int = NORMAL_NEIGHBOURS, free_seeds=None,
-                     occ_voxel: float = 0.02, log=print) -> np.ndarray:
+
+def estimate_normals(
+    points: np.ndarray, k: int = NORMAL_NEIGHBOURS, free_seeds=None, occ_voxel: float = 0.02, log=print
+) -> np.ndarray:
     """(P, 3) float32 unit normals of (P, 3) points: the least-variance direction of each
     point's ``k`` nearest neighbours, turned towards the free space (see the module notes)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     points = np.asarray(points, np.float32)
     tree = cKDTree(points)
     normals = np.empty_like(points)
     k = int(min(k, len(points)))
     for s in range(0, len(points), 250_000):  # bounds the (chunk, k, 3) neighbourhoods
-        _, nb = tree.query(points[s:s + 250_000], k=k, workers=-1)
+        _, nb = tree.query(points[s : s + 250_000], k=k, workers=-1)
         nb = nb.reshape(len(nb), k)
         local = points[nb] - points[nb].mean(axis=1, keepdims=True)
         cov = np.einsum("nki,nkj->nij", local, local)
-        normals[s:s + len(nb)] = np.linalg.eigh(cov)[1][:, :, 0]  # eigenvalues ascending
+        normals[s : s + len(nb)] = np.linalg.eigh(cov)[1][:, :, 0]  # eigenvalues ascending
     del tree
     towards = np.zeros(len(points))
     if free_seeds is not None and len(np.atleast_2d(free_seeds)):
-        towards = _seeded_side(points, normals, np.atleast_2d(np.asarray(free_seeds, np.float64)),
-                               occ_voxel).astype(np.float64)
+        towards = _seeded_side(points, normals, np.atleast_2d(np.asarray(free_seeds, np.float64)), occ_voxel).astype(
+            np.float64
+        )
     seeded = towards != 0
     normals[towards < 0] *= -1
     # Near an edge the topology cannot tell (the normal runs along the barrier of the other
@@ -327,16 +368,18 @@ def estimate_normals(points: np.ndarray, k: int = NORMAL_NEIGHBOURS, free_seeds=
     centroid = points.mean(axis=0)
     towards[rest] = np.einsum("ij,ij->i", centroid - points[rest], normals[rest])
     normals[towards < 0] *= -1
-    log(f"normals: estimated (k={k}), oriented towards the seeded free space: {np.count_nonzero(seeded):,}; "
+    log(
+        f"normals: estimated (k={k}), oriented towards the seeded free space: {np.count_nonzero(seeded):,}; "
         f"like their neighbours: {np.count_nonzero(by_neighbours):,}; towards the centroid: "
-        f"{np.count_nonzero(rest):,}")
+        f"{np.count_nonzero(rest):,}"
+    )
     return normals
 
 
 def _agreement(points: np.ndarray, normals: np.ndarray, oriented: np.ndarray, voxel: float = 0.04) -> np.ndarray:
     """(P,) dot of each normal with the sum of the ``oriented`` normals in the 3 x 3 x 3
     voxels around it (0 where there are none)."""
-    from scipy import ndimage
+    from scipy import ndimage  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     grid = _Grid.around(points, voxel, voxel)
     cell = np.ravel_multi_index(tuple(grid.nearest_node(points).T), grid.shape)
@@ -361,7 +404,7 @@ def _seeded_side(points, normals, seeds, voxel, reach: int = 5) -> np.ndarray:
     seeded[0] = False
     out = np.zeros(len(points), np.int8)
     for s in range(0, len(points), 500_000):
-        p, n = points[s:s + 500_000].astype(np.float64), normals[s:s + 500_000]
+        p, n = points[s : s + 500_000].astype(np.float64), normals[s : s + 500_000]
         met = []
         for sign in (1.0, -1.0):
             found = np.zeros(len(p), labels.dtype)
@@ -373,11 +416,12 @@ def _seeded_side(points, normals, seeds, voxel, reach: int = 5) -> np.ndarray:
         # the adjacent face, and "not seeded" there means "not seen", not "inside".
         seen = (met[0] > 0) & (met[1] > 0)
         ahead, behind = seeded[met[0]], seeded[met[1]]
-        out[s:s + len(p)] = np.where(seen & ahead & ~behind, 1, np.where(seen & behind & ~ahead, -1, 0))
+        out[s : s + len(p)] = np.where(seen & ahead & ~behind, 1, np.where(seen & behind & ~ahead, -1, 0))
     return out
 
 
 # --------------------------------------------------------------------------- grids
+
 
 @dataclass(frozen=True)
 class _Grid:
@@ -386,13 +430,15 @@ class _Grid:
     shape: tuple[int, int, int]
 
     @classmethod
-    def around(cls, points: np.ndarray, voxel: float, margin: float) -> "_Grid":
+    def around(cls, points: np.ndarray, voxel: float, margin: float) -> _Grid:
         lo, hi = points.min(axis=0).astype(np.float64), points.max(axis=0).astype(np.float64)
         shape = np.ceil((hi - lo + 2 * margin) / voxel).astype(int) + 1
         if np.prod(shape, dtype=np.float64) > MAX_NODES:
-            raise ValueError(f"the scan spans {np.round(hi - lo, 1).tolist()} m: a {voxel} m grid over it would have "
-                             f"{np.prod(shape, dtype=np.float64):.3g} nodes (stray points far away? "
-                             f"otherwise use coarser voxels)")
+            raise ValueError(
+                f"the scan spans {np.round(hi - lo, 1).tolist()} m: a {voxel} m grid over it would have "
+                f"{np.prod(shape, dtype=np.float64):.3g} nodes (stray points far away? "
+                f"otherwise use coarser voxels)"
+            )
         return cls(lo - margin, float(voxel), tuple(int(n) for n in shape))
 
     def axis(self, a: int) -> np.ndarray:
@@ -424,12 +470,13 @@ def _sample_spacing(points: np.ndarray, tree) -> float:
     return float(np.median(d[:, 1])) if len(points) > 1 else 0.0
 
 
-def _closest_point_grid(points: np.ndarray, normals: np.ndarray, grid: _Grid,
-                        near_voxels: float = NEAR_VOXELS) -> tuple[np.ndarray, np.ndarray]:
+def _closest_point_grid(
+    points: np.ndarray, normals: np.ndarray, grid: _Grid, near_voxels: float = NEAR_VOXELS
+) -> tuple[np.ndarray, np.ndarray]:
     """(mx, my, mz, 3) float32 closest scan point of every node, and (mx, my, mz) float32 offset
     ``(x - p) . n`` of the node x from its nearest sample p along that sample's normal n."""
-    from scipy import ndimage
-    from scipy.spatial import cKDTree
+    from scipy import ndimage  # Blender's side imports this module: numpy only  # noqa: PLC0415
+    from scipy.spatial import cKDTree  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     shape, count = grid.shape, int(np.prod(grid.shape))
     sampled = np.zeros(shape, bool)
@@ -447,13 +494,13 @@ def _closest_point_grid(points: np.ndarray, normals: np.ndarray, grid: _Grid,
     nearest_sampled += feature[2]
     nearest_sampled = nearest_sampled.ravel()
     del feature
-    near = np.flatnonzero(d2.ravel() <= near_voxels ** 2)
+    near = np.flatnonzero(d2.ravel() <= near_voxels**2)
     del d2
     tree = cKDTree(points)
     spacing = _sample_spacing(points, tree)
     nearest = np.empty(count, np.int32)
     for s in range(0, len(near), 1_000_000):
-        nearest[near[s:s + 1_000_000]] = tree.query(grid.positions(near[s:s + 1_000_000]), workers=-1)[1]
+        nearest[near[s : s + 1_000_000]] = tree.query(grid.positions(near[s : s + 1_000_000]), workers=-1)[1]
     del tree
     is_near = np.zeros(count, bool)
     is_near[near] = True
@@ -480,7 +527,7 @@ def _closest_point_grid(points: np.ndarray, normals: np.ndarray, grid: _Grid,
 def _free_components(points: np.ndarray, grid: _Grid) -> tuple[np.ndarray, int]:
     """(nx, ny, nz) labels of the 6-connected components of the nodes off the barrier (the
     shell grown by one voxel); 0 on the barrier. uint16 where the count allows, else int32."""
-    from scipy import ndimage
+    from scipy import ndimage  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     shell = np.zeros(grid.shape, bool)
     shell[tuple(grid.nearest_node(points).T)] = True
@@ -508,11 +555,12 @@ def _resample_slab(values: np.ndarray, src: _Grid, dst: _Grid, i0: int, i1: int)
     return out
 
 
-def _occupancy_levels(points: np.ndarray, grid: _Grid, offset: np.ndarray, cp_grid: _Grid,
-                     free_seeds: np.ndarray | None, log=print) -> np.ndarray:
+def _occupancy_levels(
+    points: np.ndarray, grid: _Grid, offset: np.ndarray, cp_grid: _Grid, free_seeds: np.ndarray | None, log=print
+) -> np.ndarray:
     """(nx, ny, nz) uint8 occupancy on ``grid`` in 1/255 steps (the module notes give the
     method); ``offset`` (mx, my, mz) is the side test ``(x - p) . n`` on ``cp_grid``."""
-    from scipy import ndimage
+    from scipy import ndimage  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     labels, count = _free_components(points, grid)
     n = count + 1
@@ -541,10 +589,12 @@ def _occupancy_levels(points: np.ndarray, grid: _Grid, offset: np.ndarray, cp_gr
         # closed scan (around and under the building), whatever side of a surface it is on.
         decision[border & ~seeded] = _OCCUPIED
     decision[0] = 0
-    log(f"occupancy: {count:,} free-space components ({np.count_nonzero(border[1:]):,} open, "
+    log(
+        f"occupancy: {count:,} free-space components ({np.count_nonzero(border[1:]):,} open, "
         f"{np.count_nonzero(seeded[1:]):,} with a seed): {np.count_nonzero(decision == _FREE):,} free, "
         f"{np.count_nonzero(decision == _OCCUPIED):,} occupied, {np.count_nonzero(decision == _SIDE):,} "
-        f"decided node by node")
+        f"decided node by node"
+    )
     decided = decision[labels]  # (nx, ny, nz) uint8
     del labels
     slabs = [(i, min(i + 32, grid.shape[0])) for i in range(0, grid.shape[0], 32)]
@@ -563,9 +613,16 @@ def _occupancy_levels(points: np.ndarray, grid: _Grid, offset: np.ndarray, cp_gr
     return decided
 
 
-def build_scene_field(points: np.ndarray, normals: np.ndarray, occ_voxel: float = 0.02,
-                      cp_voxel: float = 0.04, margin: float = 0.5, free_seeds=None, log=print,
-                      occ_margin: float = OCC_MARGIN) -> SceneField:
+def build_scene_field(
+    points: np.ndarray,
+    normals: np.ndarray,
+    occ_voxel: float = 0.02,
+    cp_voxel: float = 0.04,
+    margin: float = 0.5,
+    free_seeds=None,
+    log=print,
+    occ_margin: float = OCC_MARGIN,
+) -> SceneField:
     """The :class:`SceneField` of a scan: (P, 3) points and (P, 3) unit normals; ``margin``
     around the closest-point grids, ``occ_margin`` around the occupancy grid (metres);
     ``free_seeds`` (S, 3) points known to be in free space (camera positions)."""
@@ -577,8 +634,10 @@ def build_scene_field(points: np.ndarray, normals: np.ndarray, occ_voxel: float 
     seeds = None if free_seeds is None else np.asarray(free_seeds, np.float64).reshape(-1, 3)
     cp_grid = _Grid.around(points, cp_voxel, margin)
     occ_grid = _Grid.around(points, occ_voxel, occ_margin)
-    log(f"scene field: {len(points):,} points; closest-point grid {cp_grid.shape} at {cp_voxel} m, "
-        f"occupancy grid {occ_grid.shape} at {occ_voxel} m")
+    log(
+        f"scene field: {len(points):,} points; closest-point grid {cp_grid.shape} at {cp_voxel} m, "
+        f"occupancy grid {occ_grid.shape} at {occ_voxel} m"
+    )
     closest, offset = _closest_point_grid(points, normals, cp_grid)
     levels = _occupancy_levels(points, occ_grid, offset, cp_grid, seeds, log)
     del offset
@@ -591,23 +650,38 @@ def build_scene_field(points: np.ndarray, normals: np.ndarray, occ_voxel: float 
     occupancy = np.divide(levels, np.float32(_LEVELS), dtype=np.float32)
     del levels
     seconds = time.perf_counter() - started
-    log(f"scene field: built in {seconds:.1f} s; {np.count_nonzero(flat):,} flat points; "
-        f"occupied {np.mean(occupancy >= 0.5):.1%} of the occupancy grid")
-    meta = {"version": _BUILD_VERSION, "points": int(len(points)), "flat_points": int(np.count_nonzero(flat)),
-            "margin": margin, "occ_margin": occ_margin, "flat_max_tilt_deg": FLAT_MAX_TILT_DEG,
-            "seeds": 0 if seeds is None else int(len(seeds)), "build_seconds": round(seconds, 2)}
-    return SceneField(occ_origin=occ_grid.origin, occ_voxel=occ_grid.voxel, occupancy=occupancy,
-                      cp_origin=cp_grid.origin, cp_voxel=cp_grid.voxel, closest=closest,
-                      closest_flat=closest_flat, meta=meta)
+    log(
+        f"scene field: built in {seconds:.1f} s; {np.count_nonzero(flat):,} flat points; "
+        f"occupied {np.mean(occupancy >= 0.5):.1%} of the occupancy grid"
+    )
+    meta = {
+        "version": _BUILD_VERSION,
+        "points": int(len(points)),
+        "flat_points": int(np.count_nonzero(flat)),
+        "margin": margin,
+        "occ_margin": occ_margin,
+        "flat_max_tilt_deg": FLAT_MAX_TILT_DEG,
+        "seeds": 0 if seeds is None else int(len(seeds)),
+        "build_seconds": round(seconds, 2),
+    }
+    return SceneField(
+        occ_origin=occ_grid.origin,
+        occ_voxel=occ_grid.voxel,
+        occupancy=occupancy,
+        cp_origin=cp_grid.origin,
+        cp_voxel=cp_grid.voxel,
+        closest=closest,
+        closest_flat=closest_flat,
+        meta=meta,
+    )
 
 
-def scene_field_for(scan_path, free_seeds=None, occ_voxel: float = 0.02, cp_voxel: float = 0.04,
-                    log=print) -> SceneField:
+def scene_field_for(
+    scan_path, free_seeds=None, occ_voxel: float = 0.02, cp_voxel: float = 0.04, log=print
+) -> SceneField:
     """The scene field of the scan at ``scan_path``: loaded from the cache
     (``cache_dir("scene")``) when one was built from the same file content, parameters and
     seeds, else built and cached."""
-    from hps_core.cache import cache_dir
-    from hps_core.capture import atomic_path
 
     scan_path = Path(scan_path)
     require_file(scan_path)
@@ -642,12 +716,13 @@ def scene_field_for(scan_path, free_seeds=None, occ_voxel: float = 0.02, cp_voxe
 
 # --------------------------------------------------------------------------- evaluation
 
+
 class SceneSurface:
     """The scan for evaluation: exact nearest sample by k-d tree, built once. Fast for
     queries near the surface (body vertices), slow for ones far from it."""
 
     def __init__(self, points: np.ndarray, normals: np.ndarray):
-        from scipy.spatial import cKDTree
+        from scipy.spatial import cKDTree  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
         self.points = np.asarray(points, np.float32)
         self.normals = np.asarray(normals, np.float32)

@@ -5,11 +5,15 @@ Blender's (and this product's) Z up. So a GLB stores world point (x, y, z) as
 (x, z, -y): :func:`export_glb` converts on the way out and :func:`load_scene` on the
 way in. PLY and OBJ files are stored in the world frame as they are.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+
+from hps_core.capture import atomic_path
+from hps_core.errors import InputError
 
 WORLD_TO_GLTF = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
 GLTF_SUFFIXES = (".glb", ".gltf")
@@ -17,7 +21,7 @@ GLTF_SUFFIXES = (".glb", ".gltf")
 
 def load_scene(path: str | Path, file_type: str | None = None):
     """A trimesh object (Trimesh, PointCloud or Scene) in the world frame, Z up."""
-    import trimesh
+    import trimesh  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     path = Path(path)
     loaded = trimesh.load(path, file_type=file_type, process=False)
@@ -28,9 +32,7 @@ def load_scene(path: str | Path, file_type: str | None = None):
 
 def export_glb(geometry, path: str | Path) -> None:
     """Write a trimesh Trimesh or Scene in the world frame as a Y-up GLB, atomically."""
-    import trimesh
-
-    from hps_core.capture import atomic_path
+    import trimesh  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     scene = geometry.copy() if isinstance(geometry, trimesh.Scene) else trimesh.Scene([geometry.copy()])
     scene.apply_transform(WORLD_TO_GLTF)
@@ -40,7 +42,6 @@ def export_glb(geometry, path: str | Path) -> None:
 
 def load_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(P, 3) float32 points and (P, 3) uint8 colours of a coloured point cloud (PLY)."""
-    from hps_core.errors import InputError
 
     try:
         cloud = load_scene(path)
@@ -53,6 +54,9 @@ def load_scan(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if colors is None or len(colors) != len(vertices):
         visual = getattr(cloud, "visual", None)
         colors = getattr(visual, "vertex_colors", None)
-    colors = np.full((len(vertices), 3), 200, np.uint8) if colors is None or len(colors) != len(vertices) \
+    colors = (
+        np.full((len(vertices), 3), 200, np.uint8)
+        if colors is None or len(colors) != len(vertices)
         else np.asarray(colors)[:, :3].astype(np.uint8)
+    )
     return vertices, colors

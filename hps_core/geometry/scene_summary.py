@@ -1,19 +1,21 @@
 """Summaries of scene files (PLY, OBJ, GLB/GLTF) for ``hps inspect``."""
+
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import trimesh
 
 from hps_core.errors import InputError
+from hps_core.geometry.scene_io import load_scene
 
 SCENE_SUFFIXES = {".ply": "ply", ".obj": "obj", ".glb": "glb", ".gltf": "gltf"}
 
 
 def _geometry_colours(geom: Any) -> str:
     """'vertex', 'face', 'texture' or 'none'."""
-    import trimesh
 
     if isinstance(geom, trimesh.PointCloud):
         colors = getattr(geom, "colors", None)
@@ -31,7 +33,6 @@ def _geometry_colours(geom: Any) -> str:
 
 def summarize_scene(path: str | Path) -> dict:
     """Point/vertex and face counts, bounds, and which colours are present."""
-    import trimesh
 
     path = Path(path)
     if not path.is_file():
@@ -41,7 +42,6 @@ def summarize_scene(path: str | Path) -> dict:
         raise InputError(path, f"unsupported file type {path.suffix!r} (expected {', '.join(SCENE_SUFFIXES)})")
     if path.stat().st_size == 0:
         raise InputError(path, "file is empty")
-    from hps_core.geometry.scene_io import load_scene
 
     try:
         loaded = load_scene(path, file_type=fmt)

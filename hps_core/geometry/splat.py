@@ -34,6 +34,7 @@ every pixel the farther one would. The second spreads the survivors over their s
 one batch per splat size: a dense batch by a separable square min filter over the image,
 a sparse one by scattering its squares.
 """
+
 from __future__ import annotations
 
 import time
@@ -41,6 +42,7 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from hps_core.geometry.camera import PERSPECTIVE_MODELS, Camera, remap_maps
 
@@ -78,6 +80,7 @@ def pixel_scale(camera: Camera, samples: int = 512) -> tuple[np.ndarray, np.ndar
     """(distance from the image centre in px, pixels per radian there), increasing distance:
     the larger of the radial and the tangential scale, the largest over the four image
     axis directions. Cached on the camera."""
+
     def compute():
         centre = camera.project(np.array([[0.0, 0.0, 1.0]]))[0]
         top = min(camera.max_angle * 1.05 + 0.02, np.pi * 0.999)
@@ -105,6 +108,7 @@ def pixel_scale(camera: Camera, samples: int = 512) -> tuple[np.ndarray, np.ndar
 def _scale_image(camera: Camera, pad: int) -> np.ndarray:
     """(H + 2 pad, W + 2 pad) float32 pixels per radian (:func:`pixel_scale`) at each
     pixel of the image padded by ``pad``. Cached on the camera."""
+
     def compute():
         grid, scale = pixel_scale(camera)
         centre = camera.project(np.array([[0.0, 0.0, 1.0]]))[0]
@@ -120,8 +124,13 @@ def _radius(scale: np.ndarray, ranges: np.ndarray, point_size: float, max_radius
     return np.minimum(k, max_radius).astype(np.int32)
 
 
-def splat_radius(camera: Camera, pixels: np.ndarray, ranges: np.ndarray, point_size: float = DEFAULT_POINT_SIZE,
-                 max_radius: int = DEFAULT_MAX_RADIUS) -> np.ndarray:
+def splat_radius(
+    camera: Camera,
+    pixels: np.ndarray,
+    ranges: np.ndarray,
+    point_size: float = DEFAULT_POINT_SIZE,
+    max_radius: int = DEFAULT_MAX_RADIUS,
+) -> np.ndarray:
     """(N,) int32 half-widths k of the splats of points at integer centre ``pixels`` (N, 2),
     within ``max_radius`` of the image, and ``ranges`` (N,) metres: each covers the
     (2k + 1)^2 pixels around its centre (as :func:`render_splats` draws them)."""
@@ -138,7 +147,7 @@ def _check_cloud(points, colors) -> tuple[np.ndarray, np.ndarray | None]:
         raise ValueError(f"points must be (N, 3), got shape {pts.shape}")
     if len(pts) == 0:
         raise ValueError("the point cloud is empty")
-    if len(pts) >= 2 ** 31:
+    if len(pts) >= 2**31:
         raise ValueError(f"at most 2^31 - 1 points, got {len(pts)}")
     if not (np.issubdtype(pts.dtype, np.floating) or np.issubdtype(pts.dtype, np.integer)):
         raise ValueError(f"points must be numbers, got dtype {pts.dtype}")
@@ -156,6 +165,7 @@ def _check_cloud(points, colors) -> tuple[np.ndarray, np.ndarray | None]:
 
 def _window_min(a: np.ndarray, n: int, axis: int) -> np.ndarray:
     """min over each run of ``n`` along ``axis`` (length L - n + 1), by doubling runs."""
+
     def cut(x, lo, hi):
         return x[(slice(None),) * axis + (slice(lo, hi),)]
 
@@ -168,9 +178,16 @@ def _window_min(a: np.ndarray, n: int, axis: int) -> np.ndarray:
     return m
 
 
-def render_splats(points: np.ndarray, colors: np.ndarray | None, camera: Camera, cam_to_world: np.ndarray,
-                  point_size: float = DEFAULT_POINT_SIZE, max_radius: int = DEFAULT_MAX_RADIUS,
-                  background=(0, 0, 0), timings: dict | None = None) -> Splats:
+def render_splats(
+    points: np.ndarray,
+    colors: np.ndarray | None,
+    camera: Camera,
+    cam_to_world: np.ndarray,
+    point_size: float = DEFAULT_POINT_SIZE,
+    max_radius: int = DEFAULT_MAX_RADIUS,
+    background=(0, 0, 0),
+    timings: dict | None = None,
+) -> Splats:
     """The cloud as ``camera`` at pose ``cam_to_world`` (4, 4) sees it: (rgb (H, W, 3)
     uint8, index (H, W) int32 with -1 for empty, depth (H, W) float32 camera-frame z).
 
@@ -219,8 +236,9 @@ def render_splats(points: np.ndarray, colors: np.ndarray | None, camera: Camera,
     np.minimum.at(buf, cell, keys)
     cell = np.flatnonzero(buf != EMPTY)
     key = buf[cell]
-    k = _radius(_scale_image(camera, 2 * pad).ravel()[cell], (key >> 32).astype(np.int32).view(np.float32),
-                point_size, pad)
+    k = _radius(
+        _scale_image(camera, 2 * pad).ravel()[cell], (key >> 32).astype(np.int32).view(np.float32), point_size, pad
+    )
     # Pass 2: each survivor over its (2k + 1)^2 square, in place (a survivor is one of the
     # candidates of its own centre pixel). Dense groups by a square min filter, sparse
     # ones by scattering their squares.
@@ -232,7 +250,7 @@ def render_splats(points: np.ndarray, colors: np.ndarray | None, camera: Camera,
             layer = np.full(buf.size, EMPTY, dtype=np.int64)
             layer[cell[group]] = key[group]
             m = _window_min(_window_min(layer.reshape(hp, wp), n, 1), n, 0)
-            inner = grid2d[r:hp - r, r:wp - r]
+            inner = grid2d[r : hp - r, r : wp - r]
             np.minimum(inner, m, out=inner)
         else:
             d = np.arange(-r, r + 1)
@@ -240,7 +258,7 @@ def render_splats(points: np.ndarray, colors: np.ndarray | None, camera: Camera,
             np.minimum.at(buf, (cell[group, None] + offsets).ravel(), np.repeat(key[group], n * n))
     t2 = time.perf_counter()
 
-    crop = grid2d[2 * pad:2 * pad + h, 2 * pad:2 * pad + w]
+    crop = grid2d[2 * pad : 2 * pad + h, 2 * pad : 2 * pad + w]
     index = (crop & INDEX_MASK).astype(np.int32)  # EMPTY's low word is -1
     empty = index < 0
     depth = np.take(z, index)
@@ -258,7 +276,6 @@ def render_splats(points: np.ndarray, colors: np.ndarray | None, camera: Camera,
 def estimate_spacing(points: np.ndarray, samples: int = 2000, seed: int = 0) -> float:
     """The scan spacing of a cloud (N, 3): the median distance from ``samples`` random
     points to their nearest neighbour (metres), a ``point_size`` for :func:`render_splats`."""
-    from scipy.spatial import cKDTree
 
     pts, _ = _check_cloud(points, None)
     if len(pts) < 2:
@@ -269,6 +286,7 @@ def estimate_spacing(points: np.ndarray, samples: int = 2000, seed: int = 0) -> 
 
 
 # Resampling onto a perspective camera -------------------------------------------------
+
 
 def perspective_camera(camera: Camera, fov_deg: float = 110.0, focal: float | None = None) -> Camera:
     """A PINHOLE camera to undistort ``camera``'s images onto: the same centre and axes,
@@ -298,8 +316,14 @@ def undistortion_maps(camera: Camera, pinhole_camera: Camera) -> tuple[np.ndarra
 def undistort_image(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray], border_value=0) -> np.ndarray:
     """``image`` resampled through :func:`undistortion_maps` (bilinear), ``border_value``
     where the source camera sees nothing."""
-    return cv2.remap(image, maps[0], maps[1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                     borderValue=border_value)
+    return cv2.remap(
+        image,
+        maps[0],
+        maps[1],
+        interpolation=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=border_value,
+    )
 
 
 def undistort_index_map(index: np.ndarray, maps: tuple[np.ndarray, np.ndarray], fill=-1) -> np.ndarray:

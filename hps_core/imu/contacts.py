@@ -15,12 +15,13 @@ per frame. The distance averages both heels' lowest rest vertices.
 
 Labels are smoothed with a median filter over ``smooth`` frames.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-import torch
+import torch  # contact detection runs in torch  # noqa: TID253
 from scipy.ndimage import median_filter
 
 from hps_core.body.model import BodyModel
@@ -38,8 +39,9 @@ class ContactConfig:
     smooth: int = 5  # frames, odd
 
 
-def map_posed_vertices(model: BodyModel, pose: np.ndarray, trans: np.ndarray, ids: np.ndarray, fn,
-                       chunk: int = 4096) -> np.ndarray:
+def map_posed_vertices(
+    model: BodyModel, pose: np.ndarray, trans: np.ndarray, ids: np.ndarray, fn, chunk: int = 4096
+) -> np.ndarray:
     """``fn`` applied to the (t, N, 3) positions of vertices ``ids`` over a (T, 24, 3)
     motion, chunk by chunk of frames, concatenated along frames. An hour of frames never
     holds all its vertices at once."""
@@ -47,8 +49,9 @@ def map_posed_vertices(model: BodyModel, pose: np.ndarray, trans: np.ndarray, id
     with torch.no_grad():
         for start in range(0, len(pose), chunk):
             sl = slice(start, start + chunk)
-            res = model.forward(torch.as_tensor(pose[sl], dtype=torch.float32),
-                                torch.as_tensor(trans[sl], dtype=torch.float32), ids)
+            res = model.forward(
+                torch.as_tensor(pose[sl], dtype=torch.float32), torch.as_tensor(trans[sl], dtype=torch.float32), ids
+            )
             parts.append(fn(res.vertices.numpy()))
     return np.concatenate(parts) if parts else np.zeros((0,))
 
@@ -66,8 +69,9 @@ def _smooth(labels: np.ndarray, frames: int) -> np.ndarray:
     return median_filter(labels.astype(np.uint8), size=size, mode="nearest").astype(bool)
 
 
-def detect_foot_contacts(model: BodyModel, pose: np.ndarray, trans: np.ndarray, fps: float,
-                         config: ContactConfig = ContactConfig()) -> np.ndarray:
+def detect_foot_contacts(
+    model: BodyModel, pose: np.ndarray, trans: np.ndarray, fps: float, config: ContactConfig = ContactConfig()
+) -> np.ndarray:
     """(T, 4) contact labels for FOOT_SETS."""
     ids = [model.vertex_sets[n] for n in FOOT_SETS]
     bounds = np.cumsum([0] + [len(i) for i in ids])
@@ -91,12 +95,17 @@ def detect_foot_contacts(model: BodyModel, pose: np.ndarray, trans: np.ndarray, 
 
 def heel_reference_ids(model: BodyModel) -> np.ndarray:
     """The lowest rest vertex of each heel set: the α of the sitting rule."""
-    return np.array([model.vertex_sets[n][np.argmin(model.rest_vertices[model.vertex_sets[n], 2])]
-                     for n in ("left_heel", "right_heel")])
+    return np.array(
+        [
+            model.vertex_sets[n][np.argmin(model.rest_vertices[model.vertex_sets[n], 2])]
+            for n in ("left_heel", "right_heel")
+        ]
+    )
 
 
-def detect_sitting(model: BodyModel, pose: np.ndarray, trans: np.ndarray,
-                   config: ContactConfig = ContactConfig()) -> np.ndarray:
+def detect_sitting(
+    model: BodyModel, pose: np.ndarray, trans: np.ndarray, config: ContactConfig = ContactConfig()
+) -> np.ndarray:
     """(T,) sitting labels."""
     alpha = heel_reference_ids(model)
     heels = posed_vertices(model, pose, trans, alpha)

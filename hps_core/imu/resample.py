@@ -4,6 +4,7 @@ Rotations are interpolated by slerp (shortest arc), translations linearly, and
 flags take the nearest sample. Target times outside the recording are marked
 invalid and hold the nearest end sample.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -36,8 +37,13 @@ class Resampled:
     source_index: np.ndarray  # (F,) fractional source sample index of each target
 
 
-def resample_motion(source_times: np.ndarray, pose: np.ndarray, trans: np.ndarray, target_times: np.ndarray,
-                    flags: np.ndarray | None = None) -> Resampled:
+def resample_motion(
+    source_times: np.ndarray,
+    pose: np.ndarray,
+    trans: np.ndarray,
+    target_times: np.ndarray,
+    flags: np.ndarray | None = None,
+) -> Resampled:
     """Resample (T, 24, 3) ``pose``, (T, 3) ``trans`` and optional (T, K) ``flags``
     sampled at increasing ``source_times`` (T,) onto ``target_times`` (F,)."""
     source_times = np.asarray(source_times, dtype=np.float64)

@@ -27,39 +27,91 @@ The spine: Xsens has L5, L3, T12 and T8 above the pelvis, SMPL has spine1..3.
 spine1 follows L3 (so the L5 and L3 bends both land in spine1), spine2 follows
 T12 and spine3 follows T8; world orientations of these segments are kept exactly.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-import torch
+import torch  # retargeting runs in torch  # noqa: TID253
 from scipy.spatial.transform import Rotation
 
 from hps_core.body.model import BodyModel
-from hps_core.body.skeleton import JOINT_INDEX as J, JOINT_NAMES, NUM_JOINTS, PARENTS
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 from hps_core.body.tpose import LIMB_LINKS, limb_pose_globals, local_from_global, tpose_directions
 from hps_core.geometry.rotations import wxyz_to_matrix
+from hps_core.imu.contacts import map_posed_vertices
 
 # SMPL joint -> Xsens MVN segment (MVNX files; 23 segments, or fewer for upper-body).
 XSENS_SEGMENTS: dict[str, str] = {
-    "pelvis": "Pelvis", "spine1": "L3", "spine2": "T12", "spine3": "T8", "neck": "Neck", "head": "Head",
-    **{f"{s}_{j}": f"{S}{seg}" for s, S in (("left", "Left"), ("right", "Right")) for j, seg in (
-        ("collar", "Shoulder"), ("shoulder", "UpperArm"), ("elbow", "ForeArm"), ("wrist", "Hand"),
-        ("hip", "UpperLeg"), ("knee", "LowerLeg"), ("ankle", "Foot"), ("foot", "Toe"))},
+    "pelvis": "Pelvis",
+    "spine1": "L3",
+    "spine2": "T12",
+    "spine3": "T8",
+    "neck": "Neck",
+    "head": "Head",
+    **{
+        f"{s}_{j}": f"{S}{seg}"
+        for s, S in (("left", "Left"), ("right", "Right"))
+        for j, seg in (
+            ("collar", "Shoulder"),
+            ("shoulder", "UpperArm"),
+            ("elbow", "ForeArm"),
+            ("wrist", "Hand"),
+            ("hip", "UpperLeg"),
+            ("knee", "LowerLeg"),
+            ("ankle", "Foot"),
+            ("foot", "Toe"),
+        )
+    },
 }
 # SMPL joint -> BVH joint, for the CMU (cgspeed) skeleton.
 CMU_BVH_JOINTS: dict[str, str] = {
-    "pelvis": "Hips", "spine1": "LowerBack", "spine2": "Spine", "spine3": "Spine1", "neck": "Neck", "head": "Head",
-    **{f"{s}_{j}": f"{S}{b}" for s, S in (("left", "Left"), ("right", "Right")) for j, b in (
-        ("collar", "Shoulder"), ("shoulder", "Arm"), ("elbow", "ForeArm"), ("wrist", "Hand"), ("hand", "FingerBase"),
-        ("hip", "UpLeg"), ("knee", "Leg"), ("ankle", "Foot"), ("foot", "ToeBase"))},
+    "pelvis": "Hips",
+    "spine1": "LowerBack",
+    "spine2": "Spine",
+    "spine3": "Spine1",
+    "neck": "Neck",
+    "head": "Head",
+    **{
+        f"{s}_{j}": f"{S}{b}"
+        for s, S in (("left", "Left"), ("right", "Right"))
+        for j, b in (
+            ("collar", "Shoulder"),
+            ("shoulder", "Arm"),
+            ("elbow", "ForeArm"),
+            ("wrist", "Hand"),
+            ("hand", "FingerBase"),
+            ("hip", "UpLeg"),
+            ("knee", "Leg"),
+            ("ankle", "Foot"),
+            ("foot", "ToeBase"),
+        )
+    },
 }
 # SMPL joint -> BVH joint, for Xsens MVN's BVH export (Chest..Chest4 are L5, L3, T12, T8).
 XSENS_BVH_JOINTS: dict[str, str] = {
-    "pelvis": "Hips", "spine1": "Chest2", "spine2": "Chest3", "spine3": "Chest4", "neck": "Neck", "head": "Head",
-    **{f"{s}_{j}": f"{S}{b}" for s, S in (("left", "Left"), ("right", "Right")) for j, b in (
-        ("collar", "Collar"), ("shoulder", "Shoulder"), ("elbow", "Elbow"), ("wrist", "Wrist"),
-        ("hip", "Hip"), ("knee", "Knee"), ("ankle", "Ankle"), ("foot", "Toe"))},
+    "pelvis": "Hips",
+    "spine1": "Chest2",
+    "spine2": "Chest3",
+    "spine3": "Chest4",
+    "neck": "Neck",
+    "head": "Head",
+    **{
+        f"{s}_{j}": f"{S}{b}"
+        for s, S in (("left", "Left"), ("right", "Right"))
+        for j, b in (
+            ("collar", "Collar"),
+            ("shoulder", "Shoulder"),
+            ("elbow", "Elbow"),
+            ("wrist", "Wrist"),
+            ("hip", "Hip"),
+            ("knee", "Knee"),
+            ("ankle", "Ankle"),
+            ("foot", "Toe"),
+        )
+    },
 }
 BVH_JOINT_MAPS = {"cmu": CMU_BVH_JOINTS, "xsens": XSENS_BVH_JOINTS}
 CHUNK_FRAMES = 16384
@@ -145,19 +197,23 @@ def retarget(source: SourceMotion, joint_map: dict[str, str], model: BodyModel) 
             if np.linalg.norm(d) > 1e-6:
                 directions[(a, b)] = d
         elif a.endswith("_wrist") and (elbow := a.replace("wrist", "elbow")) in joint_seg and a in joint_seg:
-            directions[(a, b)] = axes @ (source.calib_positions[joint_seg[a]] - source.calib_positions[joint_seg[elbow]])
+            directions[(a, b)] = axes @ (
+                source.calib_positions[joint_seg[a]] - source.calib_positions[joint_seg[elbow]]
+            )
     g_cal = limb_pose_globals(model.rest_joints, directions)  # (24, 3, 3)
 
     # 3. World rotations of the driven joints, then 4. the rest by their calibration offsets.
     # In chunks of frames, so an hour-long recording needs no hour of 3x3 matrices at once.
     n_frames = source.rotations.shape[0]
-    offsets = {j: source.calib_rotations[s].T @ axes.T @ g_cal[j] for j, s in
-               ((JOINT_NAMES.index(n), s) for n, s in joint_seg.items())}
+    offsets = {
+        j: source.calib_rotations[s].T @ axes.T @ g_cal[j]
+        for j, s in ((JOINT_NAMES.index(n), s) for n, s in joint_seg.items())
+    }
     pose = np.empty((n_frames, NUM_JOINTS, 3))
     keep_globals = n_frames <= CHUNK_FRAMES
     glob_all = None
     for start in range(0, n_frames, CHUNK_FRAMES):
-        rot = segment_matrices(source.rotations[start:start + CHUNK_FRAMES])
+        rot = segment_matrices(source.rotations[start : start + CHUNK_FRAMES])
         glob = np.empty((len(rot), NUM_JOINTS, 3, 3))
         for j in range(NUM_JOINTS):
             if j in offsets:
@@ -165,8 +221,9 @@ def retarget(source: SourceMotion, joint_map: dict[str, str], model: BodyModel) 
             else:
                 p = PARENTS[j]
                 glob[:, j] = glob[:, p] @ (g_cal[p].T @ g_cal[j])
-        pose[start:start + len(rot)] = Rotation.from_matrix(
-            local_from_global(glob).reshape(-1, 3, 3)).as_rotvec().reshape(len(rot), NUM_JOINTS, 3)
+        pose[start : start + len(rot)] = (
+            Rotation.from_matrix(local_from_global(glob).reshape(-1, 3, 3)).as_rotvec().reshape(len(rot), NUM_JOINTS, 3)
+        )
         if keep_globals:
             glob_all = glob
 
@@ -189,8 +246,6 @@ def retarget(source: SourceMotion, joint_map: dict[str, str], model: BodyModel) 
         cal_root = axes @ source.calib_positions[joint_seg["pelvis"]] * scale
         trans = root - cal_root + [cal_root[0], cal_root[1], pelvis_height]
     else:
-        from hps_core.imu.contacts import map_posed_vertices
-
         trans = root.copy()
         lowest = map_posed_vertices(model, pose, trans, sole_ids, lambda v: v[..., 2].min(axis=1))
         trans[:, 2] -= float(np.percentile(lowest, 2))
@@ -211,5 +266,15 @@ def global_joint_rotations(model: BodyModel, pose: np.ndarray) -> np.ndarray:
     return glob
 
 
-__all__ = ["SourceMotion", "Retargeted", "retarget", "XSENS_SEGMENTS", "CMU_BVH_JOINTS", "XSENS_BVH_JOINTS",
-           "BVH_JOINT_MAPS", "source_axes", "global_joint_rotations", "J"]
+__all__ = [
+    "SourceMotion",
+    "Retargeted",
+    "retarget",
+    "XSENS_SEGMENTS",
+    "CMU_BVH_JOINTS",
+    "XSENS_BVH_JOINTS",
+    "BVH_JOINT_MAPS",
+    "source_axes",
+    "global_joint_rotations",
+    "J",
+]

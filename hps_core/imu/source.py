@@ -16,6 +16,7 @@ Formats, by file name:
   already in SMPL semantics, one line per video frame; their rate is the
   capture's fps.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -26,8 +27,11 @@ import numpy as np
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.errors import InputError
-from hps_core.imu.retarget import BVH_JOINT_MAPS, XSENS_SEGMENTS, SourceMotion, retarget
 from hps_core.geometry.rotations import wxyz_to_matrix
+from hps_core.imu.retarget import BVH_JOINT_MAPS, XSENS_SEGMENTS, SourceMotion, retarget
+from hps_core.io.bvh import read_bvh
+from hps_core.io.hps_txt import read_hps_pose, read_hps_trans
+from hps_core.io.mvnx import read_mvnx
 
 CALIBRATION_PREFERENCE = ("tpose", "npose", "tpose-isb", "identity")
 
@@ -57,7 +61,6 @@ class ImuMotion:
 
 
 def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
-    from hps_core.io.mvnx import read_mvnx
 
     rec = read_mvnx(path, channels=("orientation", "position", "acceleration", "footContacts"))
     if rec.num_frames < 2:
@@ -67,8 +70,11 @@ def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
             raise InputError(path, f"has no <{needed}> data in its frames")
     kind = next((k for k in CALIBRATION_PREFERENCE if k in rec.calibration), None)
     if kind is None:
-        raise InputError(path, "has no calibration frame (tpose, npose, tpose-isb or identity); "
-                               "re-export it from MVN with the calibration poses included")
+        raise InputError(
+            path,
+            "has no calibration frame (tpose, npose, tpose-isb or identity); "
+            "re-export it from MVN with the calibration poses included",
+        )
     cal = rec.calibration[kind]
     quats = rec.channels["orientation"]
     for where, q in (("motion frame", quats), (f"{kind} calibration frame", cal.orientation[None])):
@@ -81,10 +87,17 @@ def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
     names = list(rec.segment_names)
     if "Pelvis" not in names:
         raise InputError(path, "has no Pelvis segment")
-    source = SourceMotion(names=names, rotations=quats,
-                          root_positions=rec.channels["position"][:, names.index("Pelvis")],
-                          calib_rotations=calib_rotations, calib_positions=cal.position,
-                          up=np.array([0.0, 0.0, 1.0]), root="Pelvis", units_to_m=1.0, floor="calibration")
+    source = SourceMotion(
+        names=names,
+        rotations=quats,
+        root_positions=rec.channels["position"][:, names.index("Pelvis")],
+        calib_rotations=calib_rotations,
+        calib_positions=cal.position,
+        up=np.array([0.0, 0.0, 1.0]),
+        root="Pelvis",
+        units_to_m=1.0,
+        floor="calibration",
+    )
     try:
         out = retarget(source, XSENS_SEGMENTS, model)
     except ValueError as exc:
@@ -98,23 +111,40 @@ def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
     if np.any(np.diff(times) <= 0):
         # Some exports round 'time' to whole milliseconds; the frame rate is exact.
         times = (rec.index - rec.index[0]) / rec.frame_rate
-    return ImuMotion(path=Path(path), format="mvnx", times_s=times, pose=out.pose, trans=out.trans,
-                     foot_contacts=None if contacts is None else contacts.astype(bool), hand_acceleration=hands,
-                     meta={"calibration": kind, "configuration": rec.configuration, "version": rec.version,
-                           "frame_rate": rec.frame_rate, "joint_sources": out.joint_sources})
+    return ImuMotion(
+        path=Path(path),
+        format="mvnx",
+        times_s=times,
+        pose=out.pose,
+        trans=out.trans,
+        foot_contacts=None if contacts is None else contacts.astype(bool),
+        hand_acceleration=hands,
+        meta={
+            "calibration": kind,
+            "configuration": rec.configuration,
+            "version": rec.version,
+            "frame_rate": rec.frame_rate,
+            "joint_sources": out.joint_sources,
+        },
+    )
 
 
 def bvh_joint_map(names: list[str], path: Path, skeleton: str = "auto") -> dict[str, str]:
     if skeleton != "auto":
         if skeleton not in BVH_JOINT_MAPS:
-            raise InputError(f"imu.bvh_skeleton = {skeleton!r}", f"unknown skeleton (known: auto, {', '.join(BVH_JOINT_MAPS)})")
+            raise InputError(
+                f"imu.bvh_skeleton = {skeleton!r}", f"unknown skeleton (known: auto, {', '.join(BVH_JOINT_MAPS)})"
+            )
         return BVH_JOINT_MAPS[skeleton]
     scores = {k: sum(v in names for v in m.values()) for k, m in BVH_JOINT_MAPS.items()}
     best = max(scores, key=scores.get)
     needed = {BVH_JOINT_MAPS[best][j] for j in ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee")}
     if not needed <= set(names):
-        raise InputError(path, "joint names match neither the CMU nor the Xsens BVH skeleton "
-                               f"(need e.g. {', '.join(sorted(BVH_JOINT_MAPS['cmu'].values())[:6])}...)")
+        raise InputError(
+            path,
+            "joint names match neither the CMU nor the Xsens BVH skeleton "
+            f"(need e.g. {', '.join(sorted(BVH_JOINT_MAPS['cmu'].values())[:6])}...)",
+        )
     return BVH_JOINT_MAPS[best]
 
 
@@ -123,7 +153,6 @@ def bvh_source(path: Path, skeleton: str = "auto"):
     chosen by the joint names, the :class:`hps_core.io.bvh.BvhMotion`). The rest pose is
     the calibration pose; the units are scaled to the body model's legs, and the floor is
     where the feet are lowest."""
-    from hps_core.io.bvh import read_bvh
 
     motion = read_bvh(path)
     if motion.num_frames < 2:
@@ -139,9 +168,17 @@ def bvh_source(path: Path, skeleton: str = "auto"):
         up[axis] = np.sign((rest[head] - rest[root])[axis])
     else:
         up[1] = 1.0  # BVH's usual Y up
-    source = SourceMotion(names=list(motion.joint_names), rotations=rot, root_positions=pos[:, root],
-                          calib_rotations=np.tile(np.eye(3), (len(motion.joint_names), 1, 1)),
-                          calib_positions=rest, up=up, root=joint_map["pelvis"], units_to_m=None, floor="motion")
+    source = SourceMotion(
+        names=list(motion.joint_names),
+        rotations=rot,
+        root_positions=pos[:, root],
+        calib_rotations=np.tile(np.eye(3), (len(motion.joint_names), 1, 1)),
+        calib_positions=rest,
+        up=up,
+        root=joint_map["pelvis"],
+        units_to_m=None,
+        floor="motion",
+    )
     return source, joint_map, motion
 
 
@@ -152,13 +189,17 @@ def load_bvh(path: Path, model: BodyModel, skeleton: str = "auto") -> ImuMotion:
     except ValueError as exc:
         raise InputError(path, str(exc)) from None
     times = np.arange(motion.num_frames) * motion.frame_time
-    return ImuMotion(path=Path(path), format="bvh", times_s=times, pose=out.pose, trans=out.trans,
-                     meta={"frame_rate": motion.frame_rate, "scale_m_per_unit": out.scale,
-                           "joint_sources": out.joint_sources})
+    return ImuMotion(
+        path=Path(path),
+        format="bvh",
+        times_s=times,
+        pose=out.pose,
+        trans=out.trans,
+        meta={"frame_rate": motion.frame_rate, "scale_m_per_unit": out.scale, "joint_sources": out.joint_sources},
+    )
 
 
 def load_hps_txt(pose_path: Path, fps: float) -> ImuMotion:
-    from hps_core.io.hps_txt import read_hps_pose, read_hps_trans
 
     pose_path = Path(pose_path)
     trans_path = pose_path.with_name(pose_path.name[: -len("_pose.txt")] + "_trans.txt")
@@ -170,8 +211,14 @@ def load_hps_txt(pose_path: Path, fps: float) -> ImuMotion:
         raise InputError(trans_path, f"has {len(trans)} frames but {pose_path.name} has {len(pose)}")
     if len(pose) < 2:
         raise InputError(pose_path, "at least 2 frames are needed")
-    return ImuMotion(path=pose_path, format="hps_txt", times_s=np.arange(len(pose)) / fps, pose=pose, trans=trans,
-                     meta={"frame_rate": fps})
+    return ImuMotion(
+        path=pose_path,
+        format="hps_txt",
+        times_s=np.arange(len(pose)) / fps,
+        pose=pose,
+        trans=trans,
+        meta={"frame_rate": fps},
+    )
 
 
 def load_imu(path: Path, model: BodyModel, fps: float = 30.0, bvh_skeleton: str = "auto") -> ImuMotion:
@@ -190,11 +237,12 @@ def load_imu(path: Path, model: BodyModel, fps: float = 30.0, bvh_skeleton: str 
 
 def hand_positions(model: BodyModel, motion: ImuMotion) -> np.ndarray:
     """(T, 2, 3) world positions of the left and right hand joints."""
-    import torch
+    import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
     with torch.no_grad():
-        out = model.forward(torch.as_tensor(motion.pose, dtype=torch.float32),
-                            torch.as_tensor(motion.trans, dtype=torch.float32))
+        out = model.forward(
+            torch.as_tensor(motion.pose, dtype=torch.float32), torch.as_tensor(motion.trans, dtype=torch.float32)
+        )
     return out.joints[:, [J["left_hand"], J["right_hand"]]].numpy().astype(np.float64)
 
 

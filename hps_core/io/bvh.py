@@ -33,6 +33,7 @@ Conventions (the usual BVH ones):
 Bad input of any kind raises InputError with source ``"{path}:{line}"`` and a
 problem naming the element, never another exception.
 """
+
 from __future__ import annotations
 
 import re
@@ -86,9 +87,11 @@ def _check_preorder(parents: np.ndarray) -> None:
             chain = [j]
             continue
         if p not in chain:
-            raise ValueError(f"joint {j}'s parent {p} is not the previous joint or one of its ancestors "
-                             "(BVH joints must be in depth-first order)")
-        chain = chain[:chain.index(p) + 1] + [j]
+            raise ValueError(
+                f"joint {j}'s parent {p} is not the previous joint or one of its ancestors "
+                "(BVH joints must be in depth-first order)"
+            )
+        chain = chain[: chain.index(p) + 1] + [j]
 
 
 @dataclass
@@ -100,19 +103,28 @@ class BvhMotion:
     """
 
     path: Path
-    joint_names: list[str]            # (J,) in file order, end sites excluded
-    parents: np.ndarray               # (J,) int64, -1 for roots
-    offsets: np.ndarray               # (J, 3) rest offset from the parent, file units
-    channels: list[list[str]]         # per joint, canonical channel names in file order
+    joint_names: list[str]  # (J,) in file order, end sites excluded
+    parents: np.ndarray  # (J,) int64, -1 for roots
+    offsets: np.ndarray  # (J, 3) rest offset from the parent, file units
+    channels: list[list[str]]  # per joint, canonical channel names in file order
     end_sites: dict[int, np.ndarray]  # joint index -> (3,) End Site offset
-    frame_time: float                 # seconds
-    frames: np.ndarray                # (T, C) raw motion values, C = total channels
-    local_rotations: np.ndarray       # (T, J, 3, 3) rotation relative to the parent
-    local_translations: np.ndarray    # (T, J, 3) offset + position channels
+    frame_time: float  # seconds
+    frames: np.ndarray  # (T, C) raw motion values, C = total channels
+    local_rotations: np.ndarray  # (T, J, 3, 3) rotation relative to the parent
+    local_translations: np.ndarray  # (T, J, 3) offset + position channels
 
     @classmethod
-    def from_frames(cls, joint_names, parents, offsets, channels, frames, frame_time: float,
-                    end_sites: dict[int, np.ndarray] | None = None, path: Path | str = "") -> "BvhMotion":
+    def from_frames(
+        cls,
+        joint_names,
+        parents,
+        offsets,
+        channels,
+        frames,
+        frame_time: float,
+        end_sites: dict[int, np.ndarray] | None = None,
+        path: Path | str = "",
+    ) -> BvhMotion:
         """Build a motion from a hierarchy and raw frame values (T, C), deriving
         the local transforms. Raises ValueError when the pieces disagree."""
         joint_names = [str(n) for n in joint_names]
@@ -121,8 +133,9 @@ class BvhMotion:
         channels = [list(c) for c in channels]
         J = len(joint_names)
         if parents.shape != (J,) or offsets.shape != (J, 3) or len(channels) != J:
-            raise ValueError(f"{J} joint names but parents {parents.shape}, offsets {offsets.shape}, "
-                             f"{len(channels)} channel lists")
+            raise ValueError(
+                f"{J} joint names but parents {parents.shape}, offsets {offsets.shape}, {len(channels)} channel lists"
+            )
         if J == 0:
             raise ValueError("a BVH motion needs at least one joint")
         for name in joint_names:
@@ -164,9 +177,18 @@ class BvhMotion:
                 else:  # intrinsic: each later channel multiplies on the right
                     rotations[:, j] = rotations[:, j] @ axis_rotations(_AXIS[name[0]], values)
             start += len(chans)
-        return cls(path=Path(path), joint_names=joint_names, parents=parents, offsets=offsets, channels=channels,
-                   end_sites=end_sites, frame_time=frame_time, frames=frames, local_rotations=rotations,
-                   local_translations=translations)
+        return cls(
+            path=Path(path),
+            joint_names=joint_names,
+            parents=parents,
+            offsets=offsets,
+            channels=channels,
+            end_sites=end_sites,
+            frame_time=frame_time,
+            frames=frames,
+            local_rotations=rotations,
+            local_translations=translations,
+        )
 
     @property
     def frame_rate(self) -> float:
@@ -212,10 +234,10 @@ class _Lines:
 
     def __init__(self, lines: list[bytes], path: Path):
         self.lines, self.path = lines, path
-        self.index = 0          # next line to tokenize
+        self.index = 0  # next line to tokenize
         self.tokens: list[str] = []
-        self.line = 0           # 1-based line of the tokens in self.tokens
-        self.last_line = 1      # line of the last token handed out, for end-of-file errors
+        self.line = 0  # 1-based line of the tokens in self.tokens
+        self.last_line = 1  # line of the last token handed out, for end-of-file errors
 
     def error(self, problem: str, line: int | None = None) -> InputError:
         return InputError(f"{self.path}:{line or self.line}", problem)
@@ -446,19 +468,27 @@ def read_bvh(path: str | Path) -> BvhMotion:
     if width == 0:
         raise InputError(path, "no joint has CHANNELS, so there is no motion")
     block = b"\n".join(lines[i:])
-    values, rows = parse_rows(block, width, path, first_line=i + 1, row_name="frame",
-                              width_note=f" ({len(joints)} joints)")
+    values, rows = parse_rows(
+        block, width, path, first_line=i + 1, row_name="frame", width_note=f" ({len(joints)} joints)"
+    )
     if len(values) < declared:
         last = int(rows[-1]) if len(rows) else i
-        raise InputError(f"{path}:{last}", f"file ends after {len(values)} of {declared} frames "
-                                                 f"(Frames: on line {frames_line})")
+        raise InputError(
+            f"{path}:{last}", f"file ends after {len(values)} of {declared} frames (Frames: on line {frames_line})"
+        )
     if len(values) > declared:
-        raise InputError(f"{path}:{rows[declared]}", f"more frame lines than the {declared} of Frames: "
-                                                     f"(line {frames_line})")
+        raise InputError(
+            f"{path}:{rows[declared]}", f"more frame lines than the {declared} of Frames: (line {frames_line})"
+        )
     return BvhMotion.from_frames(
-        joint_names=[j.name for j in joints], parents=[j.parent for j in joints],
-        offsets=np.stack([j.offset for j in joints]), channels=channels, frames=values, frame_time=frame_time,
-        end_sites={k: j.end_site for k, j in enumerate(joints) if j.end_site is not None}, path=path,
+        joint_names=[j.name for j in joints],
+        parents=[j.parent for j in joints],
+        offsets=np.stack([j.offset for j in joints]),
+        channels=channels,
+        frames=values,
+        frame_time=frame_time,
+        end_sites={k: j.end_site for k, j in enumerate(joints) if j.end_site is not None},
+        path=path,
     )
 
 
@@ -468,8 +498,16 @@ def write_bvh(path: str | Path, motion: BvhMotion) -> None:
     hierarchy, ``frames`` and ``frame_time`` are written; the local transforms
     are derived from them on reading."""
     # Re-validate through from_frames: the dataclass may have been edited.
-    m = BvhMotion.from_frames(motion.joint_names, motion.parents, motion.offsets, motion.channels,
-                              motion.frames, motion.frame_time, motion.end_sites, motion.path)
+    m = BvhMotion.from_frames(
+        motion.joint_names,
+        motion.parents,
+        motion.offsets,
+        motion.channels,
+        motion.frames,
+        motion.frame_time,
+        motion.end_sites,
+        motion.path,
+    )
 
     def num(v: np.ndarray) -> str:
         return " ".join(map(repr, np.asarray(v, dtype=np.float64).tolist()))
@@ -517,8 +555,9 @@ def summarize_bvh(path: str | Path) -> dict:
         "frames": motion.num_frames,
         "frame_rate": motion.frame_rate,
         "duration_s": motion.num_frames * motion.frame_time,  # T samples cover T frame times
-        "root_translation": any(c in POSITION_CHANNELS
-                                for j in np.flatnonzero(motion.parents < 0) for c in motion.channels[j]),
+        "root_translation": any(
+            c in POSITION_CHANNELS for j in np.flatnonzero(motion.parents < 0) for c in motion.channels[j]
+        ),
     }
 
 

@@ -37,6 +37,7 @@ the world axes. A translation ``(x, y, z)`` in the file therefore ends up as
 Writing is the exact inverse (Euler angles come from the rotation matrix, so a
 pose reads back as the same rotations, not necessarily the same angles).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -55,8 +56,8 @@ from hps_core.io.text_table import format_rows, parse_rows, read_input_bytes
 ORDER = (0, 1, 5, 9, 2, 6, 10, 3, 7, 11, 4, 8, 17, 12, 19, 18, 13, 20, 14, 21, 15, 22, 16, 23)
 _TRIPLET_TO_SMPL = np.argsort(ORDER)  # triplet k (unused one dropped) holds SMPL joint _TRIPLET_TO_SMPL[k]
 # The SMPL joint of each of the 25 file triplets, None for the unused one.
-TRIPLET_JOINTS: tuple[str | None, ...] = (
-    (JOINT_NAMES[_TRIPLET_TO_SMPL[0]], None) + tuple(JOINT_NAMES[j] for j in _TRIPLET_TO_SMPL[1:])
+TRIPLET_JOINTS: tuple[str | None, ...] = (JOINT_NAMES[_TRIPLET_TO_SMPL[0]], None) + tuple(
+    JOINT_NAMES[j] for j in _TRIPLET_TO_SMPL[1:]
 )
 UNUSED_TRIPLET = 1
 POSE_VALUES = 75

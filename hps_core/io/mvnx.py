@@ -58,6 +58,7 @@ Bad input of any kind raises :class:`~hps_core.errors.InputError` with source
 ``"{path}:{line}"`` and a problem naming the element and the frame, never another exception.
 A file with calibration frames and no motion frames is valid: it reads as T = 0.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -65,9 +66,10 @@ import math
 import os
 import re
 import warnings
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Iterable, Iterator
+from typing import IO
 from xml.sax.saxutils import escape
 
 import numpy as np
@@ -81,8 +83,16 @@ _Q = "{" + NAMESPACE + "}"
 
 CALIBRATION_TYPES = ("identity", "tpose", "tpose-isb", "npose")
 FOOT_CONTACT_NAMES = ("LeftFoot_Heel", "LeftFoot_Toe", "RightFoot_Heel", "RightFoot_Toe")
-LEG_SEGMENTS = ("RightUpperLeg", "RightLowerLeg", "RightFoot", "RightToe",
-                "LeftUpperLeg", "LeftLowerLeg", "LeftFoot", "LeftToe")
+LEG_SEGMENTS = (
+    "RightUpperLeg",
+    "RightLowerLeg",
+    "RightFoot",
+    "RightToe",
+    "LeftUpperLeg",
+    "LeftLowerLeg",
+    "LeftFoot",
+    "LeftToe",
+)
 
 # Channel -> (what its values are per, values per entity). Channels not listed are flat (T, K).
 _ENTITY_CHANNELS: dict[str, tuple[str, int]] = {
@@ -109,18 +119,32 @@ CHANNEL_ORDER = tuple(_ENTITY_CHANNELS) + ("centerOfMass",)
 # The connectors of the 22 joints of MVN's full-body model: joint -> (parent, child) segment.
 # The writer falls back on these for a recording that carries no connectors of its own.
 STANDARD_JOINTS: dict[str, tuple[str, str]] = {
-    "jL5S1": ("Pelvis", "L5"), "jL4L3": ("L5", "L3"), "jL1T12": ("L3", "T12"), "jT9T8": ("T12", "T8"),
-    "jT1C7": ("T8", "Neck"), "jC1Head": ("Neck", "Head"),
-    **{f"j{side}{name}": pair for side in ("Right", "Left") for name, pair in (
-        ("C7Shoulder", ("T8", f"{side}Shoulder")),
-        ("Shoulder", (f"{side}Shoulder", f"{side}UpperArm")),
-        ("Elbow", (f"{side}UpperArm", f"{side}ForeArm")),
-        ("Wrist", (f"{side}ForeArm", f"{side}Hand")))},
-    **{f"j{side}{name}": pair for side in ("Right", "Left") for name, pair in (
-        ("Hip", ("Pelvis", f"{side}UpperLeg")),
-        ("Knee", (f"{side}UpperLeg", f"{side}LowerLeg")),
-        ("Ankle", (f"{side}LowerLeg", f"{side}Foot")),
-        ("BallFoot", (f"{side}Foot", f"{side}Toe")))},
+    "jL5S1": ("Pelvis", "L5"),
+    "jL4L3": ("L5", "L3"),
+    "jL1T12": ("L3", "T12"),
+    "jT9T8": ("T12", "T8"),
+    "jT1C7": ("T8", "Neck"),
+    "jC1Head": ("Neck", "Head"),
+    **{
+        f"j{side}{name}": pair
+        for side in ("Right", "Left")
+        for name, pair in (
+            ("C7Shoulder", ("T8", f"{side}Shoulder")),
+            ("Shoulder", (f"{side}Shoulder", f"{side}UpperArm")),
+            ("Elbow", (f"{side}UpperArm", f"{side}ForeArm")),
+            ("Wrist", (f"{side}ForeArm", f"{side}Hand")),
+        )
+    },
+    **{
+        f"j{side}{name}": pair
+        for side in ("Right", "Left")
+        for name, pair in (
+            ("Hip", ("Pelvis", f"{side}UpperLeg")),
+            ("Knee", (f"{side}UpperLeg", f"{side}LowerLeg")),
+            ("Ankle", (f"{side}LowerLeg", f"{side}Foot")),
+            ("BallFoot", (f"{side}Foot", f"{side}Toe")),
+        )
+    },
 }
 
 # The index of each calibration frame in a version 3 file (an N-pose takes the identity's place).
@@ -128,11 +152,10 @@ _CALIBRATION_INDEX = {"identity": -3, "npose": -3, "tpose": -2, "tpose-isb": -1}
 # Frames are gathered in blocks of this many before they are stacked into one array, so that a
 # long recording holds a few large arrays rather than one small array per frame.
 _CHUNK = 1024
-_INT64 = 2 ** 63
+_INT64 = 2**63
 _NO_VALUES = np.zeros(0)
 # The parser never fetches or expands anything the file points at.
-_PARSER_OPTIONS = dict(resolve_entities=False, no_network=True, load_dtd=False,
-                       remove_comments=True, remove_pis=True)
+_PARSER_OPTIONS = dict(resolve_entities=False, no_network=True, load_dtd=False, remove_comments=True, remove_pis=True)
 _XML_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]*")
 # A token as numpy.fromstring sees one: Python's str.split also splits on other Unicode spaces.
 _TOKEN = re.compile(r"[^ \t\n\r\v\f]+")
@@ -195,13 +218,19 @@ class MvnxRecording:
         try:
             return self.segment_names.index(name)
         except ValueError:
-            raise InputError(self.path, f"has no segment {name!r} (segments: {', '.join(self.segment_names)})") from None
+            raise InputError(
+                self.path, f"has no segment {name!r} (segments: {', '.join(self.segment_names)})"
+            ) from None
 
     def entity_counts(self) -> dict[str, int]:
         """How many segments, sensors, joints, ergonomic joints and foot contacts the header lists."""
-        return {"segments": len(self.segment_names), "sensors": len(self.sensor_names),
-                "joints": len(self.joint_names), "ergonomic joints": len(self.ergonomic_joints),
-                "foot contacts": len(self.foot_contact_names)}
+        return {
+            "segments": len(self.segment_names),
+            "sensors": len(self.sensor_names),
+            "joints": len(self.joint_names),
+            "ergonomic joints": len(self.ergonomic_joints),
+            "foot contacts": len(self.foot_contact_names),
+        }
 
 
 # ----------------------------------------------------------------------------------- reading
@@ -280,11 +309,11 @@ def _parse_fixed_point(texts: list[str], size: int) -> np.ndarray | None:
         return None
     # Each text must hold exactly ``size`` numbers: every size-th space is a join between texts.
     joins = np.cumsum(np.fromiter(map(len, texts), dtype=np.int64, count=n) + 1)[:-1] - 1
-    if not np.array_equal(spaces[size - 1::size], joins):
+    if not np.array_equal(spaces[size - 1 :: size], joins):
         return None
     starts = np.concatenate(([0], spaces + 1))
     ends = np.concatenate((spaces, [raw.size]))
-    first = block[:ends[0]]
+    first = block[: ends[0]]
     if b"." not in first:
         return None
     decimals = len(first) - first.index(b".") - 1
@@ -294,8 +323,11 @@ def _parse_fixed_point(texts: list[str], size: int) -> np.ndarray | None:
     if whole.min() < 1 or whole.max() + decimals > 15:
         return None
     # One point per number, in the same place, and minus signs only in front: the rest are digits.
-    if (not (raw[points] == ord(".")).all() or np.count_nonzero(raw == ord(".")) != total
-            or np.count_nonzero(raw == ord("-")) != np.count_nonzero(negative)):
+    if (
+        not (raw[points] == ord(".")).all()
+        or np.count_nonzero(raw == ord(".")) != total
+        or np.count_nonzero(raw == ord("-")) != np.count_nonzero(negative)
+    ):
         return None
     mantissa = np.zeros(total)
     scale = 1.0
@@ -306,7 +338,7 @@ def _parse_fixed_point(texts: list[str], size: int) -> np.ndarray | None:
         digit = raw[np.maximum(points - j, 0)] - 48
         mantissa += np.where(whole >= j, digit, 0) * scale
         scale *= 10.0
-    values = mantissa / 10.0 ** decimals
+    values = mantissa / 10.0**decimals
     np.negative(values, out=values, where=negative)
     return values.reshape(n, size)
 
@@ -327,7 +359,7 @@ def _shown(token: str) -> str:
 
 
 def _local(tag: str) -> str:
-    return tag[len(_Q):] if tag.startswith(_Q) else tag
+    return tag[len(_Q) :] if tag.startswith(_Q) else tag
 
 
 def _line(elem) -> str:
@@ -379,9 +411,9 @@ class _Reader:
         self.index: list[int] = []
         self.ms: list[int | None] = []
         self.columns: dict[str, _Column] = {}  # by the element's full tag
-        self.skipped: set[str] = set()         # full tags of channels not asked for
+        self.skipped: set[str] = set()  # full tags of channels not asked for
         self.available: list[str] = []
-        self.block_start = 0                   # the first frame of the columns' current block
+        self.block_start = 0  # the first frame of the columns' current block
 
     def fail(self, elem, problem: str):
         raise InputError(f"{self.path}:{_line(elem)}", problem)
@@ -485,8 +517,10 @@ class _Reader:
                 self.connectors[label] = (ends[0], ends[1])
 
     def ergonomic_element(self, elem) -> None:
-        self.ergonomic = [(label, item.get("parentSegment", ""), item.get("childSegment", ""))
-                          for label, item in self.labels(elem, "ergonomicJointAngle")]
+        self.ergonomic = [
+            (label, item.get("parentSegment", ""), item.get("childSegment", ""))
+            for label, item in self.labels(elem, "ergonomicJointAngle")
+        ]
 
     def contacts_element(self, elem) -> None:
         self.contacts = [label for label, _ in self.labels(elem, "contactDefinition")]
@@ -511,8 +545,11 @@ class _Reader:
         frames = frame.getparent()
         if frames is None or frames.tag != _Q + "frames":
             return
-        for attr, names in (("segmentCount", self.segments), ("sensorCount", self.sensors),
-                            ("jointCount", self.joints)):
+        for attr, names in (
+            ("segmentCount", self.segments),
+            ("sensorCount", self.sensors),
+            ("jointCount", self.joints),
+        ):
             count = frames.get(attr)
             if count is not None and count.strip() != str(len(names)):
                 self.fail(frames, f"<frames> says {attr}={count!r} but the header lists {len(names)}")
@@ -579,7 +616,7 @@ class _Reader:
             if value is None and attr == "ms":
                 continue
             if value is None:
-                self.fail(frame, f"<frame type=\"normal\"> has no {attr} attribute")
+                self.fail(frame, f'<frame type="normal"> has no {attr} attribute')
             try:
                 number = parse(value)
             except ValueError:
@@ -590,9 +627,13 @@ class _Reader:
         self.fail(frame, "<frame> has bad attributes")  # not reached: one of the above fails
 
     def make_columns(self, frame) -> None:
-        counts = {"segments": len(self.segments), "sensors": len(self.sensors), "joints": len(self.joints),
-                  "ergonomic joints": len(self.ergonomic),
-                  "foot contacts": len(self.contacts) if self.contacts else len(FOOT_CONTACT_NAMES)}
+        counts = {
+            "segments": len(self.segments),
+            "sensors": len(self.sensors),
+            "joints": len(self.joints),
+            "ergonomic joints": len(self.ergonomic),
+            "foot contacts": len(self.contacts) if self.contacts else len(FOOT_CONTACT_NAMES),
+        }
         for child in frame:
             tag = child.tag
             if not isinstance(tag, str):
@@ -633,8 +674,9 @@ class _Reader:
         if bad is not None or column is None or count == column.size:
             shown = f": {_shown(bad)}" if bad is not None else ""
             raise InputError(source, f"<{name}> of frame index {label} has a value that is not a number{shown}")
-        raise InputError(source, f"<{name}> of frame index {label} has {count} values, "
-                                 f"expected {column.size} ({column.note})")
+        raise InputError(
+            source, f"<{name}> of frame index {label} has {count} values, expected {column.size} ({column.note})"
+        )
 
     def convert_slowly(self, column: _Column) -> np.ndarray:
         """The block text by text, for text that the fast path declined: any layout numpy reads,
@@ -663,9 +705,10 @@ class _Reader:
                 r, v = (int(i) for i in np.argwhere(~ok)[0])
                 frame = self.index[self.block_start + r]
                 kind = "0 or 1" if column.boolean else "finite"
-                raise InputError(f"{self.path}:{column.lines[r] or '?'}",
-                                 f"<{column.name}> of frame index {frame} value {v} is {float(block[r, v])!r}, "
-                                 f"not {kind}")
+                raise InputError(
+                    f"{self.path}:{column.lines[r] or '?'}",
+                    f"<{column.name}> of frame index {frame} value {v} is {float(block[r, v])!r}, not {kind}",
+                )
             column.blocks.append(block.astype(bool) if column.boolean else block)
             column.texts, column.lines = [], []
         self.block_start = len(self.time)
@@ -683,21 +726,32 @@ class _Reader:
             start = 0
             while column.blocks:  # fill and free block by block: the peak is one block over the output
                 block = column.blocks.pop(0)
-                out[start:start + len(block)] = block
+                out[start : start + len(block)] = block
                 start += len(block)
             channels[column.name] = out.reshape((frames,) + column.shape)
         subject = self.subject or {}
         return MvnxRecording(
-            path=self.path, version=self.version, mvn_version=self.mvn_version,
+            path=self.path,
+            version=self.version,
+            mvn_version=self.mvn_version,
             configuration=subject.get("configuration") or infer_configuration(self.segments),
-            frame_rate=self.frame_rate, segment_names=self.segments, sensor_names=self.sensors,
-            joint_names=self.joints, points=self.points, calibration=self.calibration,
-            time_ms=np.array(self.time, dtype=np.float64), timecode=self.tc,
-            index=np.array(self.index, dtype=np.int64), channels=channels,
+            frame_rate=self.frame_rate,
+            segment_names=self.segments,
+            sensor_names=self.sensors,
+            joint_names=self.joints,
+            points=self.points,
+            calibration=self.calibration,
+            time_ms=np.array(self.time, dtype=np.float64),
+            timecode=self.tc,
+            index=np.array(self.index, dtype=np.int64),
+            channels=channels,
             available_channels=self.available,
             ms=None if None in self.ms else np.array(self.ms, dtype=np.int64),
-            comment=self.comment, mvn_build=self.mvn_build, subject_attributes=subject,
-            joint_connectors=self.connectors, ergonomic_joints=self.ergonomic,
+            comment=self.comment,
+            mvn_build=self.mvn_build,
+            subject_attributes=subject,
+            joint_connectors=self.connectors,
+            ergonomic_joints=self.ergonomic,
             foot_contact_names=self.contacts or list(FOOT_CONTACT_NAMES),
         )
 
@@ -715,7 +769,6 @@ def _xml_errors(path: Path) -> Iterator[None]:
         raise InputError(path, f"cannot be parsed as XML: {exc}") from None
     except OSError as exc:
         raise InputError(path, f"cannot be read: {exc.strerror or exc}") from None
-
 
 
 def _root(path: Path, stream: IO[bytes]) -> tuple[str, dict[str, str], int]:
@@ -757,8 +810,11 @@ def read_mvnx(path: str | os.PathLike, channels: Iterable[str] | None = None) ->
             local = etree.QName(tag).localname
             if local == "mvnx":
                 found = etree.QName(tag).namespace
-                raise InputError(f"{path}:{reader.root_line}", f"<mvnx> is not in the MVNX namespace {NAMESPACE} "
-                                 f"({'it has none' if found is None else f'it is in {found}'})")
+                raise InputError(
+                    f"{path}:{reader.root_line}",
+                    f"<mvnx> is not in the MVNX namespace {NAMESPACE} "
+                    f"({'it has none' if found is None else f'it is in {found}'})",
+                )
             raise InputError(f"{path}:{reader.root_line}", f"is not MVNX: the root element is <{local}>, not <mvnx>")
         reader.version = attrib.get("version", "")
         with open(path, "rb") as stream:
@@ -889,8 +945,18 @@ def _header(rec: MvnxRecording, version: str, names: list[str]) -> str:
     if version == "4" or configuration != infer_configuration(rec.segment_names):
         subject["configuration"] = configuration
     # MVN's attribute order first, then anything else the recording carried.
-    order = ["label", "torsoColor", "frameRate", "segmentCount", "recDate", "recDateMSecsSinceEpoch",
-             "originalFilename", "configuration", "userScenario", "processingQuality"]
+    order = [
+        "label",
+        "torsoColor",
+        "frameRate",
+        "segmentCount",
+        "recDate",
+        "recDateMSecsSinceEpoch",
+        "originalFilename",
+        "configuration",
+        "userScenario",
+        "processingQuality",
+    ]
     keys = [k for k in order if k in subject] + [k for k in subject if k not in order]
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>\n',
@@ -906,9 +972,11 @@ def _header(rec: MvnxRecording, version: str, names: list[str]) -> str:
         out.append(f'            <segment label="{_attr(seg)}" id="{i + 1}">\n                <points>\n')
         for label, pos in rec.points.get(seg, {}).items():
             x, y, z = np.asarray(pos, dtype=np.float64).reshape(3).tolist()
-            out.append(f'                    <point label="{_attr(label)}">\n'
-                       f"                        <{point_tag}>{x:.6f} {y:.6f} {z:.6f}</{point_tag}>\n"
-                       f"                    </point>\n")
+            out.append(
+                f'                    <point label="{_attr(label)}">\n'
+                f"                        <{point_tag}>{x:.6f} {y:.6f} {z:.6f}</{point_tag}>\n"
+                f"                    </point>\n"
+            )
         out.append("                </points>\n            </segment>\n")
     out.append("        </segments>\n        <sensors>\n")
     out += [f'            <sensor label="{_attr(s)}"/>\n' for s in rec.sensor_names]
@@ -920,24 +988,32 @@ def _header(rec: MvnxRecording, version: str, names: list[str]) -> str:
             ends = (f"{parent}/{joint}", f"{child}/{joint}")
         out.append(f'            <joint label="{_attr(joint)}">\n')
         if ends is not None:
-            out.append(f"                <connector1>{escape(ends[0])}</connector1>\n"
-                       f"                <connector2>{escape(ends[1])}</connector2>\n")
+            out.append(
+                f"                <connector1>{escape(ends[0])}</connector1>\n"
+                f"                <connector2>{escape(ends[1])}</connector2>\n"
+            )
         out.append("            </joint>\n")
     out.append("        </joints>\n")
     # Version 4 always has both lists (some readers find the frames by position in <subject>).
     if version == "4" or rec.ergonomic_joints:
         out.append("        <ergonomicJointAngles>\n")
-        out += [f'            <ergonomicJointAngle label="{_attr(label)}" index="{i}" '
-                f'parentSegment="{_attr(parent)}" childSegment="{_attr(child)}"/>\n'
-                for i, (label, parent, child) in enumerate(rec.ergonomic_joints)]
+        out += [
+            f'            <ergonomicJointAngle label="{_attr(label)}" index="{i}" '
+            f'parentSegment="{_attr(parent)}" childSegment="{_attr(child)}"/>\n'
+            for i, (label, parent, child) in enumerate(rec.ergonomic_joints)
+        ]
         out.append("        </ergonomicJointAngles>\n")
     if version == "4" or "footContacts" in names:
         out.append("        <footContactDefinition>\n")
-        out += [f'            <contactDefinition label="{_attr(label)}" index="{i}"/>\n'
-                for i, label in enumerate(rec.foot_contact_names)]
+        out += [
+            f'            <contactDefinition label="{_attr(label)}" index="{i}"/>\n'
+            for i, label in enumerate(rec.foot_contact_names)
+        ]
         out.append("        </footContactDefinition>\n")
-    out.append(f'        <frames segmentCount="{len(rec.segment_names)}" sensorCount="{len(rec.sensor_names)}" '
-               f'jointCount="{len(rec.joint_names)}">\n')
+    out.append(
+        f'        <frames segmentCount="{len(rec.segment_names)}" sensorCount="{len(rec.sensor_names)}" '
+        f'jointCount="{len(rec.joint_names)}">\n'
+    )
     return "".join(out)
 
 
@@ -949,10 +1025,12 @@ def _calibration_frames(rec: MvnxRecording, version: str) -> str:
         tc = "00:00:00:000" if version == "3" else "00:00:00:00"
         ori = " ".join(f"{v:.6f}" for v in np.asarray(pose.orientation, dtype=np.float64).ravel().tolist())
         pos = " ".join(f"{v:.6f}" for v in np.asarray(pose.position, dtype=np.float64).ravel().tolist())
-        out.append(f'            <frame time="0" index="{index}" tc="{tc}" ms="0" type="{_attr(pose.type)}">\n'
-                   f"                <orientation>{ori}</orientation>\n"
-                   f"                <position>{pos}</position>\n"
-                   f"            </frame>\n")
+        out.append(
+            f'            <frame time="0" index="{index}" tc="{tc}" ms="0" type="{_attr(pose.type)}">\n'
+            f"                <orientation>{ori}</orientation>\n"
+            f"                <position>{pos}</position>\n"
+            f"            </frame>\n"
+        )
     return "".join(out)
 
 
@@ -973,8 +1051,10 @@ def _frame_block(rec: MvnxRecording, names: list[str], start: int, stop: int, ms
     out = []
     for i in range(n):
         tc = rec.timecode[start + i] or _timecode(times[i], rec.frame_rate)
-        out.append(f'            <frame time="{_number(times[i])}" index="{indices[i]}" tc="{_attr(tc)}" '
-                   f'ms="{stamps[i]}" type="normal">\n')
+        out.append(
+            f'            <frame time="{_number(times[i])}" index="{indices[i]}" tc="{_attr(tc)}" '
+            f'ms="{stamps[i]}" type="normal">\n'
+        )
         out.append(body % tuple(rows[i]))
         out.append("            </frame>\n")
     return "".join(out)

@@ -14,6 +14,7 @@ reports no line numbers while it validates that way, so for an invalid file a se
 the whole document as one tree (several times the file's size in memory: acceptable for an
 error path) and validates that, to name the line of the first error.
 """
+
 from __future__ import annotations
 
 import functools
@@ -67,8 +68,9 @@ def validate_mvnx(path: str | os.PathLike) -> None:
             if first is None or first.domain != etree.ErrorDomains.SCHEMASV:
                 line = (first.line if first is not None else 0) or exc.lineno or "?"
                 message = first.message if first is not None else _WRAPPED.sub(r"\2", str(exc.msg))
-                raise InputError(f"{path}:{line}", "is not well-formed XML (damaged or truncated?): "
-                                 f"{_one_line(message)}") from None
+                raise InputError(
+                    f"{path}:{line}", f"is not well-formed XML (damaged or truncated?): {_one_line(message)}"
+                ) from None
             # libxml2's validation while parsing reports no line: find it in the whole tree.
             _locate(path, schema)
             raise InputError(path, f"does not validate against the MVNX schema: {_one_line(exc.msg)}") from None
@@ -98,14 +100,16 @@ def _locate(path: Path, schema: etree.XMLSchema) -> None:
         first = _first_error(exc)
         line = (first.line if first is not None else 0) or exc.lineno or "?"
         message = first.message if first is not None else str(exc.msg)
-        raise InputError(f"{path}:{line}", f"is not well-formed XML (damaged or truncated?): "
-                         f"{_one_line(message)}") from None
+        raise InputError(
+            f"{path}:{line}", f"is not well-formed XML (damaged or truncated?): {_one_line(message)}"
+        ) from None
     if schema.validate(tree):
         return
     for entry in schema.error_log:
         if entry.level >= etree.ErrorLevels.ERROR:
-            raise InputError(f"{path}:{entry.line or '?'}",
-                             f"does not validate against the MVNX schema: {_one_line(entry.message)}")
+            raise InputError(
+                f"{path}:{entry.line or '?'}", f"does not validate against the MVNX schema: {_one_line(entry.message)}"
+            )
 
 
 def _first_error(exc: etree.XMLSyntaxError):

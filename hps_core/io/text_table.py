@@ -6,6 +6,7 @@ the raw bytes with numpy, and every number is converted in one call. Only when
 that fails does a slow pass walk the lines to name the offending one, so a
 well-formed file of any length costs no Python loop over its rows.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -31,8 +32,9 @@ def read_input_bytes(path: str | Path) -> bytes:
         raise InputError(path, f"cannot be read: {exc.strerror or exc}") from None
 
 
-def parse_rows(block: bytes, width: int, path: Path, first_line: int = 1,
-               row_name: str = "frame", width_note: str = "") -> tuple[np.ndarray, np.ndarray]:
+def parse_rows(
+    block: bytes, width: int, path: Path, first_line: int = 1, row_name: str = "frame", width_note: str = ""
+) -> tuple[np.ndarray, np.ndarray]:
     """Parse ``block`` into rows of ``width`` finite numbers.
 
     Blank lines are skipped. Row ``i`` (0-based, counting only non-blank lines)
@@ -62,8 +64,7 @@ def parse_rows(block: bytes, width: int, path: Path, first_line: int = 1,
     wrong = np.flatnonzero(per_row != width)
     if wrong.size:
         i = int(wrong[0])
-        raise InputError(f"{path}:{lines[i]}",
-                         f"{row_name} {i} has {per_row[i]} values, expected {width}{width_note}")
+        raise InputError(f"{path}:{lines[i]}", f"{row_name} {i} has {per_row[i]} values, expected {width}{width_note}")
 
     tokens = block.split()
     try:
@@ -76,8 +77,9 @@ def parse_rows(block: bytes, width: int, path: Path, first_line: int = 1,
     finite = np.isfinite(values)
     if not finite.all():
         i, k = np.argwhere(~finite)[0]
-        raise InputError(f"{path}:{lines[i]}",
-                         f"{row_name} {i} value {k} is {tokens[i * width + k].decode('latin-1')!r}, not finite")
+        raise InputError(
+            f"{path}:{lines[i]}", f"{row_name} {i} value {k} is {tokens[i * width + k].decode('latin-1')!r}, not finite"
+        )
     return values, lines
 
 
@@ -92,8 +94,7 @@ def _raise_first_non_number(block: bytes, first_line: int, path: Path, row_name:
                 float(token)
             except ValueError:
                 shown = token.decode("utf-8", errors="replace")
-                raise InputError(f"{path}:{first_line + n}",
-                                 f"{row_name} {row}: {shown!r} is not a number") from None
+                raise InputError(f"{path}:{first_line + n}", f"{row_name} {row}: {shown!r} is not a number") from None
         row += 1
 
 

@@ -18,15 +18,19 @@ Only keypoints with a 3D point are kept: the others cannot take part in a 2D-3D 
 ``stamp`` records what an entry was computed from, so a rebuild recomputes only the
 images whose inputs changed.
 """
+
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import h5py
 import numpy as np
 
+from hps_core.capture import atomic_path
 from hps_core.errors import InputError
+from hps_core.localization.retrieval import train_codebook, vlad
 
 FORMAT = "hps-localization-db"
 VERSION = 1
@@ -55,46 +59,53 @@ class FeatureDatabase:
 
     def finalize(self, codebook_size: int = 64, seed: int = 0) -> None:
         """Train the retrieval codebook on the database and describe every image."""
-        from hps_core.localization.retrieval import train_codebook, vlad
 
-        desc = np.concatenate([im.descriptors for im in self.images if len(im.descriptors)]
-                              or [np.zeros((0, 128), np.float16)]).astype(np.float32)
+        desc = np.concatenate(
+            [im.descriptors for im in self.images if len(im.descriptors)] or [np.zeros((0, 128), np.float16)]
+        ).astype(np.float32)
         size = min(codebook_size, max(1, len(desc) // 20))
         if len(desc) < 2 * size or size < 2:
-            raise InputError(self.meta.get("source", "database"),
-                             f"only {len(desc)} keypoints with 3D points in {len(self.images)} images: "
-                             "too few to build a database (are the photos and the scan of the same scene?)")
+            raise InputError(
+                self.meta.get("source", "database"),
+                f"only {len(desc)} keypoints with 3D points in {len(self.images)} images: "
+                "too few to build a database (are the photos and the scan of the same scene?)",
+            )
         self.codebook = train_codebook(desc, size, seed=seed)
-        self.global_descriptors = np.stack([vlad(im.descriptors.astype(np.float32), self.codebook)
-                                            for im in self.images]).astype(np.float16)
+        self.global_descriptors = np.stack(
+            [vlad(im.descriptors.astype(np.float32), self.codebook) for im in self.images]
+        ).astype(np.float16)
 
     def save(self, path: Path) -> None:
         """Write atomically (a temp file renamed over ``path``)."""
-        import h5py
-
-        from hps_core.capture import atomic_path
 
         if self.codebook is None:
             self.finalize()
         with atomic_path(Path(path)) as tmp, h5py.File(tmp, "w") as f:
-            f.attrs.update(format=FORMAT, version=VERSION, mode=self.mode, frame=self.frame,
-                           extractor=json.dumps(self.extractor), meta=json.dumps(self.meta))
+            f.attrs.update(
+                format=FORMAT,
+                version=VERSION,
+                mode=self.mode,
+                frame=self.frame,
+                extractor=json.dumps(self.extractor),
+                meta=json.dumps(self.meta),
+            )
             group = f.create_group("images")
             for im in self.images:
                 g = group.create_group(im.name.replace("/", "|"))
                 g.create_dataset("keypoints", data=im.keypoints.astype(np.float32))
                 g.create_dataset("descriptors", data=im.descriptors.astype(np.float16))
                 g.create_dataset("points3d", data=im.points3d.astype(np.float32))
-                g.attrs.update(name=im.name, camera=json.dumps(im.camera), cam_to_world=im.cam_to_world,
-                               stamp=im.stamp)
+                g.attrs.update(name=im.name, camera=json.dumps(im.camera), cam_to_world=im.cam_to_world, stamp=im.stamp)
             f.create_dataset("retrieval/codebook", data=self.codebook)
             f.create_dataset("retrieval/global", data=self.global_descriptors)
-            f.create_dataset("retrieval/names", data=np.array([im.name for im in self.images], dtype=object),
-                             dtype=h5py.string_dtype())
+            f.create_dataset(
+                "retrieval/names",
+                data=np.array([im.name for im in self.images], dtype=object),
+                dtype=h5py.string_dtype(),
+            )
 
     @classmethod
-    def load(cls, path: Path) -> "FeatureDatabase":
-        import h5py
+    def load(cls, path: Path) -> FeatureDatabase:
 
         path = Path(path)
         if not path.is_file():
@@ -104,17 +115,34 @@ class FeatureDatabase:
                 if f.attrs.get("format") != FORMAT:
                     raise InputError(path, f"not an HPS localization database (format {f.attrs.get('format')!r})")
                 if int(f.attrs["version"]) != VERSION:
-                    raise InputError(path, f"database version {f.attrs['version']} (this HPS reads {VERSION}); "
-                                           "rebuild it with `hps map`")
+                    raise InputError(
+                        path,
+                        f"database version {f.attrs['version']} (this HPS reads {VERSION}); rebuild it with `hps map`",
+                    )
                 names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["retrieval/names"][()]]
                 images = []
                 for name in names:
                     g = f["images"][name.replace("/", "|")]
-                    images.append(DbImage(name, g["keypoints"][()], g["descriptors"][()], g["points3d"][()],
-                                          json.loads(g.attrs["camera"]), np.asarray(g.attrs["cam_to_world"]),
-                                          str(g.attrs["stamp"])))
-                return cls(str(f.attrs["mode"]), str(f.attrs["frame"]), json.loads(f.attrs["extractor"]), images,
-                           f["retrieval/codebook"][()], f["retrieval/global"][()], json.loads(f.attrs["meta"]))
+                    images.append(
+                        DbImage(
+                            name,
+                            g["keypoints"][()],
+                            g["descriptors"][()],
+                            g["points3d"][()],
+                            json.loads(g.attrs["camera"]),
+                            np.asarray(g.attrs["cam_to_world"]),
+                            str(g.attrs["stamp"]),
+                        )
+                    )
+                return cls(
+                    str(f.attrs["mode"]),
+                    str(f.attrs["frame"]),
+                    json.loads(f.attrs["extractor"]),
+                    images,
+                    f["retrieval/codebook"][()],
+                    f["retrieval/global"][()],
+                    json.loads(f.attrs["meta"]),
+                )
         except InputError:
             raise
         except (OSError, KeyError, ValueError) as exc:

@@ -11,13 +11,17 @@ a ``conf`` dict, and ``__call__(gray) -> Features``, registered in :data:`EXTRAC
 Keypoints use OpenCV pixel coordinates (pixel centres at integers). COLMAP puts pixel
 centres at +0.5; :func:`to_colmap_pixels` converts at that boundary.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import cv2
 import numpy as np
+
+from hps_core.errors import InputError
 
 
 @dataclass
@@ -29,7 +33,7 @@ class Features:
     def __len__(self) -> int:
         return len(self.keypoints)
 
-    def subset(self, keep: np.ndarray) -> "Features":
+    def subset(self, keep: np.ndarray) -> Features:
         return Features(self.keypoints[keep], self.descriptors[keep], self.scores[keep])
 
 
@@ -46,12 +50,16 @@ class SiftExtractor:
     name = "sift"
 
     def __init__(self, max_keypoints: int = 4096, contrast_threshold: float = 0.02, edge_threshold: float = 10.0):
-        self.conf = {"max_keypoints": int(max_keypoints), "contrast_threshold": float(contrast_threshold),
-                     "edge_threshold": float(edge_threshold)}
+        self.conf = {
+            "max_keypoints": int(max_keypoints),
+            "contrast_threshold": float(contrast_threshold),
+            "edge_threshold": float(edge_threshold),
+        }
         # A lower contrast threshold than OpenCV's 0.04: indoor scenes have large weakly textured
         # walls, and the max_keypoints cap keeps the strongest anyway.
-        self._sift = cv2.SIFT_create(nfeatures=self.conf["max_keypoints"], contrastThreshold=contrast_threshold,
-                                     edgeThreshold=edge_threshold)
+        self._sift = cv2.SIFT_create(
+            nfeatures=self.conf["max_keypoints"], contrastThreshold=contrast_threshold, edgeThreshold=edge_threshold
+        )
 
     def __call__(self, gray: np.ndarray) -> Features:
         """Features of a (H, W) uint8 image."""
@@ -74,8 +82,6 @@ EXTRACTORS: dict[str, Callable[..., Extractor]] = {"sift": SiftExtractor}
 
 def make_extractor(name: str, **conf) -> Extractor:
     if name not in EXTRACTORS:
-        from hps_core.errors import InputError
-
         raise InputError("extractor", f"unknown feature extractor {name!r} (known: {', '.join(EXTRACTORS)})")
     return EXTRACTORS[name](**conf)
 

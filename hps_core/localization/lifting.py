@@ -1,14 +1,22 @@
 """Lifting database keypoints onto the scan, and the perspective camera images are
 undistorted onto before features are extracted (the database photos and the queries alike)."""
+
 from __future__ import annotations
 
 import numpy as np
 
 from hps_core.geometry.camera import Camera
+from hps_core.geometry.splat import perspective_camera
 
 
-def lift_keypoints(keypoints: np.ndarray, index: np.ndarray, points: np.ndarray, camera: Camera,
-                   cam_to_world: np.ndarray, depth_tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+def lift_keypoints(
+    keypoints: np.ndarray,
+    index: np.ndarray,
+    points: np.ndarray,
+    camera: Camera,
+    cam_to_world: np.ndarray,
+    depth_tolerance: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """(N,) keep mask and (N, 3) world points of (N, 2) keypoints of a perspective
     ``camera`` (PINHOLE) through its (H, W) point-index map of the (P, 3) scan."""
     h, w = index.shape
@@ -43,7 +51,6 @@ def perspective_target(camera: Camera, fov_deg: float = 0.0, fisheye_fov_deg: fl
     ``fov_deg`` at its central focal length when ``fov_deg`` is given; otherwise one of
     ``fisheye_fov_deg`` for a fisheye (or OCam) camera, and for the others the same
     intrinsics without the distortion."""
-    from hps_core.geometry.splat import perspective_camera
 
     if fov_deg > 0:
         return perspective_camera(camera, fov_deg)

@@ -4,6 +4,7 @@ the ``top_k`` most similar database images (VLAD), match against each (ratio tes
 mutual check), pool the 2D-3D matches, and solve with
 ``pycolmap.estimate_and_refine_absolute_pose`` (LO-RANSAC, then non-linear refinement).
 A pose is accepted with at least ``min_inliers`` inliers."""
+
 from __future__ import annotations
 
 import time
@@ -12,18 +13,19 @@ import numpy as np
 
 from hps_core.config import LocalizeSection
 from hps_core.geometry.camera import Camera
+from hps_core.geometry.splat import undistort_image, undistortion_maps
 from hps_core.localization.database import FeatureDatabase
-from hps_core.localization.features import make_extractor, resize_max_side, to_gray
+from hps_core.localization.features import make_extractor, resize_max_side, to_colmap_pixels, to_gray
+from hps_core.localization.lifting import perspective_target
+from hps_core.localization.matching import make_matcher, match_dtype
+from hps_core.localization.retrieval import top_k, vlad
 
 
 class Localizer:
     def __init__(self, db: FeatureDatabase, camera: Camera, conf: LocalizeSection):
-        import torch
-
-        from hps_core.geometry.splat import undistortion_maps
+        import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
         self.db, self.camera, self.conf = db, camera, conf
-        from hps_core.localization.lifting import perspective_target
 
         self.target = perspective_target(camera, conf.fov_deg)
         self.maps = None if camera.model == "PINHOLE" and conf.fov_deg <= 0 else undistortion_maps(camera, self.target)
@@ -31,11 +33,9 @@ class Localizer:
         name = ex.pop("name")
         ex["max_keypoints"] = conf.max_keypoints
         self.extractor = make_extractor(name, **ex)
-        from hps_core.localization.matching import make_matcher
 
         self.match = make_matcher(conf.matcher, conf.ratio, conf.match_precision)
         self.globals = db.global_descriptors.astype(np.float32)
-        from hps_core.localization.matching import match_dtype
 
         self.dtype = match_dtype(conf.match_precision)
         self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)).to(self.dtype) for im in db.images]
@@ -48,14 +48,12 @@ class Localizer:
 
     def localize(self, rgb: np.ndarray) -> tuple[np.ndarray | None, dict]:
         """(4, 4) camera-to-world pose (or None) of one (H, W, 3) frame, and its stats."""
-        import pycolmap
-
-        from hps_core.localization.features import to_colmap_pixels
-        from hps_core.localization.retrieval import top_k, vlad
-        from hps_core.geometry.splat import undistort_image
+        import pycolmap  # pycolmap: heavy  # noqa: PLC0415
 
         if rgb.shape[:2] != (self.camera.height, self.camera.width):
-            raise ValueError(f"a {rgb.shape[1]}x{rgb.shape[0]} frame for a {self.camera.width}x{self.camera.height} camera")
+            raise ValueError(
+                f"a {rgb.shape[1]}x{rgb.shape[0]} frame for a {self.camera.width}x{self.camera.height} camera"
+            )
         times = {}
         t = time.perf_counter()
         flat = undistort_image(rgb, self.maps) if self.maps is not None else rgb
@@ -68,7 +66,7 @@ class Localizer:
         retrieved = top_k(vlad(feats.descriptors, self.db.codebook), self.globals, self.conf.top_k)
         times["retrieval"] = time.perf_counter() - t
         t = time.perf_counter()
-        import torch
+        import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
         q = torch.from_numpy(feats.descriptors).to(self.dtype)  # once, not once per retrieved image
         rows, p3d = [np.zeros(0, np.int64)], [np.zeros((0, 3), np.float32)]
@@ -85,21 +83,28 @@ class Localizer:
         _, first = np.unique(np.column_stack([rows, cell]), axis=0, return_index=True)
         p2d, p3d = feats.keypoints[rows[first]], p3d[first]
         times["matching"] = time.perf_counter() - t
-        stats = {"keypoints": len(feats), "matches": pooled, "unique_matches": int(len(p2d)), "inliers": 0,
-                 "reprojection_error_px": None,
-                 "retrieved": [self.db.images[j].name for j in retrieved[:5]]}
+        stats = {
+            "keypoints": len(feats),
+            "matches": pooled,
+            "unique_matches": int(len(p2d)),
+            "inliers": 0,
+            "reprojection_error_px": None,
+            "retrieved": [self.db.images[j].name for j in retrieved[:5]],
+        }
         t = time.perf_counter()
         pose = None
         if len(p2d) >= max(4, self.conf.min_inliers):
             h, w = small.shape[:2]
             fx, fy, cx, cy = self.target.params[:4]
             params = [fx / factor, fy / factor, (cx + 0.5) / factor - 0.5, (cy + 0.5) / factor - 0.5]
-            cam = pycolmap.Camera(model="PINHOLE", width=w, height=h, params=[params[0], params[1],
-                                                                             params[2] + 0.5, params[3] + 0.5])
+            cam = pycolmap.Camera(
+                model="PINHOLE", width=w, height=h, params=[params[0], params[1], params[2] + 0.5, params[3] + 0.5]
+            )
             options = pycolmap.AbsolutePoseEstimationOptions()
             options.ransac.max_error = self.conf.max_error_px * max(h, w) / 1024.0
-            result = pycolmap.estimate_and_refine_absolute_pose(to_colmap_pixels(p2d), p3d.astype(np.float64), cam,
-                                                                 options)
+            result = pycolmap.estimate_and_refine_absolute_pose(
+                to_colmap_pixels(p2d), p3d.astype(np.float64), cam, options
+            )
             stats["inliers"] = int(result["num_inliers"]) if result is not None else 0
             if result is None or result["num_inliers"] < self.conf.min_inliers:
                 stats["rejected"] = f"fewer than {self.conf.min_inliers} inliers"

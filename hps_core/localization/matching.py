@@ -7,17 +7,20 @@ there; the inputs lose precision below 0.4 %, far inside the ratio test's margin
 LightGlue) plugs in as any callable ``(query Features, database Features) -> (K, 2)``
 registered in :data:`MATCHERS`.
 """
+
 from __future__ import annotations
 
-from typing import Callable
+import functools
+from collections.abc import Callable
 
 import numpy as np
-import torch
+import torch  # the matcher runs in torch  # noqa: TID253
+
+from hps_core.errors import InputError
 
 
 def native_bfloat16() -> bool:
     """Whether this CPU multiplies bfloat16 natively."""
-    import functools
 
     @functools.cache
     def check() -> bool:
@@ -35,14 +38,16 @@ def match_dtype(precision: str) -> torch.dtype:
     if precision == "auto":
         return torch.bfloat16 if native_bfloat16() else torch.float32
     if precision not in ("float32", "bfloat16"):
-        from hps_core.errors import InputError
-
         raise InputError("match_precision", f"expected auto, float32 or bfloat16, got {precision!r}")
     return getattr(torch, precision)
 
 
-def mutual_ratio_matches(query: np.ndarray | torch.Tensor, database: np.ndarray | torch.Tensor,
-                         ratio: float = 0.8, dtype: torch.dtype = torch.float32) -> np.ndarray:
+def mutual_ratio_matches(
+    query: np.ndarray | torch.Tensor,
+    database: np.ndarray | torch.Tensor,
+    ratio: float = 0.8,
+    dtype: torch.dtype = torch.float32,
+) -> np.ndarray:
     """(K, 2) int64 index pairs [query row, database row] of (N, D) and (M, D) unit
     descriptors that are each other's nearest neighbours and pass the ratio test
     (nearest distance below ``ratio`` times the second nearest)."""
@@ -73,13 +78,12 @@ def mutual_ratio_matches(query: np.ndarray | torch.Tensor, database: np.ndarray 
 # name -> factory(ratio) -> match(query descriptors, database descriptors) -> (K, 2) index pairs
 MATCHERS: dict[str, Callable[..., Callable]] = {
     "mutual_ratio": lambda ratio=0.8, precision="auto": (
-        lambda q, d, dtype=match_dtype(precision): mutual_ratio_matches(q, d, ratio, dtype)),
+        lambda q, d, dtype=match_dtype(precision): mutual_ratio_matches(q, d, ratio, dtype)
+    ),
 }
 
 
 def make_matcher(name: str, ratio: float = 0.8, precision: str = "auto") -> Callable:
     if name not in MATCHERS:
-        from hps_core.errors import InputError
-
         raise InputError("matcher", f"unknown matcher {name!r} (known: {', '.join(MATCHERS)})")
     return MATCHERS[name](ratio, precision)

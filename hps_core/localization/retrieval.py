@@ -7,6 +7,7 @@ L2-normalized again. The codebook is trained with k-means on the database's own
 descriptors, so nothing is downloaded. A learned global descriptor (NetVLAD, ...) plugs in
 by writing its vectors in the same place of the database file.
 """
+
 from __future__ import annotations
 
 import cv2

@@ -11,6 +11,7 @@ an MPEG-TS may start anywhere). Audio sample ``i`` returned by :func:`read_audio
 
 PyAV is imported inside the functions, so that ``hps_core`` imports without it.
 """
+
 from __future__ import annotations
 
 import os
@@ -27,13 +28,19 @@ from hps_core.errors import InputError, require_file
 AUDIO_GAP_S = 0.002
 
 # Silence in each of ffmpeg's sample formats, by the name of its packed form.
-_SAMPLE_DTYPES = {"u8": (np.uint8, 128), "s16": (np.int16, 0), "s32": (np.int32, 0), "s64": (np.int64, 0),
-                  "flt": (np.float32, 0.0), "dbl": (np.float64, 0.0)}
+_SAMPLE_DTYPES = {
+    "u8": (np.uint8, 128),
+    "s16": (np.int16, 0),
+    "s32": (np.int32, 0),
+    "s64": (np.int64, 0),
+    "flt": (np.float32, 0.0),
+    "dbl": (np.float64, 0.0),
+}
 
 
 def open_media(path: str | os.PathLike):
     """The PyAV container of a video or audio file; an input error naming it otherwise."""
-    import av
+    import av  # PyAV: heavy  # noqa: PLC0415
 
     path = Path(path)
     require_file(path)
@@ -45,7 +52,7 @@ def open_media(path: str | os.PathLike):
 
 def _origin_s(container) -> float:
     """The file's start time in seconds (see the module docstring)."""
-    import av
+    import av  # PyAV: heavy  # noqa: PLC0415
 
     start = container.start_time
     return float(Fraction(start, av.time_base)) if start is not None else 0.0
@@ -53,7 +60,7 @@ def _origin_s(container) -> float:
 
 def _silence_like(frame, samples: int):
     """An audio frame of ``samples`` samples of silence in ``frame``'s format, layout and rate."""
-    import av
+    import av  # PyAV: heavy  # noqa: PLC0415
 
     fmt = frame.format
     dtype, zero = _SAMPLE_DTYPES[fmt.packed.name]
@@ -76,7 +83,7 @@ def read_audio(path: str | os.PathLike, target_rate: int | None = None) -> tuple
     InputError naming the file when it does not exist, cannot be opened or decoded, or
     has no audio stream.
     """
-    import av
+    import av  # PyAV: heavy  # noqa: PLC0415
 
     path = Path(path)
     container = open_media(path)
@@ -153,7 +160,7 @@ def video_frame_times(path: str | os.PathLike) -> tuple[np.ndarray, float]:
     InputError naming the file when it does not exist, cannot be opened or read, or has
     no video stream or no frames.
     """
-    import av
+    import av  # PyAV: heavy  # noqa: PLC0415
 
     path = Path(path)
     container = open_media(path)

@@ -1,4 +1,5 @@
 """Image files: the suffixes the product reads, a folder's images, and reading one as RGB."""
+
 from __future__ import annotations
 
 from pathlib import Path

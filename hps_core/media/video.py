@@ -4,19 +4,18 @@ composition of rendered views beside the real, undistorted frames.
 
 The renderer draws the views; everything it writes goes through here.
 """
+
 from __future__ import annotations
 
-import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Callable
 
 import cv2
 import numpy as np
 
-from hps_core.errors import InputError
 from hps_core.geometry.camera import Camera
 from hps_core.media.audio import _origin_s, video_frame_times
 
@@ -24,7 +23,7 @@ from hps_core.media.audio import _origin_s, video_frame_times
 def read_frames(video: Path, first: int, count: int):
     """Yield ``count`` RGB frames (H, W, 3) uint8 of ``video`` from frame ``first`` on,
     then None past its end."""
-    import av  # PyAV: heavy, and only for reading
+    import av  # PyAV: heavy, and only for reading  # noqa: PLC0415
 
     container = av.open(str(video))
     try:
@@ -62,15 +61,25 @@ def undistort_maps(camera: Camera, size: tuple[int, int] | None = None) -> tuple
     return map_x, map_y
 
 
-def compose_split(out: Path, video: Path, first: int, frames: int, fps: float, width: int, height: int,
-                  left: Callable[[int], Path], right: Callable[[int], Path], undistort: Camera | None = None,
-                  done: Callable[[int, float], None] = lambda i, t0: None) -> Path:
+def compose_split(
+    out: Path,
+    video: Path,
+    first: int,
+    frames: int,
+    fps: float,
+    width: int,
+    height: int,
+    left: Callable[[int], Path],
+    right: Callable[[int], Path],
+    undistort: Camera | None = None,
+    done: Callable[[int, float], None] = lambda i, t0: None,
+) -> Path:
     """``out``: an H.264 video (no audio) of three ``width`` x ``height`` panels a frame:
     the image ``left(k)`` | frame k of ``video``, undistorted through ``undistort`` when
     given (black past the video's end) | the image ``right(k)``, for k in
     ``first..first + frames - 1``, labelled (:data:`SPLIT_LABELS`). ``done(i, t0)`` after
     each of them."""
-    import av  # PyAV: heavy, and only for writing
+    import av  # PyAV: heavy, and only for writing  # noqa: PLC0415
 
     maps = False  # not yet known
     t0 = time.perf_counter()
@@ -84,14 +93,14 @@ def compose_split(out: Path, video: Path, first: int, frames: int, fps: float, w
             k = first + i
             canvas[:, :width] = read_png(left(k), (width, height))
             if real is None:  # the video is shorter than the motion
-                canvas[:, width:2 * width] = 0
+                canvas[:, width : 2 * width] = 0
             else:
                 if maps is False:
                     maps = None if undistort is None else undistort_maps(undistort, (real.shape[1], real.shape[0]))
                 if maps is not None:
                     real = cv2.remap(real, maps[0], maps[1], cv2.INTER_LINEAR)
-                canvas[:, width:2 * width] = cv2.resize(real, (width, height), interpolation=cv2.INTER_AREA)
-            canvas[:, 2 * width:] = read_png(right(k), (width, height))
+                canvas[:, width : 2 * width] = cv2.resize(real, (width, height), interpolation=cv2.INTER_AREA)
+            canvas[:, 2 * width :] = read_png(right(k), (width, height))
             label_panels(canvas, width, height)
             for packet in stream.encode(av.VideoFrame.from_ndarray(canvas, format="rgb24")):
                 container.mux(packet)
@@ -137,6 +146,7 @@ def fps_fraction(fps: float):
 
 # -- audio and the MP4 ---------------------------------------------------------------------
 
+
 @dataclass
 class AudioClip:
     """(C, N) float32 planar samples at ``rate`` Hz in the channel ``layout``."""
@@ -154,7 +164,7 @@ def audio_clip(video: Path, first: int, last: int, fps: float) -> AudioClip | No
     """The sound of ``video`` under its frames ``first..last``, from the first frame's
     time to one frame past the last (silence where the track has none); None when the
     file has no audio stream."""
-    import av  # PyAV: heavy, and only for reading
+    import av  # PyAV: heavy, and only for reading  # noqa: PLC0415
 
     times, _ = video_frame_times(video)
     t0 = float(times[first]) if first < len(times) else first / fps
@@ -189,7 +199,7 @@ def audio_clip(video: Path, first: int, last: int, fps: float) -> AudioClip | No
     clip = np.zeros((samples.shape[0], max(0, b - a)), np.float32)
     lo, hi = max(a, 0), min(b, samples.shape[1])
     if hi > lo:
-        clip[:, lo - a:hi - a] = samples[:, lo:hi]
+        clip[:, lo - a : hi - a] = samples[:, lo:hi]
     return AudioClip(clip, rate, layout)
 
 
@@ -197,7 +207,7 @@ def write_mp4(segments: list[Path], out: Path, audio: AudioClip | None = None) -
     """``out``: the video streams of the MP4 ``segments`` one after another (copied, not
     re-encoded; they share their codec settings and have no B-frames) and ``audio``
     encoded as AAC."""
-    import av  # PyAV: heavy, and only for writing
+    import av  # PyAV: heavy, and only for writing  # noqa: PLC0415
 
     dst = av.open(str(out), mode="w", format="mp4", options={"movflags": "+faststart"})
     try:
@@ -225,8 +235,9 @@ def write_mp4(segments: list[Path], out: Path, audio: AudioClip | None = None) -
         if aout is not None:
             step = 1024
             for i in range(0, audio.samples.shape[1], step):
-                frame = av.AudioFrame.from_ndarray(np.ascontiguousarray(audio.samples[:, i:i + step]),
-                                                   format="fltp", layout=audio.layout)
+                frame = av.AudioFrame.from_ndarray(
+                    np.ascontiguousarray(audio.samples[:, i : i + step]), format="fltp", layout=audio.layout
+                )
                 frame.sample_rate = audio.rate
                 frame.pts, frame.time_base = i, Fraction(1, audio.rate)
                 for packet in aout.encode(frame):

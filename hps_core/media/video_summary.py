@@ -8,12 +8,14 @@ one (29.97002997 for 30000/1001), as :func:`hps_core.media.audio.video_frame_tim
 
 PyAV is imported inside the functions, so that ``hps_core`` imports without it.
 """
+
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
 from hps_core.errors import InputError
+from hps_core.media.audio import open_media
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".avi")
 
@@ -53,9 +55,7 @@ def summarize_video(path: str | os.PathLike) -> dict:
     audio fields are None when there is no audio stream. InputError naming the file when it
     does not exist, is empty, is not a video ffmpeg can open, or has no video stream.
     """
-    import av
-
-    from hps_core.media.audio import open_media
+    import av  # PyAV: heavy  # noqa: PLC0415
 
     path = Path(path)
     container = open_media(path)

@@ -13,6 +13,7 @@ Motion sources, all under the capture folder:
 
 Frame ``k`` of every array is video frame ``k``, the master clock.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -78,8 +79,9 @@ def read_motion(path: Path, pose_key: str = "pose", trans_key: str = "trans", so
     pose, trans = z[pose_key], z[trans_key]
     frames = len(pose)
     if pose.shape != (frames, NUM_JOINTS, 3) or trans.shape != (frames, 3) or frames == 0:
-        raise InputError(path, f"{pose_key} {pose.shape} and {trans_key} {trans.shape} are not (T, 24, 3) "
-                               "and (T, 3) with T > 0")
+        raise InputError(
+            path, f"{pose_key} {pose.shape} and {trans_key} {trans.shape} are not (T, 24, 3) and (T, 3) with T > 0"
+        )
     if not (np.isfinite(pose).all() and np.isfinite(trans).all()):
         raise InputError(path, f"{pose_key} / {trans_key} hold NaN or infinite values")
     z[pose_key], z[trans_key] = pose.astype(np.float32), trans.astype(np.float32)
@@ -98,8 +100,9 @@ def _fps(z: dict, path: Path, frames: int) -> tuple[float, np.ndarray]:
     return fps, np.asarray(times, np.float64)
 
 
-def mounted_camera(head_pos: np.ndarray, head_rot: np.ndarray, offset_rotation: np.ndarray,
-                   offset_translation: np.ndarray) -> np.ndarray:
+def mounted_camera(
+    head_pos: np.ndarray, head_rot: np.ndarray, offset_rotation: np.ndarray, offset_translation: np.ndarray
+) -> np.ndarray:
     """(T, 4, 4) camera-to-world poses of a head camera on its mount: R_C = R_head R_off,
     p_C = J_head + R_head p_off, from the head joint's positions (T, 3) and world
     rotations (T, 3, 3)."""
@@ -139,17 +142,29 @@ def load_playback(capture_dir: str | Path, model, source: str = "fit", path: str
     else:
         if "camera_offset_rotation" in z and "camera_offset_translation" in z:
             head = JOINT_INDEX["head"]
-            cam_poses = mounted_camera(joints[:, head], rotations[:, head], z["camera_offset_rotation"],
-                                       z["camera_offset_translation"])
+            cam_poses = mounted_camera(
+                joints[:, head], rotations[:, head], z["camera_offset_rotation"], z["camera_offset_translation"]
+            )
         contacts = None
         imu = work_file(capture_dir, "imu.npz")
         if imu.exists():
             with np.load(imu) as zi:
                 if "contacts" in zi.files and zi["contacts"].shape == (frames, len(VERTEX_SET_NAMES)):
                     contacts = zi["contacts"].astype(bool)
-    return Playback(source=source, path=file, body_model=model.name, fps=fps, frame_times=times, pose=pose,
-                    trans=trans, joints=joints, rotations=rotations, cam_poses=cam_poses, contacts=contacts,
-                    contact_points=contact_points.astype(np.float64))
+    return Playback(
+        source=source,
+        path=file,
+        body_model=model.name,
+        fps=fps,
+        frame_times=times,
+        pose=pose,
+        trans=trans,
+        joints=joints,
+        rotations=rotations,
+        cam_poses=cam_poses,
+        contacts=contacts,
+        contact_points=contact_points.astype(np.float64),
+    )
 
 
 def trajectories(capture_dir: str | Path, frames: int) -> dict[str, np.ndarray]:
@@ -190,16 +205,22 @@ def _fit_length(track: np.ndarray, frames: int) -> np.ndarray:
     return out
 
 
-def follow_camera(trans: np.ndarray, fps: float, distance: float = 3.5, height: float = 1.6,
-                  smooth_s: float = 1.5, look_height: float = 0.1,
-                  facing: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def follow_camera(
+    trans: np.ndarray,
+    fps: float,
+    distance: float = 3.5,
+    height: float = 1.6,
+    smooth_s: float = 1.5,
+    look_height: float = 0.1,
+    facing: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """A third-person camera that follows a (T, 3) pelvis track: (T, 3) eye positions and
     (T, 3) look-at targets. The target is the track smoothed over ``smooth_s`` seconds (a
     steady picture, no jitter); the eye stays ``distance`` metres behind the smoothed
     direction of travel and ``height`` above the pelvis, turning slowly. Before the person
     first moves, the eye is behind the first of the (T, 2) horizontal ``facing``
     directions (default +Y)."""
-    from scipy.ndimage import gaussian_filter1d
+    from scipy.ndimage import gaussian_filter1d  # Blender's side imports this module: numpy only  # noqa: PLC0415
 
     trans = np.asarray(trans, np.float64)
     sigma = max(1.0, smooth_s * fps / 2.0)
@@ -211,8 +232,9 @@ def follow_camera(trans: np.ndarray, fps: float, distance: float = 3.5, height: 
     start = np.array([0.0, 1.0])
     if facing is not None and np.linalg.norm(facing[0]) > 1e-6:
         start = np.asarray(facing[0], np.float64) / np.linalg.norm(facing[0])
-    direction = np.where((last_moving >= 0)[:, None], heading[last_moving] / np.maximum(speed[last_moving], 1e-9)[:, None],
-                         start)
+    direction = np.where(
+        (last_moving >= 0)[:, None], heading[last_moving] / np.maximum(speed[last_moving], 1e-9)[:, None], start
+    )
     direction = gaussian_filter1d(direction, 4 * sigma, axis=0, mode="nearest")
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
     eye = target.copy()

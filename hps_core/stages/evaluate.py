@@ -35,26 +35,87 @@ Outputs (all written atomically, and only when every input is good):
 - ``work/metrics.md``: the same as a markdown table (methods as rows);
 - ``work/metrics.png``: the root trajectories from above (XY) and the root error over time.
 """
+
 from __future__ import annotations
 
 import hashlib
 import io
 import json
 import math
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from hps_core.body import load_body_model
+from hps_core.body.skeleton import JOINT_INDEX
+from hps_core.capture import Capture, write_atomic
+from hps_core.errors import InputError
 from hps_core.evaluation import metrics
-from hps_core.body.skeleton import JOINT_INDEX, NUM_JOINTS, VERTEX_SET_NAMES
-from hps_core.capture import write_atomic
-from hps_core.errors import InputError, read_json
-from hps_core.outputs import FOOT_SETS, METHODS, GroundTruth, MethodMotion, load_ground_truth, load_method, method_paths
+from hps_core.geometry.scene_field import SceneSurface, load_scan_with_normals
+from hps_core.outputs import FOOT_SETS, METHODS, MethodMotion, load_ground_truth, load_method, method_paths
 from hps_core.render.playback import mounted_camera
 
-
+METRICS = (
+    "root_error_m",
+    "mpjpe_mm",
+    "head_pos_error_m",
+    "head_rot_error_deg",
+    "foot_skate_m",
+    "penetration_m",
+    "jitter",
+)
+UNITS = {
+    "root_error_m": "m",
+    "mpjpe_mm": "mm",
+    "head_pos_error_m": "m",
+    "head_rot_error_deg": "deg",
+    "foot_skate_m": "m per contact frame",
+    "penetration_m": "m",
+    "jitter": "m/s^3",
+}
+# Decimals kept in metrics.json: 0.1 mm for positions, 0.01 mm for the per-frame ones.
+DIGITS = {
+    "root_error_m": 4,
+    "mpjpe_mm": 2,
+    "head_pos_error_m": 4,
+    "head_rot_error_deg": 3,
+    "foot_skate_m": 5,
+    "penetration_m": 5,
+    "jitter": 3,
+}
+TITLES = {
+    "root_error_m": "root error (m)",
+    "mpjpe_mm": "MPJPE (mm)",
+    "head_pos_error_m": "head cam. position (m)",
+    "head_rot_error_deg": "head cam. rotation (deg)",
+    "foot_skate_m": "foot skate (m/frame)",
+    "penetration_m": "penetration (m)",
+    "jitter": "jitter (m/s³)",
+}
+DEFINITIONS = {
+    "root_error_m": "mean distance between the method's pelvis positions and the ground truth's",
+    "mpjpe_mm": "mean per-joint position error over the 24 joints after subtracting each frame's pelvis joint "
+    "from both (root-relative; no rotation alignment)",
+    "head_pos_error_m": "mean position error of the head camera (head joint composed with the method's camera "
+    "offset) against gt/headcam_poses.json",
+    "head_rot_error_deg": "mean geodesic rotation error of that head camera against gt/headcam_poses.json",
+    "foot_skate_m": "mean horizontal (XY) displacement between consecutive frames of a foot vertex set (left/right "
+    "heel/toe, averaged over the set's vertices), over the frame pairs where the ground truth "
+    "labels that set in contact in both frames",
+    "penetration_m": "per evaluated frame, the mean depth (-signed distance to the nearest scan sample, negative "
+    "behind its normal) of the full-mesh vertices inside the scene within 10 cm of the scan (0 "
+    "when none), averaged over the evaluated frames; vertices farther than 10 cm from every scan "
+    "sample count as outside",
+    "jitter": "mean norm of the third finite difference of the joint positions times fps^3 (m/s^3)",
+}
+MAX_PENETRATION_FRAMES = 200
+CHUNK_FRAMES = 512  # frames per body forward (joints and foot vertices)
+CHUNK_POINTS = 1_000_000  # full-mesh vertices per body forward and signed-distance query
+NEAR_M = 0.1  # penetration counts vertices inside the scene this close to the scan (see ScanDistance)
+COARSE_VOXEL_M = 0.1  # the voxel of the coarse scan that picks the vertices near enough to query exactly
+VERSION = 1  # part of the up-to-date digest: bump when a metric's definition changes
 
 
 @dataclass
@@ -65,8 +126,9 @@ class Evaluation:
     trans: dict[str, np.ndarray]  # method -> (F, 3), the methods that were evaluated
 
 
-def _forward(model, pose: np.ndarray, trans: np.ndarray, vertex_ids: np.ndarray | None,
-             chunk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _forward(
+    model, pose: np.ndarray, trans: np.ndarray, vertex_ids: np.ndarray | None, chunk: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Joints (T, 24, 3) and head rotations (T, 3, 3) in float64, and the requested
     vertices (T, N, 3) in float32 (:meth:`BodyModel.posed`)."""
     joints, rotations, verts = model.posed(pose, trans, vertex_ids, chunk=chunk)
@@ -99,9 +161,6 @@ class ScanDistance:
     """
 
     def __init__(self, points: np.ndarray, normals: np.ndarray):
-        from scipy.spatial import cKDTree
-
-        from hps_core.geometry.scene_field import SceneSurface
 
         points = np.asarray(points, np.float32)
         self.surface = SceneSurface(points, normals)
@@ -131,7 +190,7 @@ def _signed_distances(model, surface, pose: np.ndarray, trans: np.ndarray) -> np
     chunk = max(1, CHUNK_POINTS // model.num_vertices)
     out = []
     for start in range(0, len(pose), chunk):
-        _, _, verts = _forward(model, pose[start:start + chunk], trans[start:start + chunk], all_ids, chunk)
+        _, _, verts = _forward(model, pose[start : start + chunk], trans[start : start + chunk], all_ids, chunk)
         sd = np.asarray(surface.signed_distance(verts.reshape(-1, 3)), dtype=np.float64)
         out.append(sd.reshape(len(verts), -1))
     return np.concatenate(out) if out else np.zeros((0, model.num_vertices))
@@ -144,12 +203,12 @@ def _rounded(values: dict[str, float]) -> dict[str, float | None]:
 def _first_frames(motion, frames: int):
     """A copy of a GroundTruth or MethodMotion cut to its first ``frames`` frames."""
     keep = ("offset_rotation", "offset_translation")
-    return type(motion)(**{k: (v[:frames] if isinstance(v, np.ndarray) and k not in keep else v)
-                           for k, v in vars(motion).items()})
+    return type(motion)(
+        **{k: (v[:frames] if isinstance(v, np.ndarray) and k not in keep else v) for k, v in vars(motion).items()}
+    )
 
 
 def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluation:
-    from hps_core.body import load_body_model
 
     gt = load_ground_truth(Path(gt_dir))
     # Check every input before the slow part, so a bad file fails fast.
@@ -170,15 +229,19 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
         log(f"evaluating the first {frames} of the ground truth's {total} frames: a result stops there")
     model = load_body_model(body)
     if model.name != gt.body_model:
-        raise InputError(Path(gt_dir) / "motion.npz", f"ground truth of body model {gt.body_model!r}, but this "
-                                                      f"capture's is {model.name!r} (capture.toml [body] model)")
+        raise InputError(
+            Path(gt_dir) / "motion.npz",
+            f"ground truth of body model {gt.body_model!r}, but this "
+            f"capture's is {model.name!r} (capture.toml [body] model)",
+        )
     absent_sets = [s for s in FOOT_SETS if len(model.vertex_sets.get(s, ())) == 0]
     if absent_sets:
         raise InputError("body.vertex_sets", f"the {model.name} body has no vertices in {', '.join(absent_sets)}")
-    from hps_core.geometry.scene_field import load_scan_with_normals
 
-    log(f"evaluating {', '.join(methods) or 'no method'} on {frames} frames"
-        + (f" ({', '.join(missing)} missing)" if missing else ""))
+    log(
+        f"evaluating {', '.join(methods) or 'no method'} on {frames} frames"
+        + (f" ({', '.join(missing)} missing)" if missing else "")
+    )
     points, normals = load_scan_with_normals(scan, log=log)
     surface = ScanDistance(points, normals)  # built once, for every method
 
@@ -188,11 +251,13 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
     sub = np.arange(0, frames, step)
     gt_joints, _, gt_feet = _forward(model, gt.pose, gt.trans, foot_ids, CHUNK_FRAMES)
     # The plausibility metrics of the ground truth itself: what a perfect method would score.
-    reference = _rounded({
-        "foot_skate_m": metrics.foot_skate_m(gt_feet, set_index, gt.contacts),
-        "penetration_m": metrics.penetration_m(_signed_distances(model, surface, gt.pose[sub], gt.trans[sub])),
-        "jitter": metrics.jitter(gt_joints, gt.fps),
-    })
+    reference = _rounded(
+        {
+            "foot_skate_m": metrics.foot_skate_m(gt_feet, set_index, gt.contacts),
+            "penetration_m": metrics.penetration_m(_signed_distances(model, surface, gt.pose[sub], gt.trans[sub])),
+            "jitter": metrics.jitter(gt_joints, gt.fps),
+        }
+    )
     del gt_feet
     results = {}
     for name in METHODS:
@@ -204,30 +269,42 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
         cams = mounted_camera(joints[:, JOINT_INDEX["head"]], head_rot, m.offset_rotation, m.offset_translation)
         head_pos, head_rot_err = metrics.head_camera_errors(cams, gt.cam_poses)
         sd = _signed_distances(model, surface, m.pose[sub], m.trans[sub])
-        results[name] = _rounded({
-            "root_error_m": metrics.root_error_m(m.trans, gt.trans),
-            "mpjpe_mm": metrics.mpjpe_mm(joints, gt_joints),
-            "head_pos_error_m": head_pos,
-            "head_rot_error_deg": head_rot_err,
-            "foot_skate_m": metrics.foot_skate_m(feet, set_index, gt.contacts),
-            "penetration_m": metrics.penetration_m(sd),
-            "jitter": metrics.jitter(joints, gt.fps),
-        })
+        results[name] = _rounded(
+            {
+                "root_error_m": metrics.root_error_m(m.trans, gt.trans),
+                "mpjpe_mm": metrics.mpjpe_mm(joints, gt_joints),
+                "head_pos_error_m": head_pos,
+                "head_rot_error_deg": head_rot_err,
+                "foot_skate_m": metrics.foot_skate_m(feet, set_index, gt.contacts),
+                "penetration_m": metrics.penetration_m(sd),
+                "jitter": metrics.jitter(joints, gt.fps),
+            }
+        )
         log(f"{name}: " + ", ".join(f"{k} {v}" for k, v in results[name].items()))
     notes = dict(DEFINITIONS)
-    notes.update({
-        "frames": f"the first {frames} of the ground truth's {total} frames (where every result has them)"
-                  if frames < total else f"all {total} frames of the ground truth",
-        "penetration_frames": (f"every frame ({frames} of {frames})" if step == 1 else
-                               f"one frame in {step} (frames 0, {step}, {2 * step}, ...: {len(sub)} of {frames})"),
-        "missing": missing,
-        "ground_truth": reference,
-        "body_model": model.name,
-        "fps": gt.fps,
-    })
+    notes.update(
+        {
+            "frames": f"the first {frames} of the ground truth's {total} frames (where every result has them)"
+            if frames < total
+            else f"all {total} frames of the ground truth",
+            "penetration_frames": (
+                f"every frame ({frames} of {frames})"
+                if step == 1
+                else f"one frame in {step} (frames 0, {step}, {2 * step}, ...: {len(sub)} of {frames})"
+            ),
+            "missing": missing,
+            "ground_truth": reference,
+            "body_model": model.name,
+            "fps": gt.fps,
+        }
+    )
     report = {"methods": results, "frames": frames, "units": dict(UNITS), "notes": notes}
-    return Evaluation(metrics=report, times=gt.times, gt_trans=np.asarray(gt.trans, np.float64),
-                      trans={k: np.asarray(m.trans, np.float64) for k, m in methods.items()})
+    return Evaluation(
+        metrics=report,
+        times=gt.times,
+        gt_trans=np.asarray(gt.trans, np.float64),
+        trans={k: np.asarray(m.trans, np.float64) for k, m in methods.items()},
+    )
 
 
 def evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> dict:
@@ -239,7 +316,6 @@ def evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> dict:
 
 def evaluate_capture(capture, log=print) -> dict:
     """:func:`evaluate` on a capture folder (a :class:`hps_core.capture.Capture` or its path)."""
-    from hps_core.capture import Capture
 
     if not isinstance(capture, Capture):
         capture = Capture.open(capture)
@@ -249,22 +325,30 @@ def evaluate_capture(capture, log=print) -> dict:
 
 def markdown_table(report: dict, title: str = "") -> str:
     """The metrics as a markdown table: methods as rows, metrics (with units) as columns."""
-    lines = [f"# Evaluation{': ' + title if title else ''}", "",
-             f"{report['frames']} frames; body model {report['notes'].get('body_model', '?')}; penetration on "
-             f"{report['notes'].get('penetration_frames', 'all frames')}.", "",
-             "| method | " + " | ".join(TITLES[k] for k in METRICS) + " |",
-             "|---|" + "---:|" * len(METRICS)]
+    lines = [
+        f"# Evaluation{': ' + title if title else ''}",
+        "",
+        f"{report['frames']} frames; body model {report['notes'].get('body_model', '?')}; penetration on "
+        f"{report['notes'].get('penetration_frames', 'all frames')}.",
+        "",
+        "| method | " + " | ".join(TITLES[k] for k in METRICS) + " |",
+        "|---|" + "---:|" * len(METRICS),
+    ]
     missing = set(report["notes"].get("missing", ()))
     for name, values in report["methods"].items():
-        cells = ["missing" if name in missing else ("n/a" if values[k] is None else f"{values[k]:g}")
-                 for k in METRICS]
+        cells = ["missing" if name in missing else ("n/a" if values[k] is None else f"{values[k]:g}") for k in METRICS]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     reference = report["notes"].get("ground_truth")
     if reference:
         cells = ["—" if reference.get(k) is None else f"{reference[k]:g}" for k in METRICS]
         lines.append("| *ground truth* | " + " | ".join(cells) + " |")
-    lines += ["", "The *ground truth* row is the ground-truth motion's own plausibility: what a perfect method "
-                  "scores.", "", "Definitions:", ""]
+    lines += [
+        "",
+        "The *ground truth* row is the ground-truth motion's own plausibility: what a perfect method scores.",
+        "",
+        "Definitions:",
+        "",
+    ]
     lines += [f"- **{k}** ({UNITS[k]}): {DEFINITIONS[k]}." for k in METRICS]
     return "\n".join(lines) + "\n"
 
@@ -273,8 +357,8 @@ def plot_png(times: np.ndarray, gt_trans: np.ndarray, trans: dict[str, np.ndarra
     """PNG bytes of two panels: the root trajectories seen from above (XY) of the ground
     truth and each method, and each method's root error over time."""
     # The figure's own Agg canvas, not pyplot: no global backend switch, no GUI.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib: heavy, only to plot  # noqa: PLC0415
+    from matplotlib.figure import Figure  # matplotlib: heavy, only to plot  # noqa: PLC0415
 
     fig = Figure(figsize=(12, 5), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
@@ -295,8 +379,9 @@ def plot_png(times: np.ndarray, gt_trans: np.ndarray, trans: dict[str, np.ndarra
     return buf.getvalue()
 
 
-def run_evaluate(gt_dir: Path, scan: Path, work: Path, body, out_dir: Path | None = None, title: str = "",
-                 log=print) -> dict:
+def run_evaluate(
+    gt_dir: Path, scan: Path, work: Path, body, out_dir: Path | None = None, title: str = "", log=print
+) -> dict:
     """Evaluate, then write ``metrics.png``, ``metrics.md`` and ``metrics.json`` (last)
     into ``out_dir`` (default ``work``); returns the metrics dict."""
     ev = _evaluate(Path(gt_dir), Path(scan), Path(work), body, log)
@@ -315,8 +400,11 @@ def run_evaluate(gt_dir: Path, scan: Path, work: Path, body, out_dir: Path | Non
 def _capture_inputs(capture) -> tuple[Path, Path]:
     gt_dir = capture.root / "gt"
     if not (gt_dir / "motion.npz").exists():
-        raise InputError(gt_dir / "motion.npz", "no ground truth: hps evaluate needs gt/motion.npz and "
-                                                "gt/headcam_poses.json (synthetic captures have them)")
+        raise InputError(
+            gt_dir / "motion.npz",
+            "no ground truth: hps evaluate needs gt/motion.npz and "
+            "gt/headcam_poses.json (synthetic captures have them)",
+        )
     return gt_dir, capture.input("scan")
 
 
@@ -330,8 +418,7 @@ def run_capture(capture, log=print) -> Path:
     # Which method files exist is part of the digest: a fit that appears (or goes) later
     # must redo the evaluation even though no existing input changed.
     which = ",".join(sorted({str(p.relative_to(capture.work)) for p in present}))
-    digest = f"{capture.config.digest('capture', 'body')}-v{VERSION}-" \
-             f"{hashlib.sha256(which.encode()).hexdigest()[:8]}"
+    digest = f"{capture.config.digest('capture', 'body')}-v{VERSION}-{hashlib.sha256(which.encode()).hexdigest()[:8]}"
     siblings = [out.with_suffix(".md"), out.with_suffix(".png")]
     if all(p.exists() for p in siblings) and capture.is_up_to_date(out, inputs, digest):
         log(f"{out} is up to date")

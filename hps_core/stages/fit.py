@@ -28,29 +28,46 @@ each step) and, per face, a depth in [0, ``fit.int_depth_m``], capped at 90 % of
 thickness under that face (measured once in the rest pose), so that a point on a thin part
 (a foot's instep, a finger) stays inside the body instead of coming out the other side.
 """
+
 from __future__ import annotations
 
 import dataclasses
+import filecmp
 import hashlib
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import roma
-import torch
+import roma  # the fit optimizes in torch  # noqa: TID253
+import torch  # the fit optimizes in torch  # noqa: TID253
+import trimesh
+from scipy.spatial import cKDTree
 
 from hps_core.body import load_body_model
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX, VERTEX_SET_NAMES
 from hps_core.capture import atomic_path, write_atomic
 from hps_core.config import Config, FitSection
-from hps_core.errors import InputError, read_json
+from hps_core.errors import InputError
+from hps_core.fusion import energies as E
+from hps_core.fusion.alignment import (
+    Alignment,
+    align_imu_to_scene,
+    apply_alignment,
+    initial_motion,
+    refine_mount,
+    start_alignment,
+)
+from hps_core.fusion.filtering import filter_localization
+from hps_core.geometry.scene_field import scene_field_for
+from hps_core.imu.contacts import posed_vertices
 from hps_core.outputs import read_localization
+from hps_core.progress import Progress
 
 FILTER_ROUNDS = 100  # Algorithm 1's rounds of rejection at most
-from hps_core.fusion import energies as E
 
 ALGORITHMS = ("main", "modified")
 TERMS = ("self", "contact", "slide", "prior", "smooth", "interpenetration")
@@ -61,6 +78,7 @@ CHECKPOINT_FORMAT = 2
 
 
 # ----------------------------------------------------------------------------- inputs
+
 
 @dataclass
 class FitInputs:
@@ -87,11 +105,20 @@ def read_inputs(imu_path: Path, localization_path: Path) -> FitInputs:
         raise InputError(imu_path, f"not an imu.npz from `hps imu`: {exc}") from None
     n = len(pose)
     if pose.shape != (n, 24, 3) or trans.shape != (n, 3) or contacts.shape != (n, len(VERTEX_SET_NAMES)):
-        raise InputError(imu_path, f"inconsistent shapes pose {pose.shape}, trans {trans.shape}, "
-                                   f"contacts {contacts.shape}")
+        raise InputError(
+            imu_path, f"inconsistent shapes pose {pose.shape}, trans {trans.shape}, contacts {contacts.shape}"
+        )
     rot, pos = read_localization(localization_path, n)
-    return FitInputs(pose.astype(np.float64), trans.astype(np.float64), contacts.astype(bool), fps,
-                     np.asarray(times, float), rot, pos, body)
+    return FitInputs(
+        pose.astype(np.float64),
+        trans.astype(np.float64),
+        contacts.astype(bool),
+        fps,
+        np.asarray(times, float),
+        rot,
+        pos,
+        body,
+    )
 
 
 def head_track(model: BodyModel, pose: np.ndarray, trans: np.ndarray, chunk: int = 4096):
@@ -102,12 +129,13 @@ def head_track(model: BodyModel, pose: np.ndarray, trans: np.ndarray, chunk: int
 
 # ----------------------------------------------------------------------- filter + init
 
-def floor_gap(model: BodyModel, pose: np.ndarray, trans: np.ndarray, contacts: np.ndarray, field,
-              max_frames: int = 2000) -> float:
+
+def floor_gap(
+    model: BodyModel, pose: np.ndarray, trans: np.ndarray, contacts: np.ndarray, field, max_frames: int = 2000
+) -> float:
     """The median height (m) of the foot contact vertices above the scene surface under
     them, over the frames where their set is labelled in contact (at most ``max_frames``
     of them, evenly spread)."""
-    from hps_core.imu.contacts import posed_vertices
 
     sets = VERTEX_SET_NAMES[:4]
     ids = model.vertex_set_ids(sets)
@@ -124,8 +152,9 @@ def floor_gap(model: BodyModel, pose: np.ndarray, trans: np.ndarray, contacts: n
     return float(np.median(gap)) if gap.size else 0.0
 
 
-def filter_and_init(model: BodyModel, inputs: FitInputs, conf: FitSection, scene_field, log=print
-                    ) -> tuple[dict, dict, object]:
+def filter_and_init(
+    model: BodyModel, inputs: FitInputs, conf: FitSection, scene_field, log=print
+) -> tuple[dict, dict, object]:
     """The contents of filter.npz and init.npz, and the scene field.
 
     ``scene_field(t_f)`` gives the scene field; the filtered track is its free space when
@@ -134,29 +163,45 @@ def filter_and_init(model: BodyModel, inputs: FitInputs, conf: FitSection, scene
     are one unknown (their sum is what the camera sees), so the mount's height is chosen to
     put the feet on the floor in their contact frames.
     """
-    from hps_core.fusion.alignment import (Alignment, align_imu_to_scene, apply_alignment, initial_motion, refine_mount,
-                                    start_alignment)
-    from hps_core.fusion.filtering import filter_localization
 
     head_rot, head_pos = head_track(model, inputs.imu_pose, inputs.imu_trans)
-    filt = filter_localization(inputs.loc_pos, head_pos, inputs.fps, eta=conf.filter_eta, eps=conf.filter_eps,
-                               max_outlier_run_s=conf.filter_max_run_s, max_iterations=FILTER_ROUNDS)
+    filt = filter_localization(
+        inputs.loc_pos,
+        head_pos,
+        inputs.fps,
+        eta=conf.filter_eta,
+        eps=conf.filter_eps,
+        max_outlier_run_s=conf.filter_max_run_s,
+        max_iterations=FILTER_ROUNDS,
+    )
     localized = np.isfinite(inputs.loc_pos[:, 0])
     valid = ~filt.invalid
-    log(f"filter: {int(localized.sum())} of {len(localized)} frames localized, {int(filt.removed.sum())} "
-        f"rejected as outliers in {filt.iterations} iteration(s), {int(filt.invalid.sum())} bridged by the IMU")
+    log(
+        f"filter: {int(localized.sum())} of {len(localized)} frames localized, {int(filt.removed.sum())} "
+        f"rejected as outliers in {filt.iterations} iteration(s), {int(filt.invalid.sum())} bridged by the IMU"
+    )
     if filt.iterations >= FILTER_ROUNDS:
-        log(f"filter: warning: stopped at its cap of {FILTER_ROUNDS} rounds with camera and IMU still disagreeing; "
+        log(
+            f"filter: warning: stopped at its cap of {FILTER_ROUNDS} rounds with camera and IMU still disagreeing; "
             "a run of wrong localizations longer than fit.filter_max_run_s "
-            f"({conf.filter_max_run_s} s) may remain")
+            f"({conf.filter_max_run_s} s) may remain"
+        )
     if valid.sum() < 3:
-        raise InputError("localization", f"only {int(valid.sum())} localized frames survive the filter; "
-                                         "the alignment needs at least 3")
+        raise InputError(
+            "localization",
+            f"only {int(valid.sum())} localized frames survive the filter; the alignment needs at least 3",
+        )
     field = scene_field(filt.t_f)
     cam_pos = np.where(valid[:, None], inputs.loc_pos, 0.0)
     align = align_imu_to_scene(inputs.loc_rot, cam_pos, head_rot, head_pos, valid)
-    align = Alignment(**{**align.__dict__, "offset_translation": refine_mount(
-        cam_pos, head_rot, head_pos, valid, align, inputs.fps, segment_s=conf.mount_segment_s)})
+    align = Alignment(
+        **{
+            **align.__dict__,
+            "offset_translation": refine_mount(
+                cam_pos, head_rot, head_pos, valid, align, inputs.fps, segment_s=conf.mount_segment_s
+            ),
+        }
+    )
     up_in_head = np.swapaxes(head_rot, 1, 2)[:, :, 2].mean(0)  # world +Z in the head frame, on average
     for _ in range(3):
         pose, trans = initial_motion(inputs.imu_pose, inputs.imu_trans, head_rot, head_pos, align, filt.t_f)
@@ -165,33 +210,49 @@ def filter_and_init(model: BodyModel, inputs: FitInputs, conf: FitSection, scene
             break
         # Lowering the body by `gap` under a fixed camera raises the camera above the head by as much.
         align = Alignment(**{**align.__dict__, "offset_translation": align.offset_translation + gap * up_in_head})
-    log(f"alignment: yaw {np.degrees(align.yaw):.1f} deg, camera mount offset "
+    log(
+        f"alignment: yaw {np.degrees(align.yaw):.1f} deg, camera mount offset "
         f"{np.round(align.offset_translation, 3).tolist()} m (height from the floor contacts), residual "
-        f"{align.rms_position_m:.3f} m / {align.rms_rotation_deg:.2f} deg")
+        f"{align.rms_position_m:.3f} m / {align.rms_rotation_deg:.2f} deg"
+    )
     pose, trans = initial_motion(inputs.imu_pose, inputs.imu_trans, head_rot, head_pos, align, filt.t_f)
-    start = start_alignment(inputs.loc_rot, cam_pos, head_rot, head_pos, valid, align.offset_rotation,
-                            align.offset_translation, inputs.fps)
+    start = start_alignment(
+        inputs.loc_rot, cam_pos, head_rot, head_pos, valid, align.offset_rotation, align.offset_translation, inputs.fps
+    )
     imu_pose, imu_trans = apply_alignment(inputs.imu_pose, inputs.imu_trans, start)
-    filter_out = dict(cam_positions=inputs.loc_pos, t_f=filt.t_f, invalid=filt.invalid, removed=filt.removed,
-                      iterations=np.int64(filt.iterations), eta=np.float64(conf.filter_eta),
-                      eps=np.float64(conf.filter_eps))
-    init_out = dict(pose=pose.astype(np.float32), trans=trans.astype(np.float32),
-                    imu_only_pose=imu_pose.astype(np.float32), imu_only_trans=imu_trans.astype(np.float32),
-                    yaw_rad=np.float64(align.yaw), align_rotation=align.rotation, align_translation=align.translation,
-                    camera_offset_rotation=align.offset_rotation,
-                    camera_offset_translation=align.offset_translation, body_model=np.array(model.name),
-                    fps=np.float64(inputs.fps), frame_times=inputs.frame_times)
+    filter_out = dict(
+        cam_positions=inputs.loc_pos,
+        t_f=filt.t_f,
+        invalid=filt.invalid,
+        removed=filt.removed,
+        iterations=np.int64(filt.iterations),
+        eta=np.float64(conf.filter_eta),
+        eps=np.float64(conf.filter_eps),
+    )
+    init_out = dict(
+        pose=pose.astype(np.float32),
+        trans=trans.astype(np.float32),
+        imu_only_pose=imu_pose.astype(np.float32),
+        imu_only_trans=imu_trans.astype(np.float32),
+        yaw_rad=np.float64(align.yaw),
+        align_rotation=align.rotation,
+        align_translation=align.translation,
+        camera_offset_rotation=align.offset_rotation,
+        camera_offset_translation=align.offset_translation,
+        body_model=np.array(model.name),
+        fps=np.float64(inputs.fps),
+        frame_times=inputs.frame_times,
+    )
     return filter_out, init_out, field
 
 
 # ------------------------------------------------------------------------ the windows
 
+
 def face_depth_limits(model: BodyModel, max_depth: float, samples: int = 24) -> np.ndarray:
     """(F,) how deep below each face a point can go and still be inside the body (rest pose):
     march along the inward normal from the centroid, and stop where the nearest vertex's
     normal says the point is outside; 90 % of that, at most ``max_depth``."""
-    import trimesh
-    from scipy.spatial import cKDTree
 
     mesh = trimesh.Trimesh(model.rest_vertices, model.faces, process=False)
     centres = mesh.triangles_center
@@ -201,7 +262,7 @@ def face_depth_limits(model: BodyModel, max_depth: float, samples: int = 24) -> 
     depths = np.linspace(0.0, max_depth, samples + 1)[1:]
     points = centres[:, None, :] - depths[None, :, None] * normals[:, None, :]  # (F, S, 3)
     _, idx = tree.query(points.reshape(-1, 3), workers=-1)
-    outside = (np.einsum("ij,ij->i", points.reshape(-1, 3) - model.rest_vertices[idx], vnormals[idx]) > 0)
+    outside = np.einsum("ij,ij->i", points.reshape(-1, 3) - model.rest_vertices[idx], vnormals[idx]) > 0
     outside = outside.reshape(len(centres), samples)
     first_out = np.where(outside.any(1), depths[np.argmax(outside, 1)], max_depth / 0.9)
     return np.minimum(0.9 * first_out, max_depth)
@@ -239,8 +300,7 @@ def _seed(conf: FitSection, window: int) -> int:
     return int(np.random.SeedSequence([conf.seed, window]).generate_state(1)[0])
 
 
-def optimize_window(p: Problem, start: int, stop: int, window_index: int,
-                    prev: dict | None, progress=None) -> dict:
+def optimize_window(p: Problem, start: int, stop: int, window_index: int, prev: dict | None, progress=None) -> dict:
     """Adam over frames [start, stop). Frame ``start`` is also the previous window's last
     frame: ``prev`` holds that window's result there (``last_trans`` (3,), ``last_root``
     (3, 3)), which this window's first frame is tied to, and at the frame before it
@@ -261,10 +321,16 @@ def optimize_window(p: Problem, start: int, stop: int, window_index: int,
     use_int = p.algorithm == "modified" and conf.w_int > 0
     n_faces = len(p.faces)
     labels = p.labels[sl]
-    prev_t = None if prev is None else (torch.as_tensor(prev["trans"], dtype=dtype),
-                                        torch.as_tensor(prev["root"], dtype=dtype))
-    tie_to = None if prev is None else (torch.as_tensor(prev["last_trans"], dtype=dtype),
-                                        torch.as_tensor(prev["last_root"], dtype=dtype))
+    prev_t = (
+        None
+        if prev is None
+        else (torch.as_tensor(prev["trans"], dtype=dtype), torch.as_tensor(prev["root"], dtype=dtype))
+    )
+    tie_to = (
+        None
+        if prev is None
+        else (torch.as_tensor(prev["last_trans"], dtype=dtype), torch.as_tensor(prev["last_root"], dtype=dtype))
+    )
     prev_imu = None if prev is None else (p.imu_trans[start - 1], p.imu_root[start - 1])
     prev_v = None if prev is None else torch.as_tensor(prev["contact_vertices"], dtype=dtype)
     prev_l = None if prev is None else p.labels[start - 1]
@@ -285,23 +351,40 @@ def optimize_window(p: Problem, start: int, stop: int, window_index: int,
         cam_pos = head_p + (head_r @ p.offset_pos)
         cam_rot = head_r @ p.offset_rot
         terms = {}
-        terms["self"] = E.self_localization(cam_pos, cam_rot, p.loc_pos[sl], p.loc_rot[sl], p.loc_weight[sl],
-                                            delta_m=conf.self_delta_m, rot_weight=conf.w_self_rot)
+        terms["self"] = E.self_localization(
+            cam_pos,
+            cam_rot,
+            p.loc_pos[sl],
+            p.loc_rot[sl],
+            p.loc_weight[sl],
+            delta_m=conf.self_delta_m,
+            rot_weight=conf.w_self_rot,
+        )
         if refresh or "targets" not in cache:
             # Nearest scene points, refreshed every few steps as in ICP: they move little between
             # steps, and the lookup costs as much as the rest of a step. The hips rest on flat
             # surfaces only; the feet on any.
             with torch.no_grad():
                 v = verts.detach()
-                cache["targets"] = torch.cat([p.field.closest_at(v[:, :p.n_feet], flat=False),
-                                              p.field.closest_at(v[:, p.n_feet:], flat=True)], dim=1)
+                cache["targets"] = torch.cat(
+                    [p.field.closest_at(v[:, : p.n_feet], flat=False), p.field.closest_at(v[:, p.n_feet :], flat=True)],
+                    dim=1,
+                )
         targets = cache["targets"]
         terms["contact"] = E.contact(verts, targets, labels, p.set_index)
         terms["slide"] = E.slide(verts, labels, p.set_index, prev_v, prev_l)
         terms["prior"] = E.prior(pose, p.init_pose[sl])
         root = out.rotations[:, 0]
-        terms["smooth"] = E.smoothness(trans, p.imu_trans[sl], root, p.imu_root[sl], rot_weight=conf.w_smooth_rot,
-                                       prev=prev_t, prev_imu=prev_imu, accel_weight=conf.w_smooth_accel)
+        terms["smooth"] = E.smoothness(
+            trans,
+            p.imu_trans[sl],
+            root,
+            p.imu_root[sl],
+            rot_weight=conf.w_smooth_rot,
+            prev=prev_t,
+            prev_imu=prev_imu,
+            accel_weight=conf.w_smooth_accel,
+        )
         if step_faces is not None:
             face_v = out.vertices[:, n_contact:]
             limits = p.depth_limits[step_faces]
@@ -311,8 +394,14 @@ def optimize_window(p: Problem, start: int, stop: int, window_index: int,
         tie = pose.new_zeros(())
         if tie_to is not None:
             tie = ((trans[0] - tie_to[0]) ** 2).sum() + E.rotation_angle(root[0], tie_to[1]) ** 2
-        weights = {"self": conf.w_self, "contact": conf.w_contact, "slide": conf.w_slide, "prior": conf.w_prior,
-                   "smooth": conf.w_smooth, "interpenetration": conf.w_int}
+        weights = {
+            "self": conf.w_self,
+            "contact": conf.w_contact,
+            "slide": conf.w_slide,
+            "prior": conf.w_prior,
+            "smooth": conf.w_smooth,
+            "interpenetration": conf.w_int,
+        }
         loss = sum(weights[k] * v[0] for k, v in terms.items()) + conf.w_tie * tie
         return loss, terms, verts
 
@@ -333,8 +422,9 @@ def optimize_window(p: Problem, start: int, stop: int, window_index: int,
         roots = roma.rotvec_to_rotmat(pose[-2:, 0])
     result = {"pose": pose.detach().numpy().astype(np.float32), "trans": trans.detach().numpy().astype(np.float32)}
     for name in TERMS:
-        result[f"term_{name}"] = (terms[name][1].numpy().astype(np.float32) if name in terms
-                                  else np.zeros(stop - start, np.float32))
+        result[f"term_{name}"] = (
+            terms[name][1].numpy().astype(np.float32) if name in terms else np.zeros(stop - start, np.float32)
+        )
     result["last_root"] = roots[-1].numpy()
     result["before_last_root"] = roots[0].numpy()
     result["before_last_contact_vertices"] = verts[-2].numpy()
@@ -354,6 +444,7 @@ def window_bounds(n_frames: int, window: int) -> list[tuple[int, int]]:
 
 
 # ----------------------------------------------------------------------------- driver
+
 
 def _file_digest(path: Path) -> str:
     with open(path, "rb") as f:
@@ -385,11 +476,18 @@ def contact_subset(ids: np.ndarray, limit: int) -> np.ndarray:
     return ids[np.unique(np.linspace(0, len(ids) - 1, limit).round().astype(int))]
 
 
-def build_problem(imu_path: Path, localization_path: Path, scan_path: Path, work: Path, config: Config,
-                  algorithm: str, capture_root: Path | None = None, log=print) -> Problem:
+def build_problem(
+    imu_path: Path,
+    localization_path: Path,
+    scan_path: Path,
+    work: Path,
+    config: Config,
+    algorithm: str,
+    capture_root: Path | None = None,
+    log=print,
+) -> Problem:
     """Read the inputs, filter and initialize (writing ``work/filter.npz`` and
     ``work/init.npz``), load the scene field, and set up the tensors of the fit."""
-    from hps_core.geometry.scene_field import scene_field_for
 
     conf = config.fit
     if algorithm not in ALGORITHMS:
@@ -405,13 +503,19 @@ def build_problem(imu_path: Path, localization_path: Path, scan_path: Path, work
     inputs = read_inputs(Path(imu_path), Path(localization_path))
     model = load_body_model(config.body)
     if inputs.body_model != model.name:
-        raise InputError(imu_path, f"made for body model {inputs.body_model!r}, but body.model is {model.name!r} "
-                                   "(rerun `hps imu`)")
+        raise InputError(
+            imu_path, f"made for body model {inputs.body_model!r}, but body.model is {model.name!r} (rerun `hps imu`)"
+        )
     work = Path(work)
 
     def scene_field(t_f):
-        return scene_field_for(Path(scan_path), free_seeds=free_space_seeds(capture_root, t_f),
-                               occ_voxel=conf.occ_voxel, cp_voxel=conf.cp_voxel, log=log)
+        return scene_field_for(
+            Path(scan_path),
+            free_seeds=free_space_seeds(capture_root, t_f),
+            occ_voxel=conf.occ_voxel,
+            cp_voxel=conf.cp_voxel,
+            log=log,
+        )
 
     filt, init, field = filter_and_init(model, inputs, conf, scene_field, log=log)
     work.mkdir(parents=True, exist_ok=True)
@@ -428,23 +532,42 @@ def build_problem(imu_path: Path, localization_path: Path, scan_path: Path, work
     contact_ids = np.concatenate(subsets)
     set_index = np.concatenate([np.full(len(ids), k) for k, ids in enumerate(subsets)])
     return Problem(
-        model=model, field=field, conf=conf, algorithm=algorithm,
+        model=model,
+        field=field,
+        conf=conf,
+        algorithm=algorithm,
         imu_trans=tt(inputs.imu_trans @ init["align_rotation"].T + init["align_translation"]),
         imu_root=roma.rotvec_to_rotmat(tt(inputs.imu_pose[:, 0])),
-        init_pose=tt(init["pose"]), init_trans=tt(init["trans"]),
-        loc_pos=tt(np.where(valid[:, None], inputs.loc_pos, 0.0)), loc_rot=tt(inputs.loc_rot),
-        loc_weight=tt(valid.astype(float)), labels=tt(inputs.contacts.astype(float)), contact_ids=contact_ids,
-        set_index=torch.as_tensor(set_index), n_feet=int((set_index < VERTEX_SET_NAMES.index("hips")).sum()),
-        offset_rot=tt(init["camera_offset_rotation"]), offset_pos=tt(init["camera_offset_translation"]),
+        init_pose=tt(init["pose"]),
+        init_trans=tt(init["trans"]),
+        loc_pos=tt(np.where(valid[:, None], inputs.loc_pos, 0.0)),
+        loc_rot=tt(inputs.loc_rot),
+        loc_weight=tt(valid.astype(float)),
+        labels=tt(inputs.contacts.astype(float)),
+        contact_ids=contact_ids,
+        set_index=torch.as_tensor(set_index),
+        n_feet=int((set_index < VERTEX_SET_NAMES.index("hips")).sum()),
+        offset_rot=tt(init["camera_offset_rotation"]),
+        offset_pos=tt(init["camera_offset_translation"]),
         faces=np.asarray(model.faces, np.int64),
         depth_limits=tt(face_depth_limits(model, conf.int_depth_m)) if algorithm == "modified" else tt([]),
-        inputs=inputs, filt=filt, init=init)
+        inputs=inputs,
+        filt=filt,
+        init=init,
+    )
 
 
-def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path, config: Config,
-            algorithm: str | None = None, capture_root: Path | None = None, log=print) -> Path:
+def run_fit(
+    imu_path: Path,
+    localization_path: Path,
+    scan_path: Path,
+    work: Path,
+    config: Config,
+    algorithm: str | None = None,
+    capture_root: Path | None = None,
+    log=print,
+) -> Path:
     """Fit and write ``work/fit/<algorithm>/result.npz`` (+ json) and ``work/result.npz``."""
-    from hps_core.progress import Progress
 
     conf = config.fit
     algorithm = algorithm or conf.algorithm
@@ -456,20 +579,40 @@ def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path
     fit_dir = work / "fit" / algorithm
     fit_dir.mkdir(parents=True, exist_ok=True)
 
-    fingerprint = hashlib.sha256(json.dumps({
-        "format": CHECKPOINT_FORMAT, "algorithm": algorithm, "fit": dataclasses.asdict(conf),
-        "body": dataclasses.asdict(config.body), "imu": _file_digest(Path(imu_path)),
-        "localization": _file_digest(Path(localization_path)), "scan": field.meta.get("key", str(scan_path)),
-        # The sets themselves, not the path: an artist repaints them into the same file.
-        "vertex_sets": vertex_sets_digest(model.vertex_sets),
-        # The starting point itself, so that a checkpoint of another filter or alignment is not resumed.
-        "init": hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in (
-            init["pose"], init["trans"], init["camera_offset_rotation"], init["camera_offset_translation"],
-            filt["invalid"]))).hexdigest()[:16],
-    }, sort_keys=True).encode()).hexdigest()[:16]
+    fingerprint = hashlib.sha256(
+        json.dumps(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "algorithm": algorithm,
+                "fit": dataclasses.asdict(conf),
+                "body": dataclasses.asdict(config.body),
+                "imu": _file_digest(Path(imu_path)),
+                "localization": _file_digest(Path(localization_path)),
+                "scan": field.meta.get("key", str(scan_path)),
+                # The sets themselves, not the path: an artist repaints them into the same file.
+                "vertex_sets": vertex_sets_digest(model.vertex_sets),
+                # The starting point itself, so that a checkpoint of another filter or alignment is not resumed.
+                "init": hashlib.sha256(
+                    b"".join(
+                        np.ascontiguousarray(a).tobytes()
+                        for a in (
+                            init["pose"],
+                            init["trans"],
+                            init["camera_offset_rotation"],
+                            init["camera_offset_translation"],
+                            filt["invalid"],
+                        )
+                    )
+                ).hexdigest()[:16],
+            },
+            sort_keys=True,
+        ).encode()
+    ).hexdigest()[:16]
     bounds = window_bounds(len(inputs.imu_pose), conf.window)
-    log(f"fitting {len(inputs.imu_pose)} frames in {len(bounds)} window(s) of {conf.window}, "
-        f"{conf.steps} Adam steps each, algorithm {algorithm}")
+    log(
+        f"fitting {len(inputs.imu_pose)} frames in {len(bounds)} window(s) of {conf.window}, "
+        f"{conf.steps} Adam steps each, algorithm {algorithm}"
+    )
     pose = init["pose"].copy()
     trans = init["trans"].copy()
     terms = {name: np.zeros(len(pose), np.float32) for name in TERMS}
@@ -497,41 +640,66 @@ def run_fit(imu_path: Path, localization_path: Path, scan_path: Path, work: Path
             with atomic_path(ckpt) as tmp:
                 np.savez(tmp, fingerprint=np.array(fingerprint), bounds=np.array([start, stop]), **result)
             if not bar.terminal:  # no terminal: a line per window besides the timed lines
-                log(f"fit {algorithm}: window {w + 1}/{len(bounds)} (frames {start}-{stop - 1}) in "
-                    f"{time.perf_counter() - t_window:.1f} s, checkpoint {ckpt.name}")
+                log(
+                    f"fit {algorithm}: window {w + 1}/{len(bounds)} (frames {start}-{stop - 1}) in "
+                    f"{time.perf_counter() - t_window:.1f} s, checkpoint {ckpt.name}"
+                )
         pose[start:stop], trans[start:stop] = result["pose"], result["trans"]
         for name in TERMS:
             terms[name][start:stop] = result[f"term_{name}"]
-        prev = {"last_trans": result["trans"][-1], "last_root": result["last_root"], "trans": result["trans"][-2],
-                "root": result["before_last_root"], "contact_vertices": result["before_last_contact_vertices"]}
+        prev = {
+            "last_trans": result["trans"][-1],
+            "last_root": result["last_root"],
+            "trans": result["trans"][-2],
+            "root": result["before_last_root"],
+            "contact_vertices": result["before_last_contact_vertices"],
+        }
     bar.close()
     elapsed = time.perf_counter() - t_fit
     fitted = len(bounds) - resumed
     if resumed:
         log(f"resumed {resumed} window(s) from {fit_dir}")
     summary = {
-        "algorithm": algorithm, "body_model": model.name, "frames": len(pose), "windows": len(bounds),
-        "steps_per_window": conf.steps, "fps": inputs.fps, "seconds": round(time.perf_counter() - t0, 2),
+        "algorithm": algorithm,
+        "body_model": model.name,
+        "frames": len(pose),
+        "windows": len(bounds),
+        "steps_per_window": conf.steps,
+        "fps": inputs.fps,
+        "seconds": round(time.perf_counter() - t0, 2),
         "seconds_per_step": round(elapsed / max(1, fitted * conf.steps), 5) if fitted else None,
-        "frames_localized": int(np.isfinite(inputs.loc_pos[:, 0]).sum()), "frames_valid": int(valid.sum()),
+        "frames_localized": int(np.isfinite(inputs.loc_pos[:, 0]).sum()),
+        "frames_valid": int(valid.sum()),
         "frames_rejected": int(filt["removed"].sum()),
         "camera_offset_translation": np.round(init["camera_offset_translation"], 4).tolist(),
         "yaw_deg": round(float(np.degrees(init["yaw_rad"])), 3),
         "terms_mean": {k: float(v.mean()) for k, v in terms.items()},
-        "vertex_sets": {"source": config.body.vertex_sets or "shipped", "digest": vertex_sets_digest(model.vertex_sets),
-                        "counts": {n: int(len(model.vertex_sets[n])) for n in VERTEX_SET_NAMES}},
+        "vertex_sets": {
+            "source": config.body.vertex_sets or "shipped",
+            "digest": vertex_sets_digest(model.vertex_sets),
+            "counts": {n: int(len(model.vertex_sets[n])) for n in VERTEX_SET_NAMES},
+        },
     }
-    out = dict(pose=pose.astype(np.float32), trans=trans.astype(np.float32), body_model=np.array(model.name),
-               algorithm=np.array(algorithm), camera_offset_rotation=init["camera_offset_rotation"],
-               camera_offset_translation=init["camera_offset_translation"], fps=np.float64(inputs.fps),
-               frame_times=inputs.frame_times, config=np.array(json.dumps(dataclasses.asdict(conf))),
-               **{f"term_{k}": v for k, v in terms.items()})
+    out = dict(
+        pose=pose.astype(np.float32),
+        trans=trans.astype(np.float32),
+        body_model=np.array(model.name),
+        algorithm=np.array(algorithm),
+        camera_offset_rotation=init["camera_offset_rotation"],
+        camera_offset_translation=init["camera_offset_translation"],
+        fps=np.float64(inputs.fps),
+        frame_times=inputs.frame_times,
+        config=np.array(json.dumps(dataclasses.asdict(conf))),
+        **{f"term_{k}": v for k, v in terms.items()},
+    )
     for target in (fit_dir / "result.npz", work / "result.npz"):
         with atomic_path(target) as tmp:
             np.savez_compressed(tmp, **out)
         write_atomic(target.with_suffix(".json"), json.dumps(summary, indent=2) + "\n")
-    log(f"wrote {work / 'result.npz'} ({algorithm}): {len(pose)} frames in {summary['seconds']} s"
-        + (f", {1000 * summary['seconds_per_step']:.1f} ms per step" if fitted else ""))
+    log(
+        f"wrote {work / 'result.npz'} ({algorithm}): {len(pose)} frames in {summary['seconds']} s"
+        + (f", {1000 * summary['seconds_per_step']:.1f} ms per step" if fitted else "")
+    )
     return fit_dir / "result.npz"
 
 
@@ -569,8 +737,6 @@ def run_capture(capture, algorithm: str | None = None, log=print) -> Path:
 
 def _publish(src: Path, dst: Path) -> None:
     """Copy a fitted result to ``work/result.npz`` (and its json), unless it is already there."""
-    import filecmp
-    import shutil
 
     if dst.exists() and dst.with_suffix(".json").exists() and filecmp.cmp(src, dst, shallow=False):
         return

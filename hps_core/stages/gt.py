@@ -25,6 +25,7 @@
 Each step is skipped when its output is up to date (the same settings, nothing newer),
 writes atomically, and checks every input first.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -34,9 +35,17 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.evaluation import rgbd
+from hps_core.body import load_body_model
+from hps_core.body.skeleton import NUM_JOINTS
 from hps_core.capture import atomic_path
 from hps_core.errors import InputError, read_json
+from hps_core.evaluation import rgbd
+from hps_core.geometry.scene_field import _read_scan
+from hps_core.imu.resample import resample_motion
+from hps_core.localization.database import FeatureDatabase
+from hps_core.localization.localizer import Localizer
+from hps_core.outputs import METHODS, check_shape, load_npz, method_paths
+from hps_core.progress import Progress
 
 VERSION = 1  # part of each step's up-to-date digest: bump when an output's meaning changes
 CHUNK_FRAMES = 32  # body frames skinned at once for the Chamfer distance
@@ -102,9 +111,9 @@ def _rig(capture) -> rgbd.Rig:
 
 # ------------------------------------------------------------------------------- register
 
+
 def run_register(capture, corrections: Path | None = None, log=print) -> Path:
     """``work/rgbd/registration.json`` (see the module docstring)."""
-    from hps_core.geometry.scene_field import _read_scan
 
     conf = capture.config.rgbd
     check_config(conf)
@@ -119,8 +128,11 @@ def run_register(capture, corrections: Path | None = None, log=print) -> Path:
     need_db = [n for n in rig.names if "depth_to_world" not in fixes.get(n, {})]
     db_path = capture.output("map")
     if need_db and not db_path.exists():
-        raise InputError(db_path, "no localization database to register the depth cameras with: run `hps map "
-                                  "CAPTURE` first (or give every camera a depth_to_world in corrections.json)")
+        raise InputError(
+            db_path,
+            "no localization database to register the depth cameras with: run `hps map "
+            "CAPTURE` first (or give every camera a depth_to_world in corrections.json)",
+        )
     for name in need_db:
         if not rig.empty_colour(name).is_file():
             raise InputError(rig.empty_colour(name), "empty-scene colour frame does not exist")
@@ -128,8 +140,10 @@ def run_register(capture, corrections: Path | None = None, log=print) -> Path:
     out = output(capture, "registration.json")
     inputs = [rig.path, scan, *(rig.empty_depth_dir(n) for n in rig.names), *(rig.empty_colour(n) for n in need_db)]
     inputs += ([db_path] if need_db else []) + ([corrections] if corrections is not None else [])
-    settings = f"{capture.config.digest('rgbd', 'localize')}-v{VERSION}-" + \
-               hashlib.sha256(str(corrections or "").encode()).hexdigest()[:8]
+    settings = (
+        f"{capture.config.digest('rgbd', 'localize')}-v{VERSION}-"
+        + hashlib.sha256(str(corrections or "").encode()).hexdigest()[:8]
+    )
     if capture.is_up_to_date(out, inputs, settings):
         log(f"{out} is up to date")
         return out
@@ -137,9 +151,6 @@ def run_register(capture, corrections: Path | None = None, log=print) -> Path:
     scan_points = _read_scan(scan)[0].astype(np.float64)
     localizers = {}
     if need_db:
-        from hps_core.localization.database import FeatureDatabase
-        from hps_core.localization.localizer import Localizer
-
         db = FeatureDatabase.load(db_path)
         for name in need_db:
             localizers[name] = Localizer(db, rig.cameras[name].colour, capture.config.localize).localize
@@ -152,16 +163,29 @@ def run_register(capture, corrections: Path | None = None, log=print) -> Path:
         steady = np.where(count >= max(1, (frames + 1) // 2), mean, 0.0).astype(np.float32)
         points, _ = rgbd.unproject(rig.cameras[name], steady)
         if len(points) < 1000:
-            raise InputError(rig.empty_depth_dir(name), f"only {len(points)} pixels are valid in most empty-scene "
-                                                        "frames: too few to register the camera")
-        cameras[name] = rgbd.register_camera(rig.cameras[name], points, scan_points, conf,
-                                             localize=localizers.get(name), colour_path=rig.empty_colour(name),
-                                             correction=fixes.get(name), log=log)
-    report = {"format": "hps-rgbd-registration/1", "cameras": cameras,
-              "inputs_digest": inputs_digest(settings, inputs),
-              "corrections": None if corrections is None else str(corrections), "scan": str(scan),
-              "database": str(db_path) if need_db else None,
-              "seconds": round(time.perf_counter() - started, 2)}
+            raise InputError(
+                rig.empty_depth_dir(name),
+                f"only {len(points)} pixels are valid in most empty-scene frames: too few to register the camera",
+            )
+        cameras[name] = rgbd.register_camera(
+            rig.cameras[name],
+            points,
+            scan_points,
+            conf,
+            localize=localizers.get(name),
+            colour_path=rig.empty_colour(name),
+            correction=fixes.get(name),
+            log=log,
+        )
+    report = {
+        "format": "hps-rgbd-registration/1",
+        "cameras": cameras,
+        "inputs_digest": inputs_digest(settings, inputs),
+        "corrections": None if corrections is None else str(corrections),
+        "scan": str(scan),
+        "database": str(db_path) if need_db else None,
+        "seconds": round(time.perf_counter() - started, 2),
+    }
     rgbd.write_json(out, report)
     capture.mark_done(out, settings)
     log(f"wrote {out}: {len(cameras)} cameras registered in {report['seconds']} s")
@@ -180,15 +204,14 @@ def read_registration(path: Path, rig: rgbd.Rig) -> dict[str, np.ndarray]:
     missing = [n for n in rig.names if n not in cams or not isinstance(cams[n], dict)]
     if missing:
         raise InputError(path, f"no registration of {', '.join(missing)} (rerun `hps gt register`)")
-    return {n: rgbd.rigid_matrix(cams[n].get("depth_to_world"), path, f"cameras.{n}.depth_to_world")
-            for n in rig.names}
+    return {n: rgbd.rigid_matrix(cams[n].get("depth_to_world"), path, f"cameras.{n}.depth_to_world") for n in rig.names}
 
 
 # ---------------------------------------------------------------------------------- cloud
 
+
 def run_cloud(capture, log=print) -> Path:
     """``work/rgbd/clouds.npz`` (see the module docstring)."""
-    from hps_core.progress import Progress
 
     conf = capture.config.rgbd
     check_config(conf)
@@ -206,8 +229,12 @@ def run_cloud(capture, log=print) -> Path:
     count = len(frames[rig.names[0]])
     points, cams, pixels = [], [], []
     offsets = np.zeros(count + 1, np.int64)
-    before, after, dbscan_ms, frame_ms = (np.zeros(count, np.int64), np.zeros(count, np.int64), np.zeros(count),
-                                          np.zeros(count))
+    before, after, dbscan_ms, frame_ms = (
+        np.zeros(count, np.int64),
+        np.zeros(count, np.int64),
+        np.zeros(count),
+        np.zeros(count),
+    )
     for name in rig.names:
         rig.cameras[name].rays  # noqa: B018 (the per-pixel rays, computed once before the frames are timed)
     t_total = time.perf_counter()
@@ -215,12 +242,15 @@ def run_cloud(capture, log=print) -> Path:
     try:
         for k in range(count):
             t_frame = time.perf_counter()
-            depths = {n: rgbd.read_depth(frames[n][k], rig.cameras[n].depth).astype(np.float32)
-                      * np.float32(rig.depth_unit_m) for n in rig.names}
+            depths = {
+                n: rgbd.read_depth(frames[n][k], rig.cameras[n].depth).astype(np.float32) * np.float32(rig.depth_unit_m)
+                for n in rig.names
+            }
             pts, cam, pix = rgbd.frame_cloud(rig, poses, empties, depths, conf.tolerance_m)
             t = time.perf_counter()
-            keep = rgbd.largest_cluster(pts, conf.cluster_eps_m, conf.min_samples, conf.cluster_voxel_m,
-                                        n_jobs=conf.threads)
+            keep = rgbd.largest_cluster(
+                pts, conf.cluster_eps_m, conf.min_samples, conf.cluster_voxel_m, n_jobs=conf.threads
+            )
             dbscan_ms[k] = 1000 * (time.perf_counter() - t)
             points.append(pts[keep])
             cams.append(cam[keep])
@@ -232,19 +262,30 @@ def run_cloud(capture, log=print) -> Path:
     finally:
         bar.close()
     elapsed = time.perf_counter() - t_total
-    arrays = dict(points=np.concatenate(points).reshape(-1, 3).astype(np.float32), offsets=offsets,
-                  times_s=rig.frame_times(count), camera=np.concatenate(cams).astype(np.uint8),
-                  pixel=np.concatenate(pixels).astype(np.uint32), camera_names=np.array(rig.names),
-                  count_foreground=before, count_kept=after, dbscan_ms=dbscan_ms, frame_ms=frame_ms,
-                  fps=np.float64(rig.fps), start_time_s=np.float64(rig.start_time_s))
+    arrays = dict(
+        points=np.concatenate(points).reshape(-1, 3).astype(np.float32),
+        offsets=offsets,
+        times_s=rig.frame_times(count),
+        camera=np.concatenate(cams).astype(np.uint8),
+        pixel=np.concatenate(pixels).astype(np.uint32),
+        camera_names=np.array(rig.names),
+        count_foreground=before,
+        count_kept=after,
+        dbscan_ms=dbscan_ms,
+        frame_ms=frame_ms,
+        fps=np.float64(rig.fps),
+        start_time_s=np.float64(rig.start_time_s),
+    )
     with atomic_path(out) as tmp:
         np.savez_compressed(tmp, **arrays)
     capture.mark_done(out, settings)
     ms = float(np.median(dbscan_ms))  # the median: the first call also pays scikit-learn's warm-up
-    log(f"DBSCAN: {ms:.1f} ms per frame of {len(rig.names)} cameras (median; {1000 / max(ms, 1e-9):.0f} frames/s "
+    log(
+        f"DBSCAN: {ms:.1f} ms per frame of {len(rig.names)} cameras (median; {1000 / max(ms, 1e-9):.0f} frames/s "
         f"against the 30 fps of the recording; {before.mean():.0f} foreground points a frame, {after.mean():.0f} "
         f"kept); cloud extraction {np.median(frame_ms):.1f} ms per frame (median: reading the PNGs, subtraction, "
-        f"unprojection, DBSCAN; {elapsed:.1f} s for the {count} frames)")
+        f"unprojection, DBSCAN; {elapsed:.1f} s for the {count} frames)"
+    )
     log(f"wrote {out}: {count} frames, {int(after.sum())} points")
     return out
 
@@ -253,7 +294,6 @@ def load_clouds(path: Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no RGB-D clouds: run `hps gt cloud CAPTURE` first")
-    from hps_core.outputs import load_npz
 
     z = load_npz(path, ("points", "offsets", "times_s", "camera"))
     n = len(z["times_s"])
@@ -264,15 +304,17 @@ def load_clouds(path: Path) -> dict[str, np.ndarray]:
 
 # -------------------------------------------------------------------------------- chamfer
 
+
 def _motion(path: Path, pose_key: str, trans_key: str, body_model: str, fps: float):
     """(times (F,), pose (F, 24, 3), trans (F, 3)) of a method or ground-truth motion."""
-    from hps_core.body.skeleton import NUM_JOINTS
-    from hps_core.outputs import check_shape, load_npz
 
     z = load_npz(path, (pose_key, trans_key, "body_model"), optional=("frame_times", "fps"))
     if str(z["body_model"]) != body_model:
-        raise InputError(path, f"made with body model {str(z['body_model'])!r}, but this capture's is "
-                               f"{body_model!r} (capture.toml [body] model)")
+        raise InputError(
+            path,
+            f"made with body model {str(z['body_model'])!r}, but this capture's is "
+            f"{body_model!r} (capture.toml [body] model)",
+        )
     frames = len(z[trans_key])
     pose = check_shape(path, pose_key, z[pose_key], (frames, NUM_JOINTS, 3))
     trans = check_shape(path, trans_key, z[trans_key], (frames, 3))
@@ -287,10 +329,12 @@ def _motion(path: Path, pose_key: str, trans_key: str, body_model: str, fps: flo
 
 def method_motions(capture) -> dict[str, tuple[Path, str, str]]:
     """The motions to score: every method result present, and ``gt`` for a synthetic capture."""
-    from hps_core.outputs import METHODS, method_paths
 
-    found = {name: (path, METHODS[name][1], METHODS[name][2]) for name, path in method_paths(capture.work).items()
-             if path.exists()}
+    found = {
+        name: (path, METHODS[name][1], METHODS[name][2])
+        for name, path in method_paths(capture.work).items()
+        if path.exists()
+    }
     gt = capture.root / "gt" / "motion.npz"
     if gt.exists():
         found["gt"] = (gt, "pose", "trans")
@@ -299,7 +343,6 @@ def method_motions(capture) -> dict[str, tuple[Path, str, str]]:
 
 def score_motion(model, clouds: dict, times, pose, trans) -> dict:
     """The chamfer.json entry of one motion against the clouds."""
-    from hps_core.imu.resample import resample_motion
 
     depth_times = np.asarray(clouds["times_s"], np.float64)
     res = resample_motion(times, pose, trans, depth_times)
@@ -309,10 +352,10 @@ def score_motion(model, clouds: dict, times, pose, trans) -> dict:
     frames = np.flatnonzero(res.valid & (np.diff(offsets) > 0))
     ids = np.arange(model.num_vertices)
     for start in range(0, len(frames), CHUNK_FRAMES):
-        chunk = frames[start:start + CHUNK_FRAMES]
+        chunk = frames[start : start + CHUNK_FRAMES]
         _, _, verts = model.posed(res.pose[chunk], res.trans[chunk], ids, chunk=CHUNK_FRAMES)
         for k, f in enumerate(chunk):
-            to_body[f], to_gt[f] = rgbd.chamfer(points[offsets[f]:offsets[f + 1]], verts[k], model.faces)
+            to_body[f], to_gt[f] = rgbd.chamfer(points[offsets[f] : offsets[f + 1]], verts[k], model.faces)
     both = (to_body + to_gt) / 2
 
     def mean(a):
@@ -321,29 +364,45 @@ def score_motion(model, clouds: dict, times, pose, trans) -> dict:
     def listed(a):
         return [None if not np.isfinite(v) else round(float(v), 4) for v in a]
 
-    return {"gt_to_body_cm": mean(to_body), "body_to_gt_cm": mean(to_gt), "chamfer_cm": mean(both),
-            "frames": int(np.isfinite(both).sum()),
-            "per_frame": {"times_s": [round(float(t), 6) for t in depth_times], "gt_to_body_cm": listed(to_body),
-                          "body_to_gt_cm": listed(to_gt), "chamfer_cm": listed(both)}}
+    return {
+        "gt_to_body_cm": mean(to_body),
+        "body_to_gt_cm": mean(to_gt),
+        "chamfer_cm": mean(both),
+        "frames": int(np.isfinite(both).sum()),
+        "per_frame": {
+            "times_s": [round(float(t), 6) for t in depth_times],
+            "gt_to_body_cm": listed(to_body),
+            "body_to_gt_cm": listed(to_gt),
+            "chamfer_cm": listed(both),
+        },
+    }
 
 
 def markdown_table(report: dict, title: str = "") -> str:
-    lines = [f"# RGB-D Chamfer distance{': ' + title if title else ''}", "",
-             "| motion | GT -> body (cm) | body -> GT (cm) | Chamfer (cm) | frames |", "|---|---:|---:|---:|---:|"]
+    lines = [
+        f"# RGB-D Chamfer distance{': ' + title if title else ''}",
+        "",
+        "| motion | GT -> body (cm) | body -> GT (cm) | Chamfer (cm) | frames |",
+        "|---|---:|---:|---:|---:|",
+    ]
     cell = lambda v: "n/a" if v is None else f"{v:.2f}"  # noqa: E731
     for name, r in report.items():
-        lines.append(f"| {name} | {cell(r['gt_to_body_cm'])} | {cell(r['body_to_gt_cm'])} | {cell(r['chamfer_cm'])} "
-                     f"| {r['frames']} |")
-    lines += ["", "GT -> body: each RGB-D point's distance to the posed body surface (exact point-to-triangle); "
-                  "body -> GT: each body vertex's distance to the nearest RGB-D point (the body's unseen side "
-                  "counts too); Chamfer: their mean. `gt` is the ground-truth motion: the floor a perfect fit "
-                  "scores."]
+        lines.append(
+            f"| {name} | {cell(r['gt_to_body_cm'])} | {cell(r['body_to_gt_cm'])} | {cell(r['chamfer_cm'])} "
+            f"| {r['frames']} |"
+        )
+    lines += [
+        "",
+        "GT -> body: each RGB-D point's distance to the posed body surface (exact point-to-triangle); "
+        "body -> GT: each body vertex's distance to the nearest RGB-D point (the body's unseen side "
+        "counts too); Chamfer: their mean. `gt` is the ground-truth motion: the floor a perfect fit "
+        "scores.",
+    ]
     return "\n".join(lines) + "\n"
 
 
 def run_chamfer(capture, log=print) -> Path:
     """``work/rgbd/chamfer.json`` (see the module docstring)."""
-    from hps_core.body import load_body_model
 
     clouds_path = output(capture, "clouds.npz")
     clouds = load_clouds(clouds_path)
@@ -352,20 +411,22 @@ def run_chamfer(capture, log=print) -> Path:
         raise InputError(capture.work, "no motion to score: run `hps fit CAPTURE` (or `hps run`) first")
     out = output(capture, "chamfer.json")
     which = ",".join(sorted(f"{k}={v[0]}" for k, v in motions.items()))
-    settings = f"{capture.config.digest('body', 'capture')}-v{VERSION}-" \
-               f"{hashlib.sha256(which.encode()).hexdigest()[:8]}"
+    settings = f"{capture.config.digest('body', 'capture')}-v{VERSION}-{hashlib.sha256(which.encode()).hexdigest()[:8]}"
     if capture.is_up_to_date(out, [clouds_path, *(v[0] for v in motions.values())], settings):
         log(f"{out} is up to date")
         return out
     model = load_body_model(capture.config.body)
-    loaded = {name: _motion(path, pk, tk, model.name, capture.config.capture.fps)
-              for name, (path, pk, tk) in motions.items()}  # every input checked before the slow part
+    loaded = {
+        name: _motion(path, pk, tk, model.name, capture.config.capture.fps) for name, (path, pk, tk) in motions.items()
+    }  # every input checked before the slow part
     report = {}
     for name, (times, pose, trans) in loaded.items():
         t = time.perf_counter()
         report[name] = score_motion(model, clouds, times, pose, trans)
-        log(f"{name}: Chamfer {report[name]['chamfer_cm']} cm over {report[name]['frames']} frames "
-            f"({time.perf_counter() - t:.1f} s)")
+        log(
+            f"{name}: Chamfer {report[name]['chamfer_cm']} cm over {report[name]['frames']} frames "
+            f"({time.perf_counter() - t:.1f} s)"
+        )
     rgbd.write_json(out, report)
     capture.mark_done(out, settings)
     log(f"wrote {out}")

@@ -15,34 +15,36 @@ matching, pose}}}}``. Both are rewritten atomically every few frames, so an
 interrupted run resumes: frames already in the files are skipped when the inputs
 (database, camera, settings) are unchanged.
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
-from hps_core.geometry.camera import Camera, pose_to_json
 from hps_core.capture import write_atomic
 from hps_core.config import LocalizeSection
 from hps_core.errors import InputError
+from hps_core.geometry.camera import Camera, pose_to_json
 from hps_core.localization.database import FeatureDatabase
-from hps_core.localization.features import make_extractor, resize_max_side, to_gray
-
 from hps_core.localization.localizer import Localizer
+from hps_core.media.audio import open_media, video_frame_times
+from hps_core.media.images import list_images, read_rgb
+from hps_core.progress import Progress
 
 FLUSH_EVERY = 25
 
 
 # ---------------------------------------------------------------- frame sources
 
+
 def video_frames(path: Path, wanted) -> Iterator[tuple[str, np.ndarray]]:
     """(frame index as str, (H, W, 3) RGB) of the frames ``wanted(i)`` accepts."""
-    from hps_core.media.audio import open_media
 
     with open_media(path) as container:
         if not container.streams.video:
@@ -53,7 +55,6 @@ def video_frames(path: Path, wanted) -> Iterator[tuple[str, np.ndarray]]:
 
 
 def image_frames(folder: Path, wanted) -> Iterator[tuple[str, np.ndarray]]:
-    from hps_core.media.images import list_images, read_rgb
 
     for i, name in enumerate(list_images(folder)):
         if wanted(i):
@@ -74,8 +75,11 @@ def _work(item):
 def _inputs_digest(db_path: Path, camera: Camera, conf: LocalizeSection) -> str:
     st = Path(db_path).stat()
     settings = {k: v for k, v in vars(conf).items() if k not in ("every", "first", "last", "workers")}
-    blob = json.dumps([str(Path(db_path).resolve()), st.st_size, st.st_mtime_ns, camera.to_json(), settings],
-                      sort_keys=True, default=str)
+    blob = json.dumps(
+        [str(Path(db_path).resolve()), st.st_size, st.st_mtime_ns, camera.to_json(), settings],
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -83,10 +87,16 @@ def stats_path(out: Path) -> Path:
     return Path(out).with_name(Path(out).stem + "_stats.json")
 
 
-def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSection, video: Path | None = None,
-                 images: Path | None = None, log=print) -> dict:
+def run_localize(
+    db_path: Path,
+    camera_path: Path,
+    out: Path,
+    conf: LocalizeSection,
+    video: Path | None = None,
+    images: Path | None = None,
+    log=print,
+) -> dict:
     global _WORKER
-    from hps_core.progress import Progress
 
     if (video is None) == (images is None):
         raise InputError("localize", "give exactly one of --video and --images")
@@ -113,22 +123,24 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
 
     source = video_frames(video, wanted) if video is not None else image_frames(images, wanted)
     if video is not None:
-        from hps_core.media.audio import video_frame_times
-
         count = len(video_frame_times(video)[0])
     else:
-        from hps_core.media.images import list_images
-
         count = len(list_images(images))
-    total = sum(wanted(i) and str(i) not in results for i in range(count)) if video is not None else \
-        sum(wanted(i) for i in range(count)) - resumed
+    total = (
+        sum(wanted(i) and str(i) not in results for i in range(count))
+        if video is not None
+        else sum(wanted(i) for i in range(count)) - resumed
+    )
 
     def todo():
         for key, rgb in source:
             if rgb.shape[:2] != (camera.height, camera.width):
                 where = video if video is not None else images
-                raise InputError(where, f"frame {key} is {rgb.shape[1]}x{rgb.shape[0]}, but {camera_path} is "
-                                        f"{camera.width}x{camera.height}")
+                raise InputError(
+                    where,
+                    f"frame {key} is {rgb.shape[1]}x{rgb.shape[0]}, but {camera_path} is "
+                    f"{camera.width}x{camera.height}",
+                )
             if key not in results:
                 yield key, rgb
 
@@ -137,8 +149,11 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
     def flush():
         ordered = dict(sorted(results.items(), key=lambda kv: (len(kv[0]), kv[0])))
         write_atomic(Path(out), json.dumps(ordered, indent=1) + "\n")
-        write_atomic(stats_path(out), json.dumps({"inputs": digest, "database": str(db_path),
-                                                  "frames": {k: frame_stats[k] for k in ordered}}) + "\n")
+        write_atomic(
+            stats_path(out),
+            json.dumps({"inputs": digest, "database": str(db_path), "frames": {k: frame_stats[k] for k in ordered}})
+            + "\n",
+        )
 
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -146,10 +161,10 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
     bar = Progress("localize", total=max(total, 0), unit="frame", log=log)
     pool = None
     try:
-        import torch
+        import torch  # an optional import  # noqa: PLC0415
 
         if conf.workers > 1:
-            import multiprocessing as mp
+            import multiprocessing as mp  # an optional import  # noqa: PLC0415
 
             # fork shares the loaded database; each worker gets its share of the cores. The thread
             # count is set here, before the fork: changing it inside a forked child can hang
@@ -185,10 +200,18 @@ def run_localize(db_path: Path, camera_path: Path, out: Path, conf: LocalizeSect
         flush()
     elapsed = time.perf_counter() - started
     localized = sum(v is not None for v in results.values())
-    summary = {"frames": len(results), "localized": localized, "new": done, "resumed": resumed,
-               "fps": round(done / elapsed, 2) if done else None}
-    log(f"wrote {out}: {localized}/{len(results)} frames localized ({done} new, {resumed} from the last run"
-        + (f", {done / elapsed:.2f} frames/s" if done else "") + ")")
+    summary = {
+        "frames": len(results),
+        "localized": localized,
+        "new": done,
+        "resumed": resumed,
+        "fps": round(done / elapsed, 2) if done else None,
+    }
+    log(
+        f"wrote {out}: {localized}/{len(results)} frames localized ({done} new, {resumed} from the last run"
+        + (f", {done / elapsed:.2f} frames/s" if done else "")
+        + ")"
+    )
     return summary
 
 

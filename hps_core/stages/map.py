@@ -20,6 +20,7 @@ Three ways to get the 3D point of each database keypoint:
 Rebuilds are incremental in scan mode: an image whose photo, camera, pose, scan and
 settings are unchanged is copied from the previous database instead of recomputed.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -32,14 +33,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.geometry.camera import Camera, pose_from_json
+from hps_core.capture import write_atomic
 from hps_core.config import MapSection
 from hps_core.errors import InputError, read_json, require_file
-from hps_core.localization.database import DbImage, FeatureDatabase
-from hps_core.localization.features import Features, make_extractor, to_gray
-from hps_core.media.images import list_images, read_rgb
+from hps_core.geometry.camera import Camera, pose_from_json
 from hps_core.geometry.scene_io import load_scan
+from hps_core.geometry.splat import render_splats, undistort_image, undistort_index_map, undistortion_maps
+from hps_core.localization.database import DbImage, FeatureDatabase
+from hps_core.localization.features import Features, make_extractor, to_colmap_pixels, to_gray
 from hps_core.localization.lifting import lift_keypoints, perspective_target
+from hps_core.localization.matching import make_matcher
+from hps_core.localization.retrieval import top_k, train_codebook, vlad
+from hps_core.media.images import list_images, read_rgb
+from hps_core.progress import Progress
+
 
 def extractor_for(conf: MapSection):
     return make_extractor(conf.extractor, max_keypoints=conf.max_keypoints, contrast_threshold=conf.sift_contrast)
@@ -55,16 +62,23 @@ def _stamp(*parts) -> str:
 
 
 def _progress(total: int, desc: str, log=print):
-    from hps_core.progress import Progress
 
     return Progress(desc, total=total, unit="photo", log=log)
 
 
 # ---------------------------------------------------------------- scan mode
 
-def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: Path, out: Path,
-             conf: MapSection, figure_dir: Path | None = None, log=print) -> dict:
-    from hps_core.geometry.splat import render_splats, undistort_image, undistort_index_map, undistortion_maps
+
+def map_scan(
+    scan_path: Path,
+    images_dir: Path,
+    cameras_path: Path,
+    poses_path: Path,
+    out: Path,
+    conf: MapSection,
+    figure_dir: Path | None = None,
+    log=print,
+) -> dict:
 
     started = time.perf_counter()
     require_file(scan_path)
@@ -90,8 +104,13 @@ def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: 
     points, colors = load_scan(scan_path)
     log(f"scan {scan_path}: {len(points):,} points; {len(poses)} photos from {len(cameras)} camera(s)")
     extractor = extractor_for(conf)
-    settings = {"extractor": extractor.name, **extractor.conf, "depth_tolerance": conf.depth_tolerance,
-                "fisheye_fov_deg": conf.fisheye_fov_deg, "point_size": conf.point_size_m}
+    settings = {
+        "extractor": extractor.name,
+        **extractor.conf,
+        "depth_tolerance": conf.depth_tolerance,
+        "fisheye_fov_deg": conf.fisheye_fov_deg,
+        "point_size": conf.point_size_m,
+    }
     scan_stamp = _file_stamp(scan_path)
     previous = _previous(out, "scan")
     previous_images = {im.name: im for im in previous.images} if previous else {}
@@ -101,8 +120,9 @@ def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: 
     bar = _progress(len(poses), "map (scan)", log)
     for name in sorted(poses):
         cam_name, cam_to_world = poses[name]
-        stamp = _stamp(_file_stamp(Path(images_dir) / name), cameras_json[cam_name], cam_to_world.tolist(),
-                       scan_stamp, settings)
+        stamp = _stamp(
+            _file_stamp(Path(images_dir) / name), cameras_json[cam_name], cam_to_world.tolist(), scan_stamp, settings
+        )
         old = previous_images.get(name)
         if old is not None and old.stamp == stamp:
             images.append(old)
@@ -112,34 +132,57 @@ def map_scan(scan_path: Path, images_dir: Path, cameras_path: Path, poses_path: 
         camera, target = cameras[cam_name], targets[cam_name]
         photo = read_rgb(Path(images_dir) / name)
         if photo.shape[:2] != (camera.height, camera.width):
-            raise InputError(Path(images_dir) / name, f"is {photo.shape[1]}x{photo.shape[0]}, but camera "
-                                                      f"{cam_name!r} is {camera.width}x{camera.height}")
+            raise InputError(
+                Path(images_dir) / name,
+                f"is {photo.shape[1]}x{photo.shape[0]}, but camera {cam_name!r} is {camera.width}x{camera.height}",
+            )
         rendered, index, _ = render_splats(points, colors, camera, cam_to_world, point_size=conf.point_size_m)
         flat = undistort_image(photo, maps[cam_name])
         flat_index = undistort_index_map(index, maps[cam_name])
         feats = extractor(to_gray(flat))
         keep, world = lift_keypoints(feats.keypoints, flat_index, points, target, cam_to_world, conf.depth_tolerance)
         f = feats.subset(keep)
-        images.append(DbImage(name, f.keypoints, f.descriptors.astype(np.float16), world[keep].astype(np.float32),
-                              target.to_json(), cam_to_world, stamp))
+        images.append(
+            DbImage(
+                name,
+                f.keypoints,
+                f.descriptors.astype(np.float16),
+                world[keep].astype(np.float32),
+                target.to_json(),
+                cam_to_world,
+                stamp,
+            )
+        )
         if figure_dir is not None:
             _write_side_by_side(Path(figure_dir) / f"{Path(name).stem}.jpg", photo, rendered)
         bar.update()
     bar.close()
-    db = FeatureDatabase("scan", "scene", {"name": extractor.name, **extractor.conf}, images,
-                         meta={"source": str(scan_path), "images": str(images_dir), "settings": settings})
+    db = FeatureDatabase(
+        "scan",
+        "scene",
+        {"name": extractor.name, **extractor.conf},
+        images,
+        meta={"source": str(scan_path), "images": str(images_dir), "settings": settings},
+    )
     db.finalize(conf.codebook_size)
     db.save(out)
     kept = [len(im.keypoints) for im in images]
-    summary = {"mode": "scan", "images": len(images), "reused": reused, "keypoints_3d": int(sum(kept)),
-               "median_keypoints_3d": float(np.median(kept)), "seconds": round(time.perf_counter() - started, 2)}
-    log(f"wrote {out}: {summary['images']} images ({reused} unchanged), {summary['keypoints_3d']:,} keypoints "
-        f"with 3D points (median {summary['median_keypoints_3d']:.0f} per image)")
+    summary = {
+        "mode": "scan",
+        "images": len(images),
+        "reused": reused,
+        "keypoints_3d": int(sum(kept)),
+        "median_keypoints_3d": float(np.median(kept)),
+        "seconds": round(time.perf_counter() - started, 2),
+    }
+    log(
+        f"wrote {out}: {summary['images']} images ({reused} unchanged), {summary['keypoints_3d']:,} keypoints "
+        f"with 3D points (median {summary['median_keypoints_3d']:.0f} per image)"
+    )
     return summary
 
 
 def _write_side_by_side(path: Path, photo: np.ndarray, rendered: np.ndarray) -> None:
-    from hps_core.capture import write_atomic
 
     path.parent.mkdir(parents=True, exist_ok=True)
     both = np.concatenate([photo, rendered], axis=1)
@@ -160,6 +203,7 @@ def _previous(out: Path, mode: str) -> FeatureDatabase | None:
 
 # ---------------------------------------------------------------- COLMAP modes
 
+
 def _extract_all(images_dir: Path, names: list[str], extractor, log) -> dict[str, Features]:
     feats = {}
     bar = _progress(len(names), "features", log)
@@ -171,7 +215,6 @@ def _extract_all(images_dir: Path, names: list[str], extractor, log) -> dict[str
 
 
 def _retrieval_pairs(names: list[str], feats: dict[str, Features], per_image: int, codebook_size: int) -> set:
-    from hps_core.localization.retrieval import top_k, train_codebook, vlad
 
     desc = np.concatenate([feats[n].descriptors for n in names])
     codebook = train_codebook(desc, min(codebook_size, max(2, len(desc) // 20)))
@@ -184,14 +227,18 @@ def _retrieval_pairs(names: list[str], feats: dict[str, Features], per_image: in
     return pairs
 
 
-def _match_into(db_path: Path, pairs_path: Path, names: list[str], feats: dict[str, Features],
-                pairs: set, matcher: str, ratio: float) -> int:
+def _match_into(
+    db_path: Path,
+    pairs_path: Path,
+    names: list[str],
+    feats: dict[str, Features],
+    pairs: set,
+    matcher: str,
+    ratio: float,
+) -> int:
     """Write the keypoints and the matches of ``pairs`` (index pairs into ``names``) into the
     COLMAP database whose images already exist; returns the number of matches."""
-    import pycolmap
-
-    from hps_core.localization.features import to_colmap_pixels
-    from hps_core.localization.matching import make_matcher
+    import pycolmap  # pycolmap: heavy  # noqa: PLC0415
 
     match = make_matcher(matcher, ratio)
     total = 0
@@ -233,9 +280,21 @@ def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> 
         cam_to_world = np.eye(4)
         cam_to_world[:3, :4] = world_from_cam.matrix()
         cam = rec.cameras[image.camera_id]
-        images.append(DbImage(image.name, f.keypoints[keep], f.descriptors[keep].astype(np.float16), xyz,
-                              {"model": cam.model.name, "width": cam.width, "height": cam.height,
-                               "params": [float(p) for p in cam.params]}, cam_to_world))
+        images.append(
+            DbImage(
+                image.name,
+                f.keypoints[keep],
+                f.descriptors[keep].astype(np.float16),
+                xyz,
+                {
+                    "model": cam.model.name,
+                    "width": cam.width,
+                    "height": cam.height,
+                    "params": [float(p) for p in cam.params],
+                },
+                cam_to_world,
+            )
+        )
     images.sort(key=lambda im: names.index(im.name))
     return images
 
@@ -243,7 +302,7 @@ def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> 
 def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
     """Incremental SfM (pycolmap) on our features. The photos share one camera, whose
     intrinsics (COLMAP's SIMPLE_RADIAL) SfM estimates with the poses."""
-    import pycolmap
+    import pycolmap  # pycolmap: heavy  # noqa: PLC0415
 
     started = time.perf_counter()
     names = list_images(images_dir)
@@ -251,9 +310,11 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
         raise InputError(images_dir, f"SfM needs at least 3 images, found {len(names)}")
     extractor = extractor_for(conf)
     feats = _extract_all(images_dir, names, extractor, log)
-    pairs = ({(i, j) for i in range(len(names)) for j in range(i + 1, len(names))}
-             if len(names) <= conf.exhaustive_below else _retrieval_pairs(names, feats, conf.sfm_pairs,
-                                                                           conf.codebook_size))
+    pairs = (
+        {(i, j) for i in range(len(names)) for j in range(i + 1, len(names))}
+        if len(names) <= conf.exhaustive_below
+        else _retrieval_pairs(names, feats, conf.sfm_pairs, conf.codebook_size)
+    )
     with tempfile.TemporaryDirectory(prefix="hps_sfm_") as tmp:
         tmp = Path(tmp)
         reader = pycolmap.ImageReaderOptions()
@@ -286,21 +347,36 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
         sfm_dir.mkdir(parents=True)
         rec.write(str(sfm_dir))
     images = _db_images_from_model(rec, feats, names)
-    db = FeatureDatabase("sfm", "model", {"name": extractor.name, **extractor.conf}, images,
-                         meta={"source": str(images_dir), "model": str(sfm_dir),
-                               "unregistered": sorted(set(names) - {im.name for im in images})})
+    db = FeatureDatabase(
+        "sfm",
+        "model",
+        {"name": extractor.name, **extractor.conf},
+        images,
+        meta={
+            "source": str(images_dir),
+            "model": str(sfm_dir),
+            "unregistered": sorted(set(names) - {im.name for im in images}),
+        },
+    )
     db.finalize(conf.codebook_size)
     db.save(out)
-    summary = {"mode": "sfm", "images": len(names), "registered": len(images), "points3d": rec.num_points3D(),
-               "seconds": round(time.perf_counter() - started, 2)}
-    log(f"wrote {out}: {len(images)}/{len(names)} images registered, {rec.num_points3D():,} 3D points; "
-        f"model in {sfm_dir}")
+    summary = {
+        "mode": "sfm",
+        "images": len(names),
+        "registered": len(images),
+        "points3d": rec.num_points3D(),
+        "seconds": round(time.perf_counter() - started, 2),
+    }
+    log(
+        f"wrote {out}: {len(images)}/{len(names)} images registered, {rec.num_points3D():,} 3D points; "
+        f"model in {sfm_dir}"
+    )
     return summary
 
 
 def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
     """Our features triangulated with the fixed poses of an existing COLMAP model."""
-    import pycolmap
+    import pycolmap  # pycolmap: heavy  # noqa: PLC0415
 
     started = time.perf_counter()
     model_dir = Path(model_dir)
@@ -320,16 +396,23 @@ def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, l
     index = {n: i for i, n in enumerate(names)}
     covisible: dict[tuple, int] = {}
     for point in reference.points3D.values():
-        imgs = sorted({index[reference.images[e.image_id].name] for e in point.track.elements
-                       if reference.images[e.image_id].name in index})
+        imgs = sorted(
+            {
+                index[reference.images[e.image_id].name]
+                for e in point.track.elements
+                if reference.images[e.image_id].name in index
+            }
+        )
         for a in range(len(imgs)):
             for b in range(a + 1, len(imgs)):
                 covisible[(imgs[a], imgs[b])] = covisible.get((imgs[a], imgs[b]), 0) + 1
     pairs = {p for p, n in covisible.items() if n >= 15}
     if not pairs:
-        pairs = ({(i, j) for i in range(len(names)) for j in range(i + 1, len(names))}
-                 if len(names) <= conf.exhaustive_below else _retrieval_pairs(names, feats, conf.sfm_pairs,
-                                                                               conf.codebook_size))
+        pairs = (
+            {(i, j) for i in range(len(names)) for j in range(i + 1, len(names))}
+            if len(names) <= conf.exhaustive_below
+            else _retrieval_pairs(names, feats, conf.sfm_pairs, conf.codebook_size)
+        )
     with tempfile.TemporaryDirectory(prefix="hps_colmap_") as tmp:
         tmp = Path(tmp)
         with pycolmap.Database.open(str(tmp / "database.db")) as db:
@@ -347,15 +430,31 @@ def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, l
         (tmp / "tri").mkdir()
         options = pycolmap.IncrementalPipelineOptions()
         options.num_threads = conf.threads
-        rec = pycolmap.triangulate_points(reference, str(tmp / "database.db"), str(images_dir), str(tmp / "tri"),
-                                          clear_points=True, options=options, refine_intrinsics=False)
+        rec = pycolmap.triangulate_points(
+            reference,
+            str(tmp / "database.db"),
+            str(images_dir),
+            str(tmp / "tri"),
+            clear_points=True,
+            options=options,
+            refine_intrinsics=False,
+        )
     images = _db_images_from_model(rec, feats, names)
-    db = FeatureDatabase("colmap", "model", {"name": extractor.name, **extractor.conf}, images,
-                         meta={"source": str(images_dir), "model": str(model_dir)})
+    db = FeatureDatabase(
+        "colmap",
+        "model",
+        {"name": extractor.name, **extractor.conf},
+        images,
+        meta={"source": str(images_dir), "model": str(model_dir)},
+    )
     db.finalize(conf.codebook_size)
     db.save(out)
-    summary = {"mode": "colmap", "images": len(images), "points3d": rec.num_points3D(),
-               "seconds": round(time.perf_counter() - started, 2)}
+    summary = {
+        "mode": "colmap",
+        "images": len(images),
+        "points3d": rec.num_points3D(),
+        "seconds": round(time.perf_counter() - started, 2),
+    }
     log(f"wrote {out}: {len(images)} images, {rec.num_points3D():,} triangulated 3D points")
     return summary
 
@@ -376,8 +475,14 @@ def run_capture(capture, log=print) -> Path:
             return out
         map_scan(scan, images, db_dir / "cameras.json", db_dir / "poses.json", out, capture.config.map, log=log)
     else:
-        model = next((p for p in (db_dir / "sparse" / "0", db_dir / "sparse") if (p / "images.bin").exists()
-                      or (p / "images.txt").exists()), None)
+        model = next(
+            (
+                p
+                for p in (db_dir / "sparse" / "0", db_dir / "sparse")
+                if (p / "images.bin").exists() or (p / "images.txt").exists()
+            ),
+            None,
+        )
         if model is None:
             raise InputError(db_dir, "needs cameras.json + poses.json (scan mode) or a COLMAP model in sparse/0")
         inputs = sorted(model.iterdir()) + sorted(images.rglob("*.*"))

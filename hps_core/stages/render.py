@@ -1,6 +1,7 @@
 """``hps render``: a capture's motion as an MP4 (follow view, or the split screen with the
 real head-camera frames), drawn by the installed renderer
 (:mod:`hps_core.render.renderer`; Blender's Workbench by default)."""
+
 from __future__ import annotations
 
 import os
@@ -10,8 +11,13 @@ from hps_core.outputs import render_output
 from hps_core.render.renderer import Renderer, find_renderer
 
 
-def render_video(capture_dir: str | os.PathLike, out_mp4: str | os.PathLike | None = None, source: str = "fit",
-                 renderer: Renderer | None = None, **options) -> Path:
+def render_video(
+    capture_dir: str | os.PathLike,
+    out_mp4: str | os.PathLike | None = None,
+    source: str = "fit",
+    renderer: Renderer | None = None,
+    **options,
+) -> Path:
     """The ``source`` motion of ``capture_dir`` rendered to ``out_mp4`` (default
     ``work/render_<source>.mp4``); ``options`` as :meth:`Renderer.capture_video` takes them."""
     renderer = renderer or find_renderer()

@@ -10,18 +10,23 @@ from claps, written to ``work/sync.json``::
 Times are seconds on each stream's own clock: the video file's start for the video,
 the recording's first motion frame for the IMU.
 """
+
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from hps_core.body import load_body_model
 from hps_core.capture import write_atomic
-from hps_core.sync.clap import detect_audio_claps, detect_imu_claps, fit_clock, manual_clap
 from hps_core.config import Config
-from hps_core.errors import InputError
+from hps_core.errors import InputError, read_json
 from hps_core.imu.source import hand_accelerations, load_imu
+from hps_core.media.audio import read_audio
+from hps_core.sync import drift
+from hps_core.sync.clap import detect_audio_claps, detect_imu_claps, fit_clock, manual_clap
 
 
 def _strengths(claps) -> list[float | None]:
@@ -29,7 +34,6 @@ def _strengths(claps) -> list[float | None]:
 
 
 def run_sync(video_path: Path, imu_path: Path, out_path: Path, config: Config, log=print) -> dict:
-    from hps_core.media.audio import read_audio
 
     sync = config.sync
     if sync.video_time >= 0:
@@ -61,17 +65,27 @@ def run_sync(video_path: Path, imu_path: Path, out_path: Path, config: Config, l
     fit = fit_clock(video_claps, imu_claps, video_source=f"{video_path} (audio)", imu_source=f"{imu_path} (hands)")
     result = {
         "mapping": "imu_time = offset_s + scale * video_time",
-        "offset_s": fit.offset_s, "scale": fit.scale, "drift_ms_per_hour": fit.drift_ms_per_hour,
-        "video_claps_s": [c.time_s for c in video_claps], "video_clap_strength_db": _strengths(video_claps),
-        "imu_claps_s": [c.time_s for c in imu_claps], "imu_clap_strength_db": _strengths(imu_claps),
-        "pairs": [list(p) for p in fit.pairs], "residuals_ms": [r * 1000.0 for r in fit.residuals_s],
-        "video": str(video_path), "imu": str(imu_path),
-        "manual": {"video_time": sync.video_time if sync.video_time >= 0 else None,
-                   "imu_frame": sync.imu_frame if sync.imu_frame >= 0 else None},
+        "offset_s": fit.offset_s,
+        "scale": fit.scale,
+        "drift_ms_per_hour": fit.drift_ms_per_hour,
+        "video_claps_s": [c.time_s for c in video_claps],
+        "video_clap_strength_db": _strengths(video_claps),
+        "imu_claps_s": [c.time_s for c in imu_claps],
+        "imu_clap_strength_db": _strengths(imu_claps),
+        "pairs": [list(p) for p in fit.pairs],
+        "residuals_ms": [r * 1000.0 for r in fit.residuals_s],
+        "video": str(video_path),
+        "imu": str(imu_path),
+        "manual": {
+            "video_time": sync.video_time if sync.video_time >= 0 else None,
+            "imu_frame": sync.imu_frame if sync.imu_frame >= 0 else None,
+        },
     }
     write_atomic(out_path, json.dumps(result, indent=2) + "\n")
-    log(f"wrote {out_path}: offset {fit.offset_s:.4f} s, drift {fit.drift_ms_per_hour:.1f} ms/h, "
-        f"{len(fit.pairs)} clap pair(s)")
+    log(
+        f"wrote {out_path}: offset {fit.offset_s:.4f} s, drift {fit.drift_ms_per_hour:.1f} ms/h, "
+        f"{len(fit.pairs)} clap pair(s)"
+    )
     return result
 
 
@@ -79,7 +93,6 @@ def read_hand_accelerations(path: Path):
     """(T,) IMU times and (T, H, 3) hand accelerations (m/s^2, world frame) of a
     hand-acceleration NPZ: ``times_s`` and ``hand_acceleration``, the IMU reduced to what
     the clap sync uses (for recordings whose suit export is elsewhere, and for tests)."""
-    import numpy as np
 
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -100,18 +113,21 @@ def read_hand_accelerations(path: Path):
 def write_drift_report(sync_path: Path, log=print) -> Path:
     """``drift_report.json`` and ``.png`` beside ``sync_path``, from its matched claps
     (:mod:`hps_core.sync.drift`): the drift after a sync on the first clap, and its rate."""
-    from hps_core.sync import drift
-    from hps_core.errors import read_json
 
     data = read_json(sync_path, "sync")
     pairs = data.get("pairs") if isinstance(data, dict) else None
     if not isinstance(pairs, list):
         raise InputError(sync_path, "has no clap pairs (not a sync.json from `hps sync`)")
     report = drift.drift_report(pairs, source=str(sync_path))
-    out, png = drift.write_drift_report(report, Path(sync_path).with_name("drift_report.json"),
-                                        title=f"clock drift over {report.duration_min:.0f} min, {len(pairs)} claps")
-    log(f"wrote {out} and {png.name}: {report.drift_ms_per_hour:.1f} ms/h after a sync on the first clap "
-        f"({report.max_drift_ms:.1f} ms at most, {report.residual_ms:.2f} ms RMS about the line)")
+    out, png = drift.write_drift_report(
+        report,
+        Path(sync_path).with_name("drift_report.json"),
+        title=f"clock drift over {report.duration_min:.0f} min, {len(pairs)} claps",
+    )
+    log(
+        f"wrote {out} and {png.name}: {report.drift_ms_per_hour:.1f} ms/h after a sync on the first clap "
+        f"({report.max_drift_ms:.1f} ms at most, {report.residual_ms:.2f} ms RMS about the line)"
+    )
     return out
 
 

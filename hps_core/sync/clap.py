@@ -17,6 +17,7 @@ master clock), and being the same for every clap it only moves the offset.
 Arrays in, dataclasses out. Reading a video's audio lives in ``hps_core.media.audio``; files
 and the CLI in the sync stage.
 """
+
 from __future__ import annotations
 
 import math
@@ -59,6 +60,7 @@ def manual_clap(time_s: float) -> Clap:
 
 
 # --------------------------------------------------------------------------- shared
+
 
 def _parabolic_offset(y_prev: float, y_mid: float, y_next: float) -> float:
     """Vertex of the parabola through three equally spaced samples, in samples from the
@@ -155,11 +157,11 @@ def _band_hop_energy(samples: np.ndarray, sample_rate: float, hop: int) -> np.nd
     out = np.empty((len(bands), n_hops))
     states = [np.zeros((sos.shape[0], 2)) for sos in bands]
     for start in range(0, n_hops * hop, block):
-        chunk = np.asarray(samples[start:min(start + block, n_hops * hop)], dtype=np.float64)
+        chunk = np.asarray(samples[start : min(start + block, n_hops * hop)], dtype=np.float64)
         h0 = start // hop
         for b, sos in enumerate(bands):
             y, states[b] = signal.sosfilt(sos, chunk, zi=states[b])
-            out[b, h0:h0 + len(chunk) // hop] = (y * y).reshape(-1, hop).mean(axis=1)
+            out[b, h0 : h0 + len(chunk) // hop] = (y * y).reshape(-1, hop).mean(axis=1)
     return out
 
 
@@ -185,7 +187,7 @@ def _audio_onset_envelope(energy: np.ndarray, hop_s: float) -> np.ndarray:
         # of single hops does not inflate the background.
         trailing = ndimage.maximum_filter1d(after, size=pre, origin=(pre - 1) // 2, mode="nearest")
         shift = gap + post
-        before = np.concatenate([np.full(min(shift, k), after[0]), trailing[:max(0, k - shift)]])
+        before = np.concatenate([np.full(min(shift, k), after[0]), trailing[: max(0, k - shift)]])
         before = np.maximum(before, _block_level(after, level_block, AUDIO_LEVEL_BLOCKS, AUDIO_LEVEL_PERCENTILE))
         rises[b] = 10.0 * np.log10(after / before)
     return rises.mean(axis=0)
@@ -246,15 +248,19 @@ def _refine_audio_onset(samples: np.ndarray, sample_rate: float, coarse: int) ->
     # Zero phase, so that the filter delays the attack by nothing.
     power = signal.sosfiltfilt(sos, excerpt) ** 2
     fine = ndimage.uniform_filter1d(power, max(1, int(round(AUDIO_REFINE_FINE_S * sample_rate))), mode="nearest")
-    coarse_e = ndimage.uniform_filter1d(power, max(1, int(round(AUDIO_REFINE_COARSE_S * sample_rate))),
-                                        mode="nearest")
-    onset = _threshold_onset(fine[a:b], coarse_e[a:b], n_background=max(4, (coarse - lo - a) // 2),
-                             quiet=max(2, int(round(AUDIO_REFINE_QUIET_S * sample_rate))))
+    coarse_e = ndimage.uniform_filter1d(power, max(1, int(round(AUDIO_REFINE_COARSE_S * sample_rate))), mode="nearest")
+    onset = _threshold_onset(
+        fine[a:b],
+        coarse_e[a:b],
+        n_background=max(4, (coarse - lo - a) // 2),
+        quiet=max(2, int(round(AUDIO_REFINE_QUIET_S * sample_rate))),
+    )
     return float(coarse) if onset is None else lo + a + onset
 
 
-def detect_audio_claps(samples: np.ndarray, sample_rate: float, min_separation_s: float = 1.0,
-                       threshold: float = AUDIO_THRESHOLD_DB) -> list[Clap]:
+def detect_audio_claps(
+    samples: np.ndarray, sample_rate: float, min_separation_s: float = 1.0, threshold: float = AUDIO_THRESHOLD_DB
+) -> list[Clap]:
     """Claps in a mono audio signal.
 
     samples: (N,) float, any scale; sample i is at time ``i / sample_rate``.
@@ -310,8 +316,12 @@ IMU_MIN_PEAK = 10.0
 IMU_THRESHOLD_DB = 20.0
 
 
-def detect_imu_claps(times_s: np.ndarray, hand_acceleration: np.ndarray, min_separation_s: float = 1.0,
-                     threshold: float = IMU_THRESHOLD_DB) -> list[Clap]:
+def detect_imu_claps(
+    times_s: np.ndarray,
+    hand_acceleration: np.ndarray,
+    min_separation_s: float = 1.0,
+    threshold: float = IMU_THRESHOLD_DB,
+) -> list[Clap]:
     """Claps in the hands' accelerations.
 
     times_s: (T,) increasing, seconds in the IMU clock. hand_acceleration: (T, H, 3) for
@@ -344,8 +354,9 @@ def detect_imu_claps(times_s: np.ndarray, hand_acceleration: np.ndarray, min_sep
     residual = acc - ndimage.median_filter(acc, size=(width, 1, 1), mode="nearest")
     magnitude = np.linalg.norm(residual, axis=2)  # (T, H)
     weakest = magnitude.min(axis=1)
-    noise = np.maximum(_block_level(weakest, max(1, int(round(IMU_LEVEL_BLOCK_S / step))),
-                                           IMU_LEVEL_BLOCKS), IMU_NOISE_FLOOR)
+    noise = np.maximum(
+        _block_level(weakest, max(1, int(round(IMU_LEVEL_BLOCK_S / step))), IMU_LEVEL_BLOCKS), IMU_NOISE_FLOOR
+    )
     snr_db = 20.0 * np.log10(np.maximum(weakest, 1e-12) / noise)
     ok = weakest >= IMU_MIN_PEAK
     if hands == 2:
@@ -353,14 +364,17 @@ def detect_imu_claps(times_s: np.ndarray, hand_acceleration: np.ndarray, min_sep
         # through the body (a footstep, a jump) moves both the same way.
         ok &= np.einsum("ti,ti->t", residual[:, 0], residual[:, 1]) < 0.0
     score = np.where(ok, snr_db, -np.inf)
-    peaks, _ = signal.find_peaks(np.where(np.isfinite(score), score, -1e9), height=threshold,
-                                 distance=max(1, int(round(min_separation_s / step))))
+    peaks, _ = signal.find_peaks(
+        np.where(np.isfinite(score), score, -1e9),
+        height=threshold,
+        distance=max(1, int(round(min_separation_s / step))),
+    )
     total = magnitude.sum(axis=1)
     claps = []
     for p in peaks:
         # The weaker hand picks the sample; both hands' summed spike times it, which is
         # smooth across the peak where the minimum of the two is not.
-        i = p - 1 + int(np.argmax(total[p - 1:p + 2])) if 0 < p < n - 1 else p
+        i = p - 1 + int(np.argmax(total[p - 1 : p + 2])) if 0 < p < n - 1 else p
         t = times_s[i]
         if 0 < i < n - 1:
             frac = _parabolic_offset(total[i - 1], total[i], total[i + 1])
@@ -470,8 +484,14 @@ def _times_and_anchors(claps: list[Clap]) -> tuple[np.ndarray, list[int]]:
     return times, sorted(int(i) for i in strongest)
 
 
-def fit_clock(video_claps: list[Clap], imu_claps: list[Clap], max_offset_s: float | None = None, *,
-              video_source: str = "video audio", imu_source: str = "IMU hands") -> ClockFit:
+def fit_clock(
+    video_claps: list[Clap],
+    imu_claps: list[Clap],
+    max_offset_s: float | None = None,
+    *,
+    video_source: str = "video audio",
+    imu_source: str = "IMU hands",
+) -> ClockFit:
     """Match the claps of the two streams and fit ``imu_time = offset_s + scale * video_time``.
 
     video_claps, imu_claps: the claps of each stream, in its own clock, any order.
@@ -491,18 +511,26 @@ def fit_clock(video_claps: list[Clap], imu_claps: list[Clap], max_offset_s: floa
     """
     by_hand = "or give the clap by hand (--video-time / --imu-frame)"
     if not video_claps:
-        raise SyncError(video_source, "no clap found in the audio (no sharp broadband transient rose above the "
-                                      f"detection threshold); clap loudly near the camera, {by_hand}")
+        raise SyncError(
+            video_source,
+            "no clap found in the audio (no sharp broadband transient rose above the "
+            f"detection threshold); clap loudly near the camera, {by_hand}",
+        )
     if not imu_claps:
-        raise SyncError(imu_source, "no clap found in the hand accelerations (no simultaneous, opposite spike of "
-                                    f"both hands); clap firmly with both hands, {by_hand}")
+        raise SyncError(
+            imu_source,
+            "no clap found in the hand accelerations (no simultaneous, opposite spike of "
+            f"both hands); clap firmly with both hands, {by_hand}",
+        )
     v, v_anchor = _times_and_anchors(video_claps)
     u, u_anchor = _times_and_anchors(imu_claps)
-    anchors = [(i, j) for i in v_anchor for j in u_anchor
-               if max_offset_s is None or abs(u[j] - v[i]) <= max_offset_s]
+    anchors = [(i, j) for i in v_anchor for j in u_anchor if max_offset_s is None or abs(u[j] - v[i]) <= max_offset_s]
     if not anchors:
-        raise SyncError("clap matching", f"no video clap and IMU clap lie within max_offset_s = {max_offset_s} s "
-                                         f"of each other ({len(v)} video, {len(u)} IMU claps)")
+        raise SyncError(
+            "clap matching",
+            f"no video clap and IMU clap lie within max_offset_s = {max_offset_s} s "
+            f"of each other ({len(v)} video, {len(u)} IMU claps)",
+        )
     solutions = []
     for i0, j0 in anchors:
         pairs, offset, scale = _solve_from_anchor(v, u, i0, j0)
@@ -522,24 +550,32 @@ def fit_clock(video_claps: list[Clap], imu_claps: list[Clap], max_offset_s: floa
         if all(abs(sol[1] + sol[2] * mid - (o + k * mid)) > MATCH_TOL_S for _, o, k in distinct):
             distinct.append(sol)
     if len(distinct) > 1 and most == 1 and len(v) > 1 and len(u) > 1:
-        raise SyncError("clap matching",
-                        f"no two claps are spaced alike in both streams ({len(v)} video claps, {len(u)} IMU claps, "
-                        f"none of their intervals agree within {MATCH_TOL_S} s), so no pairing can be trusted; "
-                        f"check that both recordings cover the claps, {by_hand}")
+        raise SyncError(
+            "clap matching",
+            f"no two claps are spaced alike in both streams ({len(v)} video claps, {len(u)} IMU claps, "
+            f"none of their intervals agree within {MATCH_TOL_S} s), so no pairing can be trusted; "
+            f"check that both recordings cover the claps, {by_hand}",
+        )
     if len(distinct) > 1:
         offsets = ", ".join(f"{o + (k - 1) * mid:+.3f} s" for _, o, k in distinct[:4])
-        raise SyncError("clap matching",
-                        f"ambiguous: {len(distinct)} alignments each match {most} of the {len(v)} video and "
-                        f"{len(u)} IMU claps (IMU minus video offsets {offsets}); "
-                        f"bound the offset (max_offset_s), {by_hand}")
+        raise SyncError(
+            "clap matching",
+            f"ambiguous: {len(distinct)} alignments each match {most} of the {len(v)} video and "
+            f"{len(u)} IMU claps (IMU minus video offsets {offsets}); "
+            f"bound the offset (max_offset_s), {by_hand}",
+        )
 
     pairs, _, _ = min(best, key=lambda sol: _rms(v, u, sol))
     ii, jj = np.array(pairs).T
     offset, scale = _fit_line(v[ii], u[jj])
     residuals = u[jj] - (offset + scale * v[ii])
-    return ClockFit(offset_s=float(offset), scale=float(scale), drift_ms_per_hour=float((scale - 1.0) * 3.6e6),
-                    pairs=[(float(v[i]), float(u[j])) for i, j in pairs],
-                    residuals_s=[float(r) for r in residuals])
+    return ClockFit(
+        offset_s=float(offset),
+        scale=float(scale),
+        drift_ms_per_hour=float((scale - 1.0) * 3.6e6),
+        pairs=[(float(v[i]), float(u[j])) for i, j in pairs],
+        residuals_s=[float(r) for r in residuals],
+    )
 
 
 def _rms(v: np.ndarray, u: np.ndarray, solution) -> float:

@@ -7,6 +7,7 @@ the drift after a sync on the first clap is ``d_k = (u_k - v_k) - (u_0 - v_0)``:
 clap lands from where the first clap's offset puts it. A line through the origin,
 ``d = rate * (v - v_0)``, gives the drift rate in ms per hour.
 """
+
 from __future__ import annotations
 
 import io
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hps_core.capture import write_atomic
 from hps_core.errors import InputError
 
 
@@ -38,32 +40,45 @@ def drift_report(pairs, source: str = "clap matching") -> DriftReport:
     ``source``) with fewer than two pairs."""
     pairs = sorted((float(v), float(u)) for v, u in pairs)
     if len(pairs) < 2:
-        raise InputError(source, f"the drift report needs at least two matched claps, found {len(pairs)}: "
-                                 "clap every few minutes through the recording")
+        raise InputError(
+            source,
+            f"the drift report needs at least two matched claps, found {len(pairs)}: "
+            "clap every few minutes through the recording",
+        )
     v, u = np.array(pairs).T
     drift_s = (u - v) - (u[0] - v[0])
     elapsed = v - v[0]
     rate = float(np.dot(elapsed, drift_s) / np.dot(elapsed, elapsed))  # s per s, through the origin
     residual = drift_s - rate * elapsed
-    return DriftReport(video_s=v.tolist(), drift_ms=(1000.0 * drift_s).tolist(),
-                       drift_ms_per_hour=rate * 3.6e6, residual_ms=float(1000.0 * np.sqrt(np.mean(residual ** 2))),
-                       max_drift_ms=float(1000.0 * np.abs(drift_s).max()), duration_min=float(elapsed[-1] / 60.0))
+    return DriftReport(
+        video_s=v.tolist(),
+        drift_ms=(1000.0 * drift_s).tolist(),
+        drift_ms_per_hour=rate * 3.6e6,
+        residual_ms=float(1000.0 * np.sqrt(np.mean(residual**2))),
+        max_drift_ms=float(1000.0 * np.abs(drift_s).max()),
+        duration_min=float(elapsed[-1] / 60.0),
+    )
 
 
 def plot_drift_png(report: DriftReport, title: str = "") -> bytes:
     """A PNG like the supplementary's Figure 2: the drift (ms) at each clap over the
     recording's time (min), and the fitted line."""
-    import matplotlib
+    import matplotlib  # matplotlib: heavy, only to plot  # noqa: PLC0415
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: heavy, only to plot  # noqa: PLC0415
 
     minutes = (np.array(report.video_s) - report.video_s[0]) / 60.0
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
     ax.plot(minutes, report.drift_ms, "o", color="tab:blue", label="claps")
     line = np.array([0.0, max(minutes[-1], 1e-9)])
-    ax.plot(line, line * 60.0 * report.drift_ms_per_hour / 3600.0, "-", color="tab:red",
-            label=f"fit: {report.drift_ms_per_hour:.1f} ms/h")
+    ax.plot(
+        line,
+        line * 60.0 * report.drift_ms_per_hour / 3600.0,
+        "-",
+        color="tab:red",
+        label=f"fit: {report.drift_ms_per_hour:.1f} ms/h",
+    )
     ax.axhline(0.0, color="0.6", lw=0.8)
     ax.set_xlabel("time since the first clap (min)")
     ax.set_ylabel("IMU - video drift (ms)")
@@ -79,7 +94,6 @@ def plot_drift_png(report: DriftReport, title: str = "") -> bytes:
 
 def write_drift_report(report: DriftReport, json_path: Path, title: str = "") -> tuple[Path, Path]:
     """``json_path`` and the PNG beside it (same stem), each written atomically."""
-    from hps_core.capture import write_atomic
 
     json_path = Path(json_path)
     png_path = json_path.with_suffix(".png")

@@ -3,6 +3,7 @@ by inverse mapping: every output pixel is undistorted into a ray, intersected wi
 the board's plane and coloured by the pattern there, supersampled for
 anti-aliasing. No GL, no Blender: the distortion is the camera model's own.
 """
+
 from __future__ import annotations
 
 import functools
@@ -12,8 +13,6 @@ from scipy.spatial.transform import Rotation
 
 from hps_core.calibration.board import board_corners
 from hps_core.geometry.camera import Camera
-
-
 
 
 @functools.lru_cache(maxsize=2)
@@ -26,9 +25,17 @@ def _subpixel_rays(model: str, width: int, height: int, params: tuple, s: int) -
     return rays
 
 
-def render_checkerboard(camera: Camera, rvec: np.ndarray, tvec: np.ndarray, cols: int, rows: int,
-                        square: float, supersample: int = 3, rng: np.random.Generator | None = None,
-                        noise: float = 2.0) -> np.ndarray:
+def render_checkerboard(
+    camera: Camera,
+    rvec: np.ndarray,
+    tvec: np.ndarray,
+    cols: int,
+    rows: int,
+    square: float,
+    supersample: int = 3,
+    rng: np.random.Generator | None = None,
+    noise: float = 2.0,
+) -> np.ndarray:
     """(H, W) uint8 photo of a board with (cols, rows) inner corners and ``square``-metre
     squares, posed by ``rvec``, ``tvec`` (board -> camera, OpenCV convention), on a grey
     background, with a white margin of one square around the pattern."""
@@ -55,9 +62,16 @@ def render_checkerboard(camera: Camera, rvec: np.ndarray, tvec: np.ndarray, cols
     return np.clip(image, 0, 255).astype(np.uint8)
 
 
-def random_board_poses(camera: Camera, cols: int, rows: int, square: float, count: int,
-                       rng: np.random.Generator, distance=(1.4, 2.6),
-                       max_tilt_deg: float = 40.0) -> list[tuple[np.ndarray, np.ndarray]]:
+def random_board_poses(
+    camera: Camera,
+    cols: int,
+    rows: int,
+    square: float,
+    count: int,
+    rng: np.random.Generator,
+    distance=(1.4, 2.6),
+    max_tilt_deg: float = 40.0,
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """``count`` board poses that keep the whole board in view, tilted up to
     ``max_tilt_deg`` and spread over the image (corners and edges too, where distortion is
     strongest), at ``distance`` times the board's size (in focal lengths of 0.42 width)."""
@@ -75,7 +89,11 @@ def random_board_poses(camera: Camera, cols: int, rows: int, square: float, coun
             continue
         px = camera.project(cam_pts)
         margin = 0.04 * camera.width
-        if (px[:, 0] > margin).all() and (px[:, 0] < camera.width - margin).all() and \
-                (px[:, 1] > margin).all() and (px[:, 1] < camera.height - margin).all():
+        if (
+            (px[:, 0] > margin).all()
+            and (px[:, 0] < camera.width - margin).all()
+            and (px[:, 1] > margin).all()
+            and (px[:, 1] < camera.height - margin).all()
+        ):
             poses.append((rot.as_rotvec(), t))
     return poses

@@ -18,6 +18,7 @@ Files, under ``scene/database/``:
 - ``poses.json``: ``{"<image name>": {"camera": "<camera>", "position": [x, y, z],
   "quaternion": [w, x, y, z]}}``, camera-to-world, OpenCV camera axes, scene frame.
 """
+
 from __future__ import annotations
 
 import json
@@ -28,11 +29,12 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hps_core.capture import write_atomic
 from hps_core.geometry.camera import Camera, pose_from_json, pose_to_json
-from hps_core.capture import atomic_path, write_atomic
-from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
 from hps_core.outputs import log_file
+from hps_core.progress import Progress
 from hps_core.render.renderer import Renderer, find_renderer
+from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
 
 
 def scanner_rig(width: int = 640) -> dict[str, tuple[Camera, np.ndarray]]:
@@ -44,17 +46,22 @@ def scanner_rig(width: int = 640) -> dict[str, tuple[Camera, np.ndarray]]:
     side = int(round(width * 0.75)) // 2 * 2
     ff = side / 2 / np.radians(56)  # equidistant: 56 degrees off-axis at the edges, 79 at the corners
     fisheye = Camera("OPENCV_FISHEYE", side, side, [ff, ff, (side - 1) / 2, (side - 1) / 2, 0.02, -0.01, 0.002, 0.0])
+
     # OpenCV camera axes in the rig frame: z along the view, x right, y down.
     def looking(view, right):
         view, right = np.asarray(view, float), np.asarray(right, float)
         return np.stack([right, np.cross(view, right), view], axis=1)  # columns x, y, z
 
-    return {"front": (front, looking([1, 0, 0], [0, -1, 0])),
-            "left": (fisheye, looking([0, 1, 0], [1, 0, 0])),
-            "right": (fisheye, looking([0, -1, 0], [-1, 0, 0]))}
+    return {
+        "front": (front, looking([1, 0, 0], [0, -1, 0])),
+        "left": (fisheye, looking([0, 1, 0], [1, 0, 0])),
+        "right": (fisheye, looking([0, -1, 0], [-1, 0, 0])),
+    }
 
 
-def scanner_stations(layout, spacing: float = 1.5, height: float = 1.5, seed: int = 0) -> list[tuple[np.ndarray, float]]:
+def scanner_stations(
+    layout, spacing: float = 1.5, height: float = 1.5, seed: int = 0
+) -> list[tuple[np.ndarray, float]]:
     """(position (3,), heading yaw) of each station: a breadth-first walk over the walkable
     grid, keeping cells about ``spacing`` apart, heading towards the next station."""
     grid = layout.grid
@@ -85,13 +92,21 @@ def scanner_stations(layout, spacing: float = 1.5, height: float = 1.5, seed: in
     return stations
 
 
-def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int = 640, spacing: float = 1.5,
-                   max_stations: int | None = None, quality: int = 92, log=print,
-                   renderer: Renderer | None = None) -> dict:
+def write_database(
+    root: Path,
+    mesh_glb: Path,
+    layout,
+    seed: int = 0,
+    width: int = 640,
+    spacing: float = 1.5,
+    max_stations: int | None = None,
+    quality: int = 92,
+    log=print,
+    renderer: Renderer | None = None,
+) -> dict:
     """Render the rig's photos at every station into ``root/scene/database`` with ``renderer``
     (default: :func:`find_renderer`)."""
     renderer = renderer or find_renderer()
-    from hps_core.progress import Progress
 
     root = Path(root)
     db = root / "scene" / "database"
@@ -109,8 +124,14 @@ def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int
             m[:3, :3] = Rotation.from_euler("z", yaw).as_matrix() @ rig_to_cam
             m[:3, 3] = position
             cam_to_world.append(m)
-        views = renderer.pinhole_views(mesh_glb, np.stack(cam_to_world), pinhole.width, pinhole.height, pinhole.f,
-                                       log_path=log_file(root, "synth_blender"))
+        views = renderer.pinhole_views(
+            mesh_glb,
+            np.stack(cam_to_world),
+            pinhole.width,
+            pinhole.height,
+            pinhole.f,
+            log_path=log_file(root, "synth_blender"),
+        )
         bar = Progress(f"synth database ({name}, {camera.model})", total=len(stations), unit="photo", log=log)
         for k, (view, m) in enumerate(zip(views, cam_to_world)):
             image_name = f"{name}_{k:04d}.jpg"
@@ -129,8 +150,10 @@ def write_database(root: Path, mesh_glb: Path, layout, seed: int = 0, width: int
 def load_database_poses(db: Path) -> tuple[dict[str, Camera], dict[str, tuple[str, np.ndarray]]]:
     """cameras by name, and image name -> (camera name, (4, 4) camera-to-world)."""
     db = Path(db)
-    cams = {k: Camera(v["model"], v["width"], v["height"], v["params"])
-            for k, v in json.loads((db / "cameras.json").read_text()).items()}
+    cams = {
+        k: Camera(v["model"], v["width"], v["height"], v["params"])
+        for k, v in json.loads((db / "cameras.json").read_text()).items()
+    }
     poses = {}
     for name, p in json.loads((db / "poses.json").read_text()).items():
         poses[name] = (p["camera"], pose_from_json(p))

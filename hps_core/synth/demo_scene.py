@@ -3,11 +3,14 @@ posed in it so that its contact vertex sets rest on the scene.
 
 Until the end-to-end pipeline lands, this is the product's main job (``make demo``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
 
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J
@@ -26,12 +29,15 @@ class ColouredMesh:
 
 
 def box(name: str, lo, hi, color) -> ColouredMesh:
-    import trimesh
 
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     mesh = trimesh.creation.box(extents=hi - lo)
-    return ColouredMesh(name, np.asarray(mesh.vertices) + (lo + hi) / 2, np.asarray(mesh.faces),
-                        np.tile(np.asarray(color, float), (len(mesh.vertices), 1)))
+    return ColouredMesh(
+        name,
+        np.asarray(mesh.vertices) + (lo + hi) / 2,
+        np.asarray(mesh.faces),
+        np.tile(np.asarray(color, float), (len(mesh.vertices), 1)),
+    )
 
 
 def checker_floor(size: float = 5.0, tiles: int = 10) -> ColouredMesh:
@@ -43,7 +49,7 @@ def checker_floor(size: float = 5.0, tiles: int = 10) -> ColouredMesh:
     verts = np.concatenate([xy, np.zeros(xy.shape[:2] + (1,))], axis=-1).reshape(-1, 3)
     base = 4 * np.arange(len(ij))[:, None]
     faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
-    light = (ij.sum(axis=1) % 2 == 0)
+    light = ij.sum(axis=1) % 2 == 0
     tile_colors = np.where(light[:, None], [0.78, 0.76, 0.72], [0.42, 0.40, 0.38])
     return ColouredMesh("floor", verts, faces, np.repeat(tile_colors, 4, axis=0))
 
@@ -51,7 +57,6 @@ def checker_floor(size: float = 5.0, tiles: int = 10) -> ColouredMesh:
 def seated_pose(rest_joints: np.ndarray) -> np.ndarray:
     """(24, 3): hips flexed 90 degrees, knees bent 90 degrees, hands on the thighs,
     from the rest pose with these (24, 3) joints."""
-    from scipy.spatial.transform import Rotation
 
     pose = np.zeros((24, 3))
     for side, sign in (("left", 1.0), ("right", -1.0)):
@@ -81,16 +86,22 @@ def build_demo_scene(model: BodyModel) -> tuple[list[ColouredMesh], dict]:
     seated -= [0.0, 0.0, seated[sole_ids, 2].min()]
     bench_top = float(seated[hips_ids, 2].min())
     hips_xy = seated[hips_ids, :2]
-    bench = box("bench", [-0.7, hips_xy[:, 1].min() - 0.03, 0.0], [0.7, hips_xy[:, 1].min() + 0.42, bench_top],
-                (0.55, 0.36, 0.20))
+    bench = box(
+        "bench",
+        [-0.7, hips_xy[:, 1].min() - 0.03, 0.0],
+        [0.7, hips_xy[:, 1].min() + 0.42, bench_top],
+        (0.55, 0.36, 0.20),
+    )
     meshes += [bench, ColouredMesh("body_seated", seated, model.faces, np.tile(SKIN, (len(seated), 1)))]
 
     # Standing in a T-pose on a 20 cm step beside the bench.
     step_h = 0.2
     standing = full_mesh(model, tpose_pose(model.rest_joints))
     standing += [1.6, 0.2, step_h - standing[sole_ids, 2].min()]
-    meshes += [box("step", [1.1, -0.2, 0.0], [2.1, 0.6, step_h], (0.45, 0.55, 0.65)),
-               ColouredMesh("body_tpose", standing, model.faces, np.tile(SKIN, (len(standing), 1)))]
+    meshes += [
+        box("step", [1.1, -0.2, 0.0], [2.1, 0.6, step_h], (0.45, 0.55, 0.65)),
+        ColouredMesh("body_tpose", standing, model.faces, np.tile(SKIN, (len(standing), 1))),
+    ]
 
     report = {
         "body_model": model.name,
@@ -105,8 +116,9 @@ def build_demo_scene(model: BodyModel) -> tuple[list[ColouredMesh], dict]:
 
 def merged(meshes: list[ColouredMesh]):
     """One trimesh with vertex colours, for the PLY."""
-    import trimesh
 
-    parts = [trimesh.Trimesh(m.vertices, m.faces, vertex_colors=(np.asarray(m.colors) * 255).astype(np.uint8),
-                             process=False) for m in meshes]
+    parts = [
+        trimesh.Trimesh(m.vertices, m.faces, vertex_colors=(np.asarray(m.colors) * 255).astype(np.uint8), process=False)
+        for m in meshes
+    ]
     return trimesh.util.concatenate(parts)

@@ -21,6 +21,7 @@ Steps (each writes its files atomically; ``scripts/bench_synth.py`` times them):
 8. **kinects** (``kinects=True`` only): three synthetic Azure Kinects around the subject
    (:mod:`hps_core.synth.kinect`): ``sensors/rgbd/`` and ``gt/rgbd.json``, ``gt/rgbd/``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,12 +33,29 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy import signal
 from scipy.spatial.transform import Rotation
 
+from hps_core.body import load_body_model
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import VERTEX_SET_NAMES
 from hps_core.capture import atomic_path, write_atomic
+from hps_core.config import load_config
 from hps_core.errors import InputError
+from hps_core.geometry.camera import gopro_like, pose_to_json
+from hps_core.imu.resample import resample_motion
+from hps_core.io.mvnx import write_mvnx
+from hps_core.io.mvnx_schema import validate_mvnx
 from hps_core.outputs import log_file
+from hps_core.progress import Progress
 from hps_core.render.renderer import Renderer, find_renderer
+from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
+from hps_core.synth.database import write_database
+from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps, write_video
+from hps_core.synth.kinect import write_kinects
+from hps_core.synth.motion import make_motion
+from hps_core.synth.scene import SceneLayout, write_scene
+from hps_core.synth.xsens_export import ImuErrors, export_xsens
 
 
 @dataclass(frozen=True)
@@ -67,8 +85,9 @@ PRESETS = {
     # first localize a frame as well as the paper's 40, 2.3 times as fast; rendering at 0.6
     # of the lens centre's density takes 0.81 of the time of 0.75, with the same accuracy
     # (README, the demo).
-    "demo": SynthPreset(30.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15, render_oversample=0.6,
-                        localize_top_k=10),
+    "demo": SynthPreset(
+        30.0, (640, 360), Fraction(30000, 1001), 0.01, 480, None, 15, render_oversample=0.6, localize_top_k=10
+    ),
     "bench": SynthPreset(180.0, None, Fraction(30, 1), 0.01, 480, None, 15),
 }
 
@@ -87,9 +106,7 @@ def mount_rotation() -> np.ndarray:
 
 def headcam_poses(model, pose: np.ndarray, trans: np.ndarray) -> np.ndarray:
     """(T, 4, 4) camera-to-world poses of the forehead camera over a motion."""
-    import torch
-
-    from hps_core.body.skeleton import JOINT_INDEX as J
+    import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
     with torch.no_grad():
         out = model.forward(torch.as_tensor(pose, dtype=torch.float64), torch.as_tensor(trans, dtype=torch.float64))
@@ -103,7 +120,6 @@ def headcam_poses(model, pose: np.ndarray, trans: np.ndarray) -> np.ndarray:
 
 def clap_sound(rate: int, seconds: float, clap_s: float, rng: np.random.Generator) -> np.ndarray:
     """(N,) room tone with a clap at ``clap_s``: a band-limited burst, 0.3 ms attack, 5 ms decay."""
-    from scipy import signal
 
     n = int(round(seconds * rate))
     t = np.arange(n) / rate - clap_s
@@ -117,27 +133,22 @@ def clap_sound(rate: int, seconds: float, clap_s: float, rng: np.random.Generato
     return (burst + tone).astype(np.float32)
 
 
-def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = True, scan_spacing: float | None = None,
-               drift_ms_per_hour: float | None = None, kinects: bool = False, log=print,
-               renderer: Renderer | None = None) -> dict:
+def synthesize(
+    out: Path,
+    preset: str = "tiny",
+    seed: int = 0,
+    render: bool = True,
+    scan_spacing: float | None = None,
+    drift_ms_per_hour: float | None = None,
+    kinects: bool = False,
+    log=print,
+    renderer: Renderer | None = None,
+) -> dict:
     """Write a synthetic capture into ``out``; returns the seconds each step took.
     ``render=False`` skips the Blender renders (database photos and head-camera video).
     ``kinects=True`` adds three synthetic RGB-D cameras as a last step (their colour is
     rendered, so it needs ``render``). ``renderer`` draws the views (default:
     :func:`find_renderer`, only when ``render``)."""
-    from hps_core.body import load_body_model
-    from hps_core.geometry.camera import gopro_like, pose_to_json
-    from hps_core.config import load_config
-    from hps_core.io.mvnx import write_mvnx
-    from hps_core.io.mvnx_schema import validate_mvnx
-    from hps_core.imu.resample import resample_motion
-    from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
-    from hps_core.synth.database import write_database
-    from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps, write_video
-    from hps_core.synth.motion import make_motion
-    from hps_core.synth.scene import write_scene
-    from hps_core.synth.scene import SceneLayout
-    from hps_core.synth.xsens_export import ImuErrors, export_xsens
 
     if kinects and not render:
         raise InputError("--kinects", "the Kinects' colour is rendered with Blender: it cannot go with --no-render")
@@ -156,9 +167,12 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
         p = dataclasses.replace(p, drift_ms_per_hour=drift_ms_per_hour)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    seeds = {name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-             for k, name in enumerate(("scene", "database", "motion", "imu", "clock", "audio", "calibration",
-                                       *(("kinects",) if kinects else ())))}
+    seeds = {
+        name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+        for k, name in enumerate(
+            ("scene", "database", "motion", "imu", "clock", "audio", "calibration", *(("kinects",) if kinects else ()))
+        )
+    }
     timings: dict[str, float] = {}
     steps = 8 if kinects else 7
 
@@ -177,8 +191,16 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
 
     step("database")
     if render:
-        write_database(out, glb, layout, seed=seeds["database"], width=p.database_width,
-                       max_stations=p.database_stations, log=log, renderer=renderer)
+        write_database(
+            out,
+            glb,
+            layout,
+            seed=seeds["database"],
+            width=p.database_width,
+            max_stations=p.database_stations,
+            log=log,
+            renderer=renderer,
+        )
     done("database")
 
     step("motion")
@@ -197,8 +219,16 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     imu_times = np.arange(int((offset + scale * frame_times[-1]) * imu_rate) + 1) / imu_rate
     video_at_imu = (imu_times - offset) / scale
     res = resample_motion(frame_times, motion.pose, motion.trans, video_at_imu, motion.contacts[:, :4])
-    recording = export_xsens(model, res.pose, res.trans, imu_rate, foot_contacts=res.flags,
-                             clap_times=[offset + scale * clap_video], errors=ImuErrors(), seed=seeds["imu"])
+    recording = export_xsens(
+        model,
+        res.pose,
+        res.trans,
+        imu_rate,
+        foot_contacts=res.flags,
+        clap_times=[offset + scale * clap_video],
+        errors=ImuErrors(),
+        seed=seeds["imu"],
+    )
     mvnx = out / "sensors" / "imu.mvnx"
     mvnx.parent.mkdir(parents=True, exist_ok=True)
     write_mvnx(mvnx, recording, version="4")
@@ -211,13 +241,14 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     if p.video is not None and render:
         pinhole = covering_pinhole(camera, oversample=p.render_oversample)
         maps = distortion_maps(camera, pinhole)
-        from hps_core.progress import Progress
 
-        views = renderer.pinhole_views(glb, cam_poses, pinhole.width, pinhole.height, pinhole.f,
-                                       log_path=log_file(out, "synth_blender"))
+        views = renderer.pinhole_views(
+            glb, cam_poses, pinhole.width, pinhole.height, pinhole.f, log_path=log_file(out, "synth_blender")
+        )
         audio_rate = 48000
         audio = clap_sound(audio_rate, len(cam_poses) / fps, clap_video, np.random.default_rng(seeds["audio"]))
         with Progress("synth headcam", total=len(cam_poses), unit="frame", log=log) as bar:
+
             def frames():
                 for view in views:
                     yield distort(view, maps)
@@ -239,32 +270,52 @@ def synthesize(out: Path, preset: str = "tiny", seed: int = 0, render: bool = Tr
     done("calibration")
 
     step("gt")
-    from hps_core.body.skeleton import VERTEX_SET_NAMES
 
     with atomic_path(out / "gt" / "motion.npz") as tmp:
-        np.savez_compressed(tmp, pose=motion.pose.astype(np.float32), trans=motion.trans.astype(np.float32),
-                            contacts=motion.contacts, frame_times=frame_times, fps=np.float64(fps),
-                            body_model=np.array(model.name), contact_sets=np.array(VERTEX_SET_NAMES),
-                            segments=np.array(json.dumps(motion.segments)))
-    write_atomic(out / "gt" / "headcam_poses.json",
-                 json.dumps({str(k): pose_to_json(m, digits=8) for k, m in enumerate(cam_poses)}) + "\n")
+        np.savez_compressed(
+            tmp,
+            pose=motion.pose.astype(np.float32),
+            trans=motion.trans.astype(np.float32),
+            contacts=motion.contacts,
+            frame_times=frame_times,
+            fps=np.float64(fps),
+            body_model=np.array(model.name),
+            contact_sets=np.array(VERTEX_SET_NAMES),
+            segments=np.array(json.dumps(motion.segments)),
+        )
+    write_atomic(
+        out / "gt" / "headcam_poses.json",
+        json.dumps({str(k): pose_to_json(m, digits=8) for k, m in enumerate(cam_poses)}) + "\n",
+    )
     camera.save(out / "gt" / "camera.json")
-    write_atomic(out / "gt" / "sync.json", json.dumps({
-        "mapping": "imu_time = offset_s + scale * video_time", "offset_s": offset, "scale": scale,
-        "drift_ms_per_hour": p.drift_ms_per_hour, "clap_video_time_s": clap_video,
-        "clap_imu_time_s": offset + scale * clap_video}, indent=2) + "\n")
+    write_atomic(
+        out / "gt" / "sync.json",
+        json.dumps(
+            {
+                "mapping": "imu_time = offset_s + scale * video_time",
+                "offset_s": offset,
+                "scale": scale,
+                "drift_ms_per_hour": p.drift_ms_per_hour,
+                "clap_video_time_s": clap_video,
+                "clap_imu_time_s": offset + scale * clap_video,
+            },
+            indent=2,
+        )
+        + "\n",
+    )
     write_atomic(out / "gt" / "seeds.json", json.dumps({"seed": seed, "preset": preset, **seeds}, indent=2) + "\n")
-    write_atomic(out / "capture.toml", f'# hps synth --preset {preset} --seed {seed}\n[capture]\nfps = {fps!r}\n'
-                                       f'subject = "synthetic-{seed}"\n\n[body]\nmodel = "{model.name}"\n\n'
-                                       '[inputs]\nimu = "sensors/imu.mvnx"\n'
-                                       + ('headcam = "sensors/headcam.mp4"\n' if p.video and render else "")
-                                       + 'calibration = "sensors/calibration"\n'
-                                       + (f"\n[localize]\ntop_k = {p.localize_top_k}\n" if p.localize_top_k else ""))
+    write_atomic(
+        out / "capture.toml",
+        f"# hps synth --preset {preset} --seed {seed}\n[capture]\nfps = {fps!r}\n"
+        f'subject = "synthetic-{seed}"\n\n[body]\nmodel = "{model.name}"\n\n'
+        '[inputs]\nimu = "sensors/imu.mvnx"\n'
+        + ('headcam = "sensors/headcam.mp4"\n' if p.video and render else "")
+        + 'calibration = "sensors/calibration"\n'
+        + (f"\n[localize]\ntop_k = {p.localize_top_k}\n" if p.localize_top_k else ""),
+    )
     done("gt")
 
     if kinects:
-        from hps_core.synth.kinect import write_kinects
-
         step("kinects")
         write_kinects(out, seeds["kinects"], model=model, log=log, renderer=renderer)
         done("kinects")

@@ -8,6 +8,7 @@ the distorted camera at no less than its central sampling density;
 sample the pinhole render (``cv2.remap``). Any model of :mod:`hps_core.geometry.camera` works
 this way, fisheye included, up to a 170-degree field of view.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from hps_core.capture import atomic_path
 from hps_core.geometry.camera import Camera, remap_maps
 
 
@@ -38,9 +40,14 @@ class Pinhole:
 def covering_pinhole(camera: Camera, oversample: float = 1.0, max_side: int = 4096) -> Pinhole:
     """The centred pinhole whose view holds every pixel ray of ``camera``."""
     w, h = camera.width, camera.height
-    border = np.concatenate([
-        np.stack([np.linspace(0, w - 1, 64), np.zeros(64)], 1), np.stack([np.linspace(0, w - 1, 64), np.full(64, h - 1)], 1),
-        np.stack([np.zeros(64), np.linspace(0, h - 1, 64)], 1), np.stack([np.full(64, w - 1), np.linspace(0, h - 1, 64)], 1)])
+    border = np.concatenate(
+        [
+            np.stack([np.linspace(0, w - 1, 64), np.zeros(64)], 1),
+            np.stack([np.linspace(0, w - 1, 64), np.full(64, h - 1)], 1),
+            np.stack([np.zeros(64), np.linspace(0, h - 1, 64)], 1),
+            np.stack([np.full(64, w - 1), np.linspace(0, h - 1, 64)], 1),
+        ]
+    )
     rays = camera.pixel_rays(border)
     if (rays[:, 2] <= np.cos(np.radians(85))).any():
         raise ValueError("the camera sees beyond 170 degrees; a pinhole render cannot cover it")
@@ -64,13 +71,12 @@ def distort(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarra
     return cv2.remap(image, maps[0], maps[1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def write_video(path: Path, frames, fps: Fraction, audio: np.ndarray | None = None, audio_rate: int = 48000,
-                crf: int = 20) -> int:
+def write_video(
+    path: Path, frames, fps: Fraction, audio: np.ndarray | None = None, audio_rate: int = 48000, crf: int = 20
+) -> int:
     """Write (H, W, 3) uint8 RGB ``frames`` (an iterable) as H.264 in an MP4, with an AAC
     mono ``audio`` track (N,) in [-1, 1] starting at time 0. Atomic. Returns the frame count."""
-    import av
-
-    from hps_core.capture import atomic_path
+    import av  # PyAV: heavy  # noqa: PLC0415
 
     count = 0
     with atomic_path(Path(path)) as tmp:
@@ -97,7 +103,7 @@ def write_video(path: Path, frames, fps: Fraction, audio: np.ndarray | None = No
             if audio is not None:
                 samples = np.asarray(audio, dtype=np.float32)
                 for k in range(0, len(samples), 1024):
-                    af = av.AudioFrame.from_ndarray(samples[None, k:k + 1024], format="fltp", layout="mono")
+                    af = av.AudioFrame.from_ndarray(samples[None, k : k + 1024], format="fltp", layout="mono")
                     af.sample_rate, af.pts, af.time_base = audio_rate, k, Fraction(1, audio_rate)
                     out.mux(sound.encode(af))
                 out.mux(sound.encode())

@@ -53,6 +53,7 @@ it is not a flying pixel.
 than the scene (rays of the body's bounding box only), in flat clothing and skin colours
 shaded by the normal.
 """
+
 from __future__ import annotations
 
 import json
@@ -65,12 +66,22 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import trimesh
+from trimesh.ray.ray_pyembree import RayMeshIntersector
+from trimesh.triangles import closest_point
 
-from hps_core.geometry.camera import Camera, look_at
+from hps_core.body import load_body_model
+from hps_core.body.skeleton import JOINT_NAMES
 from hps_core.capture import _current_umask, write_atomic
+from hps_core.config import load_config
 from hps_core.errors import InputError, require_file
+from hps_core.geometry.camera import Camera, look_at
+from hps_core.geometry.scene_io import load_scene
+from hps_core.imu.resample import resample_motion
 from hps_core.outputs import log_file
 from hps_core.render.renderer import Renderer, find_renderer
+from hps_core.synth.headcam import write_video
+from hps_core.synth.scene import SceneLayout
 
 CAMERA_NAMES = ("kinect_0", "kinect_1", "kinect_2")
 FPS = 30.0
@@ -112,6 +123,7 @@ PLACEMENT = {
 
 # --------------------------------------------------------------------------- geometry
 
+
 def sigma_mm(z_m: np.ndarray) -> np.ndarray:
     """The depth noise's standard deviation (mm) at depth ``z_m`` (m), before quantization."""
     z = np.asarray(z_m, dtype=np.float64)
@@ -128,9 +140,21 @@ def make_intrinsics(rng: np.random.Generator) -> tuple[Camera, Camera, np.ndarra
     w, h = DEPTH_SIZE
     fx = DEPTH_F * (1 + rng.uniform(-0.006, 0.006))
     fy = fx * (1 + rng.uniform(-0.001, 0.001))
-    depth = Camera("OPENCV", w, h, [fx, fy, (w - 1) / 2 + rng.uniform(-4, 4), (h - 1) / 2 + rng.uniform(-4, 4),
-                                    rng.uniform(-0.03, -0.01), rng.uniform(0.0, 0.01),
-                                    rng.uniform(-2e-4, 2e-4), rng.uniform(-2e-4, 2e-4)])
+    depth = Camera(
+        "OPENCV",
+        w,
+        h,
+        [
+            fx,
+            fy,
+            (w - 1) / 2 + rng.uniform(-4, 4),
+            (h - 1) / 2 + rng.uniform(-4, 4),
+            rng.uniform(-0.03, -0.01),
+            rng.uniform(0.0, 0.01),
+            rng.uniform(-2e-4, 2e-4),
+            rng.uniform(-2e-4, 2e-4),
+        ],
+    )
     cw, ch = COLOUR_SIZE
     f = COLOUR_F * (1 + rng.uniform(-0.005, 0.005))
     colour = Camera("PINHOLE", cw, ch, [f, f, (cw - 1) / 2, (ch - 1) / 2])
@@ -139,15 +163,19 @@ def make_intrinsics(rng: np.random.Generator) -> tuple[Camera, Camera, np.ndarra
     m[:3, :3] = rot_x(-(TILT_DEG + rng.uniform(-0.3, 0.3)))
     yaw = np.radians(rng.uniform(-0.2, 0.2))
     m[:3, :3] = m[:3, :3] @ np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
-    m[:3, 3] = [-BASELINE_M + rng.uniform(-0.0005, 0.0005), -0.002 + rng.uniform(-0.0005, 0.0005),
-                0.004 + rng.uniform(-0.0005, 0.0005)]
+    m[:3, 3] = [
+        -BASELINE_M + rng.uniform(-0.0005, 0.0005),
+        -0.002 + rng.uniform(-0.0005, 0.0005),
+        0.004 + rng.uniform(-0.0005, 0.0005),
+    ]
     return depth, colour, m
 
 
 def pixel_grid(camera: Camera, step: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(P, 2) pixel centres (every ``step``-th, row-major) and their (P, 3) unit rays."""
-    u, v = np.meshgrid(np.arange(0, camera.width, step, dtype=np.float64),
-                       np.arange(0, camera.height, step, dtype=np.float64))
+    u, v = np.meshgrid(
+        np.arange(0, camera.width, step, dtype=np.float64), np.arange(0, camera.height, step, dtype=np.float64)
+    )
     px = np.stack([u.ravel(), v.ravel()], axis=1)
     return px, camera.pixel_rays(px)
 
@@ -156,8 +184,6 @@ class Caster:
     """Embree ray casting against one triangle mesh: distance along unit rays and the hit face."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import trimesh
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
 
         self.mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
         self.normals = np.asarray(self.mesh.face_normals, np.float64)
@@ -180,16 +206,15 @@ class Caster:
 
 def surface_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
     """(N,) exact distance of (N, 3) points to the nearest triangle of a mesh."""
-    from trimesh.triangles import closest_point
 
     tris = np.asarray(vertices, np.float64)[np.asarray(faces)]
     points = np.asarray(points, np.float64).reshape(-1, 3)
     out = np.full(len(points), np.inf)
     per = max(1, chunk // max(len(tris), 1))
     for s in range(0, len(points), per):
-        p = points[s:s + per]
+        p = points[s : s + per]
         q = closest_point(np.tile(tris, (len(p), 1, 1)), np.repeat(p, len(tris), axis=0))
-        out[s:s + per] = np.linalg.norm(q - np.repeat(p, len(tris), axis=0), axis=1).reshape(len(p), -1).min(axis=1)
+        out[s : s + per] = np.linalg.norm(q - np.repeat(p, len(tris), axis=0), axis=1).reshape(len(p), -1).min(axis=1)
     return out
 
 
@@ -227,7 +252,7 @@ def edge_band(z: np.ndarray) -> np.ndarray:
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             if dy or dx:
-                band |= np.abs(pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] - zz) > NOISE["edge_jump_m"]
+                band |= np.abs(pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] - zz) > NOISE["edge_jump_m"]
     return band
 
 
@@ -249,20 +274,27 @@ def measure(z: np.ndarray, cos_inc: np.ndarray, rng: np.random.Generator) -> tup
 
 # --------------------------------------------------------------------------- inputs
 
-def _load_inputs(root: Path) -> dict:
-    from hps_core.geometry.scene_io import load_scene
-    from hps_core.synth.scene import SceneLayout
 
-    files = {k: root / p for k, p in (("glb", "scene/mesh.glb"), ("scan", "scene/scan.ply"),
-                                      ("motion", "gt/motion.npz"), ("layout", "gt/scene.json"))}
+def _load_inputs(root: Path) -> dict:
+
+    files = {
+        k: root / p
+        for k, p in (
+            ("glb", "scene/mesh.glb"),
+            ("scan", "scene/scan.ply"),
+            ("motion", "gt/motion.npz"),
+            ("layout", "gt/scene.json"),
+        )
+    }
     for path in files.values():
         require_file(path)
     try:
         with np.load(files["motion"], allow_pickle=False) as z:
             motion = {k: z[k] for k in ("pose", "trans", "frame_times", "body_model")}
     except Exception as exc:  # a damaged or foreign npz
-        raise InputError(files["motion"],
-                         f"not a synthetic motion (pose, trans, frame_times, body_model): {exc}") from None
+        raise InputError(
+            files["motion"], f"not a synthetic motion (pose, trans, frame_times, body_model): {exc}"
+        ) from None
     try:
         layout = SceneLayout.from_json(files["layout"].read_text(encoding="utf-8"))
     except Exception as exc:
@@ -272,8 +304,13 @@ def _load_inputs(root: Path) -> dict:
         mesh = loaded.to_mesh() if hasattr(loaded, "to_mesh") else loaded.dump(concatenate=True)
     except Exception as exc:
         raise InputError(files["glb"], f"cannot read the scene mesh: {exc}") from None
-    return {"files": files, "motion": motion, "layout": layout,
-            "scene_vertices": np.asarray(mesh.vertices, np.float64), "scene_faces": np.asarray(mesh.faces, np.int64)}
+    return {
+        "files": files,
+        "motion": motion,
+        "layout": layout,
+        "scene_vertices": np.asarray(mesh.vertices, np.float64),
+        "scene_faces": np.asarray(mesh.faces, np.int64),
+    }
 
 
 def _room_of(layout, xy) -> dict:
@@ -286,8 +323,16 @@ def _room_of(layout, xy) -> dict:
 
 # --------------------------------------------------------------------------- placement
 
-def place_cameras(inputs: dict, scene: Caster, body_frames: np.ndarray, pelvis: np.ndarray, depth_cams: list[Camera],
-                  rng: np.random.Generator, log=print) -> list[dict]:
+
+def place_cameras(
+    inputs: dict,
+    scene: Caster,
+    body_frames: np.ndarray,
+    pelvis: np.ndarray,
+    depth_cams: list[Camera],
+    rng: np.random.Generator,
+    log=print,
+) -> list[dict]:
     """Three depth-camera poses around the body (see the module docstring), from the inputs
     of :func:`_load_inputs`, the (N, V, 3) posed body and (N, 3) pelvis positions over the
     recording: a list of {"depth_to_world", "azimuth_deg", "distance_m", "height_m",
@@ -313,12 +358,18 @@ def place_cameras(inputs: dict, scene: Caster, body_frames: np.ndarray, pelvis: 
             roll = np.radians(rng.uniform(-P["max_roll_deg"], P["max_roll_deg"]))
             a = np.radians(az)
             eye = np.array([target[0] + d * np.cos(a), target[1] + d * np.sin(a), room["floor_z"] + h])
-            cands.append({"bin": b, "azimuth_deg": az % 360.0, "distance_m": d, "height_m": h, "roll_rad": roll,
-                          "eye": eye})
+            cands.append(
+                {"bin": b, "azimuth_deg": az % 360.0, "distance_m": d, "height_m": h, "roll_rad": roll, "eye": eye}
+            )
     margin = P["min_clearance_m"]
     eyes = np.array([c["eye"] for c in cands])
-    inside = ((eyes[:, 0] > x0 + margin) & (eyes[:, 0] < x1 - margin) & (eyes[:, 1] > y0 + margin)
-              & (eyes[:, 1] < y1 - margin) & (eyes[:, 2] < room["ceiling_z"] - margin))
+    inside = (
+        (eyes[:, 0] > x0 + margin)
+        & (eyes[:, 0] < x1 - margin)
+        & (eyes[:, 1] > y0 + margin)
+        & (eyes[:, 1] < y1 - margin)
+        & (eyes[:, 2] < room["ceiling_z"] - margin)
+    )
     clearance = np.full(len(cands), -1.0)
     clearance[inside] = surface_distance(inputs["scene_vertices"], inputs["scene_faces"], eyes[inside])
     step = P["information_grid_step_px"]
@@ -349,8 +400,12 @@ def place_cameras(inputs: dict, scene: Caster, body_frames: np.ndarray, pelvis: 
         inview = 1.0
         for cam in depth_cams:  # which Kinect stands where is decided after the choice: all must do
             u, v = cam.project(local).T
-            inview = min(inview, float(np.mean((local[:, 2] > 0.3) & (u >= 2) & (u <= cam.width - 3)
-                                               & (v >= 2) & (v <= cam.height - 3))))
+            inview = min(
+                inview,
+                float(
+                    np.mean((local[:, 2] > 0.3) & (u >= 2) & (u <= cam.width - 3) & (v >= 2) & (v <= cam.height - 3))
+                ),
+            )
         if inview < P["min_body_in_view"]:
             rejected["in_view"] += 1
             continue
@@ -373,23 +428,37 @@ def place_cameras(inputs: dict, scene: Caster, body_frames: np.ndarray, pelvis: 
             for k in range(j + 1, len(bins)):
                 trio = [best[bins[i]], best[bins[j]], best[bins[k]]]
                 az = [c["azimuth_deg"] for c in trio]
-                if min(_angle_gap(a, b) for n, a in enumerate(az) for b in az[n + 1:]) < P["min_separation_deg"]:
+                if min(_angle_gap(a, b) for n, a in enumerate(az) for b in az[n + 1 :]) < P["min_separation_deg"]:
                     continue
                 lams = [c["min_eigenvalue"] for c in trio]
                 s = (min(lams), sum(lams))
                 if s > score:
                     choice, score = trio, s
-    log(f"kinects: {len(ok)} of {len(cands)} candidate views usable around ({target[0]:.2f}, {target[1]:.2f}) "
-        f"in room {room['id']} (rejected: {', '.join(f'{k} {v}' for k, v in rejected.items())})")
+    log(
+        f"kinects: {len(ok)} of {len(cands)} candidate views usable around ({target[0]:.2f}, {target[1]:.2f}) "
+        f"in room {room['id']} (rejected: {', '.join(f'{k} {v}' for k, v in rejected.items())})"
+    )
     if choice is None:
-        raise InputError(inputs["files"]["layout"],
-                         f"no three free views {P['min_separation_deg']:.0f} degrees apart around the subject at "
-                         f"({target[0]:.2f}, {target[1]:.2f}) in room {room['id']}: try another start time")
+        raise InputError(
+            inputs["files"]["layout"],
+            f"no three free views {P['min_separation_deg']:.0f} degrees apart around the subject at "
+            f"({target[0]:.2f}, {target[1]:.2f}) in room {room['id']}: try another start time",
+        )
     choice.sort(key=lambda c: c["azimuth_deg"])
-    return [{"depth_to_world": c["pose"], "azimuth_deg": float(c["azimuth_deg"]), "distance_m": float(c["distance_m"]),
-             "height_m": float(c["height_m"]), "roll_deg": float(np.degrees(c["roll_rad"])),
-             "clearance_m": c["clearance_m"], "min_eigenvalue": c["min_eigenvalue"], "target": target.tolist(),
-             "room": int(room["id"])} for c in choice]
+    return [
+        {
+            "depth_to_world": c["pose"],
+            "azimuth_deg": float(c["azimuth_deg"]),
+            "distance_m": float(c["distance_m"]),
+            "height_m": float(c["height_m"]),
+            "roll_deg": float(np.degrees(c["roll_rad"])),
+            "clearance_m": c["clearance_m"],
+            "min_eigenvalue": c["min_eigenvalue"],
+            "target": target.tolist(),
+            "room": int(room["id"]),
+        }
+        for c in choice
+    ]
 
 
 def _angle_gap(a: float, b: float) -> float:
@@ -399,11 +468,11 @@ def _angle_gap(a: float, b: float) -> float:
 
 # --------------------------------------------------------------------------- body
 
+
 def _body_colours(model) -> np.ndarray:
     """(F, 3) float RGB in [0, 1] per body face, by the joint that moves its vertices most:
     skin for the head, hands and forearms, a shirt for the torso and upper arms, jeans for
     the legs, shoes for the feet."""
-    from hps_core.body.skeleton import JOINT_NAMES
 
     dominant = model.skin_joints[np.arange(model.num_vertices), np.argmax(model.skin_weights, axis=1)]
     names = np.array(JOINT_NAMES)[dominant]
@@ -411,8 +480,11 @@ def _body_colours(model) -> np.ndarray:
     legs = np.isin(names, ["pelvis", "left_hip", "right_hip", "left_knee", "right_knee"])
     colour[legs] = [0.30, 0.34, 0.48]  # jeans
     colour[np.isin(names, ["left_ankle", "right_ankle", "left_foot", "right_foot"])] = [0.08, 0.08, 0.08]
-    colour[np.isin(names, ["head", "neck", "left_wrist", "right_wrist", "left_hand", "right_hand",
-                           "left_elbow", "right_elbow"])] = [0.86, 0.66, 0.53]
+    colour[
+        np.isin(
+            names, ["head", "neck", "left_wrist", "right_wrist", "left_hand", "right_hand", "left_elbow", "right_elbow"]
+        )
+    ] = [0.86, 0.66, 0.53]
     return colour[np.asarray(model.faces)].mean(axis=1)  # blended across the seams
 
 
@@ -434,6 +506,7 @@ def _bbox_pixels(camera: Camera, local: np.ndarray, pad: int = 3) -> np.ndarray 
 
 
 # --------------------------------------------------------------------------- writing
+
 
 def _publish_dir(tmp: Path, dst: Path) -> None:
     """Rename the finished ``tmp`` folder over ``dst`` (the old one removed afterwards)."""
@@ -458,8 +531,16 @@ def _matrix(m: np.ndarray) -> list:
     return [[float(v) for v in row] for row in np.asarray(m)]
 
 
-def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int = 10, start_s: float | None = None,
-                  model=None, log=print, renderer: Renderer | None = None) -> dict:
+def write_kinects(
+    root: Path,
+    seed: int,
+    seconds: float = 1.0,
+    empty_frames: int = 10,
+    start_s: float | None = None,
+    model=None,
+    log=print,
+    renderer: Renderer | None = None,
+) -> dict:
     """Write three synthetic Kinects' recordings (``sensors/rgbd``) and their ground truth
     (``gt/rgbd.json``, ``gt/rgbd/``) into the synthetic capture ``root``; deterministic per
     ``seed``. ``seconds`` at 30 fps from video time ``start_s`` (None: centred in the capture),
@@ -468,7 +549,6 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
     with the seconds each part took. ``renderer`` draws the empty scene's colour (default:
     :func:`find_renderer`)."""
     renderer = renderer or find_renderer()
-    from hps_core.imu.resample import resample_motion
 
     root = Path(root)
     timings: dict[str, float] = {}
@@ -487,19 +567,20 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
         start_s = round(0.5 * (t0 + t1 - span), 3)
     start_s = float(start_s)
     if start_s < t0 - 1e-9 or start_s + span > t1 + 1e-9:
-        raise InputError(files["motion"], f"the recording {start_s:.3f} to {start_s + span:.3f} s lies outside the "
-                                          f"motion's {t0:.3f} to {t1:.3f} s")
+        raise InputError(
+            files["motion"],
+            f"the recording {start_s:.3f} to {start_s + span:.3f} s lies outside the motion's {t0:.3f} to {t1:.3f} s",
+        )
     times = start_s + np.arange(n_frames) / FPS
     if model is None:
-        from hps_core.body import load_body_model
-        from hps_core.config import load_config
-
         model = load_body_model(load_config(root / "capture.toml").body)
     if str(motion["body_model"]) != model.name:
-        raise InputError(files["motion"], f"the motion is of body model {str(motion['body_model'])!r}, "
-                                          f"not {model.name!r}")
-    res = resample_motion(motion["frame_times"], motion["pose"].astype(np.float64),
-                          motion["trans"].astype(np.float64), times)
+        raise InputError(
+            files["motion"], f"the motion is of body model {str(motion['body_model'])!r}, not {model.name!r}"
+        )
+    res = resample_motion(
+        motion["frame_times"], motion["pose"].astype(np.float64), motion["trans"].astype(np.float64), times
+    )
     _, _, body = model.posed(res.pose, res.trans, np.arange(model.num_vertices))
     body = body.astype(np.float64)
     faces = np.asarray(model.faces, np.int64)
@@ -511,12 +592,15 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
     intr_seed, place_seed, *cam_seeds = ss.spawn(2 + len(CAMERA_NAMES))
     intr_rng = np.random.default_rng(intr_seed)
     intrinsics = [make_intrinsics(intr_rng) for _ in CAMERA_NAMES]
-    placed = place_cameras(inputs, scene, body, res.trans, [d for d, _, _ in intrinsics],
-                           np.random.default_rng(place_seed), log)
+    placed = place_cameras(
+        inputs, scene, body, res.trans, [d for d, _, _ in intrinsics], np.random.default_rng(place_seed), log
+    )
     for name, p in zip(CAMERA_NAMES, placed):
-        log(f"{name}: azimuth {p['azimuth_deg']:.0f} deg, {p['distance_m']:.2f} m away, {p['height_m']:.2f} m high, "
+        log(
+            f"{name}: azimuth {p['azimuth_deg']:.0f} deg, {p['distance_m']:.2f} m away, {p['height_m']:.2f} m high, "
             f"{p['clearance_m']:.2f} m from the nearest surface, ICP information min eigenvalue "
-            f"{p['min_eigenvalue']:.1f}")
+            f"{p['min_eigenvalue']:.1f}"
+        )
     timings["placement"] = time.perf_counter() - t
 
     sensors, gt = root / "sensors", root / "gt"
@@ -526,7 +610,6 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
     tmp_s = Path(tempfile.mkdtemp(prefix=".rgbd.", suffix=".tmp", dir=sensors))
     tmp_g = Path(tempfile.mkdtemp(prefix=".rgbd.", suffix=".tmp", dir=gt))
     face_colours = _body_colours(model)
-    from hps_core.synth.headcam import write_video
 
     rig_cams, gt_cams, counts = {}, {}, {}
     t_frames = 0.0
@@ -536,18 +619,33 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
             rng = np.random.default_rng(cseed)
             d2w = p["depth_to_world"]
             c2w = d2w @ np.linalg.inv(c_from_d)
-            rig_cams[name] = {"depth_camera": dcam.to_json(), "colour_camera": ccam.to_json(),
-                              "colour_from_depth": _matrix(c_from_d)}
-            gt_cams[name] = {"depth_to_world": _matrix(d2w), "colour_to_world": _matrix(c2w),
-                             "placement": {k: v for k, v in p.items() if k != "depth_to_world"}}
+            rig_cams[name] = {
+                "depth_camera": dcam.to_json(),
+                "colour_camera": ccam.to_json(),
+                "colour_from_depth": _matrix(c_from_d),
+            }
+            gt_cams[name] = {
+                "depth_to_world": _matrix(d2w),
+                "colour_to_world": _matrix(c2w),
+                "placement": {k: v for k, v in p.items() if k != "depth_to_world"},
+            }
             out = tmp_s / name
             (out / "depth").mkdir(parents=True)
             (out / "empty" / "depth").mkdir(parents=True)
 
             t = time.perf_counter()
-            background = next(iter(renderer.pinhole_views(files["glb"], c2w[None], ccam.width, ccam.height,
-                                                          float(ccam.params[0]),
-                                                          log_path=log_file(root, "synth_blender"))))
+            background = next(
+                iter(
+                    renderer.pinhole_views(
+                        files["glb"],
+                        c2w[None],
+                        ccam.width,
+                        ccam.height,
+                        float(ccam.params[0]),
+                        log_path=log_file(root, "synth_blender"),
+                    )
+                )
+            )
             _write_png(out / "empty" / "colour.png", cv2.cvtColor(background, cv2.COLOR_RGB2BGR))
             t_render += time.perf_counter() - t
 
@@ -604,16 +702,35 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
             counts[name] = masks.reshape(n_frames, -1).sum(axis=1).tolist()
             np.savez_compressed(tmp_g / f"{name}_body_mask.npz", mask=masks)
             t_frames += time.perf_counter() - t
-            log(f"{name}: {n_frames} frames + {empty_frames} empty, body pixels per frame "
-                f"{min(counts[name])} to {max(counts[name])}")
-        rig = {"format": "hps-rgbd/1", "fps": FPS, "start_time_s": float(start_s), "depth_unit_m": 0.001,
-               "cameras": rig_cams}
+            log(
+                f"{name}: {n_frames} frames + {empty_frames} empty, body pixels per frame "
+                f"{min(counts[name])} to {max(counts[name])}"
+            )
+        rig = {
+            "format": "hps-rgbd/1",
+            "fps": FPS,
+            "start_time_s": float(start_s),
+            "depth_unit_m": 0.001,
+            "cameras": rig_cams,
+        }
         write_atomic(tmp_s / "rig.json", json.dumps(rig, indent=2) + "\n")
         _publish_dir(tmp_s, sensors / "rgbd")
         _publish_dir(tmp_g, gt / "rgbd")
-        write_atomic(gt / "rgbd.json", json.dumps({
-            "cameras": gt_cams, "frame_times_s": [float(v) for v in times], "noise": NOISE,
-            "placement": PLACEMENT, "seed": int(seed), "body_pixels": counts}, indent=1) + "\n")
+        write_atomic(
+            gt / "rgbd.json",
+            json.dumps(
+                {
+                    "cameras": gt_cams,
+                    "frame_times_s": [float(v) for v in times],
+                    "noise": NOISE,
+                    "placement": PLACEMENT,
+                    "seed": int(seed),
+                    "body_pixels": counts,
+                },
+                indent=1,
+            )
+            + "\n",
+        )
     finally:
         for d in (tmp_s, tmp_g):
             if d.exists():
@@ -622,9 +739,16 @@ def write_kinects(root: Path, seed: int, seconds: float = 1.0, empty_frames: int
     timings["frames"] = t_frames
     per = t_frames / (len(CAMERA_NAMES) * n_frames)
     timings["total"] = time.perf_counter() - t_start
-    log(f"kinects: {len(CAMERA_NAMES)} x {n_frames} frames, {per:.3f} s per camera-frame "
-        f"(with the empty scene; Blender renders {t_render:.1f} s), {timings['total']:.1f} s in all")
-    return {"cameras": list(CAMERA_NAMES), "frames": n_frames, "empty_frames": int(empty_frames),
-            "start_time_s": float(start_s), "seconds_per_camera_frame": per, "timings": timings,
-            "placement": {n: {k: v for k, v in p.items() if k != "depth_to_world"}
-                          for n, p in zip(CAMERA_NAMES, placed)}}
+    log(
+        f"kinects: {len(CAMERA_NAMES)} x {n_frames} frames, {per:.3f} s per camera-frame "
+        f"(with the empty scene; Blender renders {t_render:.1f} s), {timings['total']:.1f} s in all"
+    )
+    return {
+        "cameras": list(CAMERA_NAMES),
+        "frames": n_frames,
+        "empty_frames": int(empty_frames),
+        "start_time_s": float(start_s),
+        "seconds_per_camera_frame": per,
+        "timings": timings,
+        "placement": {n: {k: v for k, v in p.items() if k != "depth_to_world"} for n, p in zip(CAMERA_NAMES, placed)},
+    }

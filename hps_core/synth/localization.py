@@ -8,14 +8,19 @@ at all, in runs (motion blur, a blank wall); and some are *wrong*, alone or in s
 harsher than our own localizer on synthetic renders (median 0.2 cm, see the README), so
 that the filter and the fit are exercised.
 """
+
 from __future__ import annotations
 
+import json
+import shutil
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.geometry.camera import pose_to_json
+from hps_core.capture import write_atomic
+from hps_core.geometry.camera import pose_from_json, pose_to_json
 
 
 @dataclass(frozen=True)
@@ -39,12 +44,13 @@ def _runs(n: int, share: float, mean_run: float, rng: np.random.Generator) -> np
     starts = rng.integers(0, n, n_runs)
     lengths = rng.geometric(1.0 / mean_run, n_runs)
     for s, length in zip(starts, lengths):  # a few hundred runs at most
-        mask[s:s + length] = True
+        mask[s : s + length] = True
     return mask
 
 
-def simulate_localization(cam_poses: np.ndarray, seed: int, errors: LocalizationErrors = LocalizationErrors()
-                          ) -> tuple[dict, dict]:
+def simulate_localization(
+    cam_poses: np.ndarray, seed: int, errors: LocalizationErrors = LocalizationErrors()
+) -> tuple[dict, dict]:
     """A localization.json dict ({frame: pose or null}) of the true (F, 4, 4) camera-to-world
     poses, and a report of what was done (which frames are missing and wrong)."""
     rng = np.random.default_rng(seed)
@@ -65,23 +71,23 @@ def simulate_localization(cam_poses: np.ndarray, seed: int, errors: Localization
     angle = np.radians(rng.uniform(*errors.outlier_rotation_deg, (k, 1)))
     out[wrong, :3, :3] = (Rotation.from_rotvec(axis * angle) * Rotation.from_matrix(out[wrong, :3, :3])).as_matrix()
     loc = {str(j): (None if missing[j] else pose_to_json(out[j], digits=6)) for j in range(n)}
-    report = {"frames": n, "missing": int(missing.sum()), "wrong": k, "seed": seed,
-              "errors": {f: getattr(errors, f) for f in errors.__dataclass_fields__}}
+    report = {
+        "frames": n,
+        "missing": int(missing.sum()),
+        "wrong": k,
+        "seed": seed,
+        "errors": {f: getattr(errors, f) for f in errors.__dataclass_fields__},
+    }
     return loc, report
 
 
-def simulate_capture_localization(capture_root, seed: int = 0, errors: LocalizationErrors = LocalizationErrors()
-                                  ) -> dict:
+def simulate_capture_localization(
+    capture_root, seed: int = 0, errors: LocalizationErrors = LocalizationErrors()
+) -> dict:
     """Give a synthetic capture the files a working sync and localizer would have written:
     ``work/sync.json`` (the true clock mapping) and ``work/localization.json`` (simulated
     from ``gt/headcam_poses.json``). Returns the simulation report, also written to
     ``work/localization_simulated.json``."""
-    import json
-    import shutil
-    from pathlib import Path
-
-    from hps_core.geometry.camera import pose_from_json
-    from hps_core.capture import write_atomic
 
     root = Path(capture_root)
     (root / "work").mkdir(parents=True, exist_ok=True)

@@ -26,6 +26,7 @@ Construction, then contact, then IK:
 ``make_motion`` returns :class:`GtMotion`; ``GtMotion.report`` holds the residual
 foot slide and the floor and seat errors the IK left.
 """
+
 from __future__ import annotations
 
 import heapq
@@ -33,16 +34,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
+import torch  # the motion is posed in torch  # noqa: TID253
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from hps_core.body.model import BodyModel
-from hps_core.body.skeleton import JOINT_INDEX as J, NUM_JOINTS, VERTEX_SET_NAMES
-from hps_core.body.tpose import limb_pose
-from hps_core.imu.contacts import posed_vertices
+from hps_core.body.skeleton import JOINT_INDEX as J
+from hps_core.body.skeleton import NUM_JOINTS, VERTEX_SET_NAMES
+from hps_core.body.tpose import limb_pose, tpose_directions
 from hps_core.errors import InputError
-from hps_core.imu.resample import slerp
+from hps_core.imu.contacts import detect_foot_contacts, posed_vertices
+from hps_core.imu.resample import resample_motion, slerp
+from hps_core.synth.demo_scene import seated_pose
+from hps_core.synth.walk_clip import load_walk
 
 FOOT_SETS = VERTEX_SET_NAMES[:4]
 LEG_JOINTS = np.array([J[f"{s}_{n}"] for n in ("hip", "knee", "ankle", "foot") for s in ("left", "right")])
@@ -73,6 +77,7 @@ class GtMotion:
 
 
 # --------------------------------------------------------------------------- rotations
+
 
 def _quat(rotvec: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_quat().reshape(rotvec.shape[:-1] + (4,))
@@ -124,6 +129,7 @@ def _fk(model: BodyModel, pose: np.ndarray, trans: np.ndarray, ids: np.ndarray) 
 
 # --------------------------------------------------------------------------- gait
 
+
 @dataclass
 class Gait:
     """One periodic gait cycle, starting at a left heel strike.
@@ -158,9 +164,6 @@ def load_gait(model: BodyModel, walk: Path | None = None, rate: float = 60.0) ->
     """One clean gait cycle of a walk (a BVH or a walk clip; default: the shipped CMU walk,
     :func:`hps_core.synth.walk_clip.default_walk`), retargeted onto ``model``, resampled to
     ``rate``."""
-    from hps_core.imu.contacts import detect_foot_contacts
-    from hps_core.imu.resample import resample_motion
-    from hps_core.synth.walk_clip import load_walk
 
     rec = load_walk(model, walk)
     bvh_path = rec.path
@@ -181,7 +184,7 @@ def load_gait(model: BodyModel, walk: Path | None = None, rate: float = 60.0) ->
         raise InputError(bvh_path, f"the gait cycle travels only {length:.2f} m; is this a walk?")
     h = heading_of(travel / length)
     inv = _yaw(-h)
-    cyc = pose[a:b + 1].copy()
+    cyc = pose[a : b + 1].copy()
     cyc[:, 0] = (inv * Rotation.from_rotvec(cyc[:, 0])).as_rotvec()
     # Periodic: spread each joint's end-to-start mismatch over the cycle.
     q = _quat(cyc)
@@ -190,11 +193,11 @@ def load_gait(model: BodyModel, walk: Path | None = None, rate: float = 60.0) ->
         r = Rotation.from_quat(q[0, j]) * Rotation.from_quat(q[k, j]).inv()
         corr = Rotation.from_rotvec(np.outer(u, r.as_rotvec()))
         q[:, j] = (corr * Rotation.from_quat(q[:, j])).as_quat()
-    rel = trans[a:b + 1] - trans[a]
+    rel = trans[a : b + 1] - trans[a]
     off = np.zeros((k + 1, 3))
     off[:, :2] = inv.apply(np.c_[rel[:, :2], np.zeros(k + 1)])[:, :2]
     off[:, 1] += u * length  # remove the steady travel along -Y
-    off[:, 2] = trans[a:b + 1, 2]
+    off[:, 2] = trans[a : b + 1, 2]
     off -= np.outer(u, off[k] - off[0])
     off[:, :2] -= off[:, :2].mean(axis=0)
     gait_pose = _rotvec(q[:k])
@@ -210,9 +213,9 @@ def load_gait(model: BodyModel, walk: Path | None = None, rate: float = 60.0) ->
 
 # --------------------------------------------------------------------------- static poses
 
+
 def standing_pose(model: BodyModel) -> np.ndarray:
     """(24, 3): legs straight down, arms hanging a little away from the body."""
-    from hps_core.body.tpose import tpose_directions
 
     d = tpose_directions()
     for s, sign in (("left", 1.0), ("right", -1.0)):
@@ -229,7 +232,6 @@ def seated_pose_for(model: BodyModel, seat_height: float) -> tuple[np.ndarray, f
     set's lowest vertex on it, and the (2,) horizontal offset (heading frame) from
     the hips set's centre to the root.
     """
-    from hps_core.synth.demo_scene import seated_pose
 
     knees = np.radians(np.linspace(20.0, 120.0, 41))
     base = seated_pose(model.rest_joints)
@@ -240,13 +242,14 @@ def seated_pose_for(model: BodyModel, seat_height: float) -> tuple[np.ndarray, f
     hips = model.vertex_sets["hips"]
     soles = np.concatenate([model.vertex_sets[n] for n in FOOT_SETS])
     v = _fk(model, poses, np.zeros((len(knees), 3)), np.concatenate([hips, soles]))
-    hip_low = v[:, :len(hips), 2].min(axis=1)
-    drop = hip_low - v[:, len(hips):, 2].min(axis=1)
+    hip_low = v[:, : len(hips), 2].min(axis=1)
+    drop = hip_low - v[:, len(hips) :, 2].min(axis=1)
     i = int(np.argmin(np.abs(drop - seat_height)))
-    return poses[i], float(-hip_low[i]), -v[i, :len(hips), :2].mean(axis=0)
+    return poses[i], float(-hip_low[i]), -v[i, : len(hips), :2].mean(axis=0)
 
 
 # --------------------------------------------------------------------------- paths
+
 
 class _Grid:
     def __init__(self, grid):
@@ -357,6 +360,7 @@ class _Grid:
 
 # --------------------------------------------------------------------------- building
 
+
 class _Builder:
     """Lays out the raw motion segment by segment, with its construction labels."""
 
@@ -380,8 +384,8 @@ class _Builder:
 
     def _feet(self, v: np.ndarray) -> np.ndarray:
         b = self.bounds
-        left = v[b[0]:b[2], :2].mean(axis=0)
-        right = v[b[2]:b[4], :2].mean(axis=0)
+        left = v[b[0] : b[2], :2].mean(axis=0)
+        right = v[b[2] : b[4], :2].mean(axis=0)
         return np.stack([left, right])
 
     def _emit(self, kind: str, pose, trans, labels, **info) -> None:
@@ -442,8 +446,8 @@ class _Builder:
             pose[sl, hip, 0] -= 0.35 * w
             pose[sl, knee, 0] += 0.7 * w
             pose[sl, ankle, 0] -= 0.25 * w
-            off = (w > 0.05)
-            labels[sl, 2 * side:2 * side + 2] &= ~off[:, None]
+            off = w > 0.05
+            labels[sl, 2 * side : 2 * side + 2] &= ~off[:, None]
         trans = np.zeros((len(u), 3))
         frac = (done + _smoothstep(u - done)) / steps
         trans[:, :2] = self.xy + frac[:, None] * move
@@ -454,8 +458,9 @@ class _Builder:
     def walk_to(self, target, kind: str = "walk") -> None:
         """Turn towards the path, walk it, and stop standing near ``target``."""
         g = self.gait
-        path = self.grid.path(self.xy, self.grid.nearest(target) if not self.grid.walkable_at(
-            np.asarray(target, float)) else target)
+        path = self.grid.path(
+            self.xy, self.grid.nearest(target) if not self.grid.walkable_at(np.asarray(target, float)) else target
+        )
         seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
         s = np.concatenate([[0.0], np.cumsum(seg)])
         total = s[-1]
@@ -491,8 +496,11 @@ class _Builder:
         heading += self.h - h_path0
         floor_s = self.grid.floor(path)
         k = max(1, int(round(0.5 / 0.05)))
-        floor_smooth = np.convolve(np.concatenate([np.repeat(floor_s[:1], k), floor_s, np.repeat(floor_s[-1:], k)]),
-                                   np.ones(2 * k + 1) / (2 * k + 1), mode="valid")
+        floor_smooth = np.convolve(
+            np.concatenate([np.repeat(floor_s[:1], k), floor_s, np.repeat(floor_s[-1:], k)]),
+            np.ones(2 * k + 1) / (2 * k + 1),
+            mode="valid",
+        )
         start_frame = self.frames
 
         # Walking proper: cadence of the recording, stride scaled to a whole number of cycles.
@@ -531,8 +539,12 @@ class _Builder:
         lab_a = np.zeros((m, 5), bool)
         lab_a[:, 3] = True
         lab_a[:, 2] = w < 0.5
-        self._emit("walk", np.concatenate([pose_a, pose_w[:-1]]), np.concatenate([trans_a, trans_w[:-1]]),
-                   np.concatenate([lab_a, lab_w[:-1]]))
+        self._emit(
+            "walk",
+            np.concatenate([pose_a, pose_w[:-1]]),
+            np.concatenate([trans_a, trans_w[:-1]]),
+            np.concatenate([lab_a, lab_w[:-1]]),
+        )
 
         # Stop blend: the last gait frame (a left heel strike) -> standing; the left foot stays.
         he = h[-1]
@@ -554,8 +566,7 @@ class _Builder:
         last = self.segments.pop()
         self.segments.pop()
         info = {"rise": rise} if kind == "stairs" else {}
-        self.segments.append({"kind": kind, "start": start_frame, "end": last["end"], "length_m": float(total),
-                              **info})
+        self.segments.append({"kind": kind, "start": start_frame, "end": last["end"], "length_m": float(total), **info})
 
     def sit(self, seat: dict, seconds: float) -> None:
         """Sit down on ``seat`` from where the subject stands, stay, and stand up again."""
@@ -576,8 +587,14 @@ class _Builder:
         # The pelvis goes back first and down late, and the trunk leans forward on the way.
         wxy = _smoothstep(np.clip(u * 1.3, 0, 1))
         wz = _smoothstep(np.clip(u * 1.2 - 0.2, 0, 1))
-        down_t = np.stack([start[0] + wxy * (seated_trans[0] - start[0]), start[1] + wxy * (seated_trans[1] - start[1]),
-                           start[2] + wz * (seated_trans[2] - start[2])], 1)
+        down_t = np.stack(
+            [
+                start[0] + wxy * (seated_trans[0] - start[0]),
+                start[1] + wxy * (seated_trans[1] - start[1]),
+                start[2] + wz * (seated_trans[2] - start[2]),
+            ],
+            1,
+        )
         down_p = _blend(stand, seated, w)
         lean = 0.45 * np.sin(np.pi * u) ** 2
         lean_rot = Rotation.from_rotvec(np.outer(lean, [1.0, 0.0, 0.0]))
@@ -587,7 +604,7 @@ class _Builder:
         trans = np.concatenate([down_t, np.repeat(seated_trans[None], hold, 0), down_t[::-1][1:], start[None]])
         labels = np.zeros((len(pose), 5), bool)
         labels[:, :4] = True
-        labels[m:m + hold, 4] = True
+        labels[m : m + hold, 4] = True
         self._emit("sit", pose, trans, labels, seat=int(seat["id"]), seated=[self.frames + m, self.frames + m + hold])
 
     def arrays(self):
@@ -595,6 +612,7 @@ class _Builder:
 
 
 # --------------------------------------------------------------------------- contact locking
+
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     d = np.diff(np.r_[0, mask.astype(np.int8), 0])
@@ -608,10 +626,10 @@ def _stair_snap(layout, xy_centre: np.ndarray, half_length: float) -> float:
         (x0, y0), (x1, y1) = st["footprint"]
         ax = 0 if st["direction"][0] else 1
         lat = xy_centre[1 - ax]
-        lo, hi = ((y0, y1) if ax == 0 else (x0, x1))
+        lo, hi = (y0, y1) if ax == 0 else (x0, x1)
         if not (lo - 0.05 <= lat <= hi + 0.05):
             continue
-        a0, a1 = ((x0, x1) if ax == 0 else (y0, y1))
+        a0, a1 = (x0, x1) if ax == 0 else (y0, y1)
         edges = np.linspace(a0, a1, st["steps"])  # the risers' faces along the axis
         c = xy_centre[ax]
         margin = half_length + 0.01
@@ -632,11 +650,19 @@ def _anchors(model, layout, grid: _Grid, pose, trans, labels, seat_top: np.ndarr
     ids = [model.vertex_sets[n] for n in VERTEX_SET_NAMES]
     b = np.cumsum([0] + [len(i) for i in ids])
     v = _fk(model, pose, trans, np.concatenate(ids))
-    cent = np.stack([v[:, b[k]:b[k + 1]].mean(axis=1) for k in range(5)], axis=1)  # (T, 5, 3)
-    low = np.stack([v[:, b[k]:b[k + 1], 2].min(axis=1) for k in range(5)], axis=1)  # (T, 5)
-    foot_c = np.stack([v[:, b[0]:b[2]].mean(axis=1), v[:, b[2]:b[4]].mean(axis=1)], axis=1)
-    foot_half = [0.5 * float(np.linalg.norm(model.rest_vertices[ids[2 * s + 1]].mean(0)[:2]
-                                            - model.rest_vertices[ids[2 * s]].mean(0)[:2])) + 0.04 for s in (0, 1)]
+    cent = np.stack([v[:, b[k] : b[k + 1]].mean(axis=1) for k in range(5)], axis=1)  # (T, 5, 3)
+    low = np.stack([v[:, b[k] : b[k + 1], 2].min(axis=1) for k in range(5)], axis=1)  # (T, 5)
+    foot_c = np.stack([v[:, b[0] : b[2]].mean(axis=1), v[:, b[2] : b[4]].mean(axis=1)], axis=1)
+    foot_half = [
+        0.5
+        * float(
+            np.linalg.norm(
+                model.rest_vertices[ids[2 * s + 1]].mean(0)[:2] - model.rest_vertices[ids[2 * s]].mean(0)[:2]
+            )
+        )
+        + 0.04
+        for s in (0, 1)
+    ]
     anchor = np.zeros((len(pose), 5, 3))
     for side in (0, 1):
         # One stance of a foot (heel or toe down) moves both its sets onto the same tread.
@@ -677,7 +703,7 @@ def _lock_contacts(model: BodyModel, grid: _Grid, pose, trans, labels, anchor, i
     lab = torch.as_tensor(labels)
     anc = torch.as_tensor(anchor, dtype=dt)
     v_raw = _fk(model, pose, trans, all_ids)
-    floor_v = torch.as_tensor(grid.floor(v_raw[:, :b[4], :2]), dtype=dt)  # (T, Nfeet)
+    floor_v = torch.as_tensor(grid.floor(v_raw[:, : b[4], :2]), dtype=dt)  # (T, Nfeet)
     d_rot = torch.zeros((T, len(LEG_JOINTS), 3), dtype=dt, requires_grad=True)
     d_z = torch.zeros((T,), dtype=dt, requires_grad=True)
     opt = torch.optim.Adam([d_rot, d_z], lr=0.02)
@@ -691,7 +717,7 @@ def _lock_contacts(model: BodyModel, grid: _Grid, pose, trans, labels, anchor, i
         v = model.forward(p, tr, all_ids).vertices
         loss = 0.0
         for k in range(5):
-            vk = v[:, b[k]:b[k + 1]]
+            vk = v[:, b[k] : b[k + 1]]
             low = vk[..., 2].min(dim=1).values
             err_z = (low - anc[:, k, 2]) ** 2
             if k < 4:
@@ -699,9 +725,9 @@ def _lock_contacts(model: BodyModel, grid: _Grid, pose, trans, labels, anchor, i
             else:
                 err_xy = torch.zeros_like(err_z)
             loss = loss + (3e4 if k < 4 else 2e5) * ((err_z + err_xy) * fl[:, k]).sum()
-        pen = torch.relu(floor_v - v[:, :b[4], 2])
-        loss = loss + 1e4 * (pen ** 2).sum()
-        loss = loss + 1.0 * (d_rot ** 2).sum() + 10.0 * (d_z ** 2).sum()
+        pen = torch.relu(floor_v - v[:, : b[4], 2])
+        loss = loss + 1e4 * (pen**2).sum()
+        loss = loss + 1.0 * (d_rot**2).sum() + 10.0 * (d_z**2).sum()
         if T > 1:
             loss = loss + 10.0 * ((d_rot[1:] - d_rot[:-1]) ** 2).sum() + 2e3 * ((d_z[1:] - d_z[:-1]) ** 2).sum()
         return loss / T, p, tr
@@ -710,7 +736,7 @@ def _lock_contacts(model: BodyModel, grid: _Grid, pose, trans, labels, anchor, i
         if it and it % 25 == 0:
             with torch.no_grad():
                 _, p, tr = objective()
-                v_now = model.forward(p, tr, all_ids[:b[4]]).vertices.numpy()
+                v_now = model.forward(p, tr, all_ids[: b[4]]).vertices.numpy()
             floor_v.copy_(torch.as_tensor(grid.floor(v_now[..., :2]), dtype=dt))
         if it in (int(iters * 0.5), int(iters * 0.8)):
             for g in opt.param_groups:
@@ -734,7 +760,7 @@ def contact_report(model: BodyModel, layout, motion: GtMotion) -> dict:
     v = _fk(model, motion.pose, motion.trans, np.concatenate(ids))
     gaps, speeds = [], []
     for k in range(4):
-        vk = v[:, b[k]:b[k + 1]]
+        vk = v[:, b[k] : b[k + 1]]
         c = vk.mean(axis=1)
         on = motion.contacts[:, k]
         gaps.append((vk[..., 2].min(axis=1) - grid.floor(c[:, :2]))[on])
@@ -742,10 +768,12 @@ def contact_report(model: BodyModel, layout, motion: GtMotion) -> dict:
         both = on[1:] & on[:-1]
         speeds.append(sp[both])
     gaps, speeds = np.concatenate(gaps), np.concatenate(speeds)
-    out = {"floor_gap_abs_mean_m": float(np.abs(gaps).mean()) if len(gaps) else 0.0,
-           "floor_gap_abs_max_m": float(np.abs(gaps).max()) if len(gaps) else 0.0,
-           "foot_slide_mean_m_s": float(speeds.mean()) if len(speeds) else 0.0,
-           "foot_slide_p95_m_s": float(np.percentile(speeds, 95)) if len(speeds) else 0.0}
+    out = {
+        "floor_gap_abs_mean_m": float(np.abs(gaps).mean()) if len(gaps) else 0.0,
+        "floor_gap_abs_max_m": float(np.abs(gaps).max()) if len(gaps) else 0.0,
+        "foot_slide_mean_m_s": float(speeds.mean()) if len(speeds) else 0.0,
+        "foot_slide_p95_m_s": float(np.percentile(speeds, 95)) if len(speeds) else 0.0,
+    }
     seated = motion.contacts[:, 4]
     if seated.any():
         seat_top = np.zeros(len(seated))
@@ -753,12 +781,13 @@ def contact_report(model: BodyModel, layout, motion: GtMotion) -> dict:
             if sg["kind"] == "sit":
                 a, e = sg["seated"]
                 seat_top[a:e] = next(s for s in layout.seats if s["id"] == sg["seat"])["top_centre"][2]
-        low = v[:, b[4]:b[5], 2].min(axis=1)
+        low = v[:, b[4] : b[5], 2].min(axis=1)
         out["seat_gap_abs_max_m"] = float(np.abs(low - seat_top)[seated].max())
     return out
 
 
 # --------------------------------------------------------------------------- plan
+
 
 def _room_of(layout, xy) -> int | None:
     for r in layout.rooms:
@@ -795,8 +824,15 @@ def _pre_sit_spot(b: _Builder, seat: dict) -> np.ndarray:
     return spot if b.grid.walkable_at(spot) else b.grid.nearest(spot)
 
 
-def make_motion(model: BodyModel, layout, seconds: float, seed: int, fps: float = 30.0,
-                walk: Path | None = None, ik_iters: int = 400) -> GtMotion:
+def make_motion(
+    model: BodyModel,
+    layout,
+    seconds: float,
+    seed: int,
+    fps: float = 30.0,
+    walk: Path | None = None,
+    ik_iters: int = 400,
+) -> GtMotion:
     """The subject's motion through ``layout`` (a :class:`~hps_core.synth.scene.SceneLayout`)
     for ``seconds`` at ``fps``: stand, walk to a seat, turn and sit, stand up, walk into
     another room, up the stairs to the landing and back down, stand; repeated to length.
@@ -809,16 +845,21 @@ def make_motion(model: BodyModel, layout, seconds: float, seed: int, fps: float 
     n_target = int(round(seconds * fps))
     room = int(rng.integers(len(layout.rooms)))
     first_seat = layout.seats[int(rng.integers(len(layout.seats)))]
-    b.start(_random_spot(rng, b.grid, layout, room, avoid=first_seat["approach"], min_dist=2.0),
-            float(rng.uniform(-np.pi, np.pi)))
+    b.start(
+        _random_spot(rng, b.grid, layout, room, avoid=first_seat["approach"], min_dist=2.0),
+        float(rng.uniform(-np.pi, np.pi)),
+    )
     b.standing(rng.uniform(1.0, 2.0))
     seat_order = [first_seat["id"]] + [i for i in rng.permutation(len(layout.seats)) if i != first_seat["id"]]
     rounds = 0
     while b.frames < n_target and rounds < 20:
         rounds += 1
         here = _room_of(layout, b.xy)
-        seats = seat_order if rounds == 1 else sorted(
-            seat_order, key=lambda i: (layout.seats[i]["room"] != here, seat_order.index(i)))
+        seats = (
+            seat_order
+            if rounds == 1
+            else sorted(seat_order, key=lambda i: (layout.seats[i]["room"] != here, seat_order.index(i)))
+        )
         seat = layout.seats[seats[0]]
         seat_order.remove(seats[0])
         seat_order.append(seats[0])
@@ -875,5 +916,13 @@ def make_motion(model: BodyModel, layout, seconds: float, seed: int, fps: float 
     return motion
 
 
-__all__ = ["GtMotion", "Gait", "load_gait", "make_motion", "standing_pose", "seated_pose_for", "contact_report",
-           "heading_of"]
+__all__ = [
+    "GtMotion",
+    "Gait",
+    "load_gait",
+    "make_motion",
+    "standing_pose",
+    "seated_pose_for",
+    "contact_report",
+    "heading_of",
+]

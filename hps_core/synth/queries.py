@@ -5,6 +5,7 @@ rendered from the scene mesh through a GoPro-like lens (:func:`hps_core.geometry
 Files: ``<out>/images/<key>.png``, ``<out>/query_poses.json`` (HPS format: key ->
 camera-to-world pose) and ``<out>/query_camera.json``.
 """
+
 from __future__ import annotations
 
 import json
@@ -14,24 +15,32 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hps_core.capture import write_atomic
 from hps_core.geometry.camera import Camera, gopro_like, look_at, pose_from_json, pose_to_json
+from hps_core.geometry.pose_error import pose_errors
 from hps_core.outputs import log_file
 from hps_core.render.renderer import Renderer, find_renderer
+from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
 
 
-def write_queries(capture: Path, out: Path, keys: list[str], poses: np.ndarray, camera: Camera,
-                  renderer: Renderer | None = None) -> None:
+def write_queries(
+    capture: Path, out: Path, keys: list[str], poses: np.ndarray, camera: Camera, renderer: Renderer | None = None
+) -> None:
     """Render (N, 4, 4) camera-to-world ``poses`` of ``camera`` into ``out`` with ``renderer``
     (default: :func:`find_renderer`)."""
     renderer = renderer or find_renderer()
-    from hps_core.capture import write_atomic
-    from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
 
     pinhole = covering_pinhole(camera)
     maps = distortion_maps(camera, pinhole)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    views = renderer.pinhole_views(Path(capture) / "scene" / "mesh.glb", poses, pinhole.width, pinhole.height,
-                                   pinhole.f, log_path=log_file(capture, "synth_blender"))
+    views = renderer.pinhole_views(
+        Path(capture) / "scene" / "mesh.glb",
+        poses,
+        pinhole.width,
+        pinhole.height,
+        pinhole.f,
+        log_path=log_file(capture, "synth_blender"),
+    )
     for key, view in zip(keys, views):
         ok, png = cv2.imencode(".png", cv2.cvtColor(distort(view, maps), cv2.COLOR_RGB2BGR))
         write_atomic(out / "images" / f"{key}.png", png.tobytes())
@@ -43,8 +52,13 @@ def headcam_queries(capture: Path, out: Path, every: int, width: int) -> list[st
     """Every ``every``-th frame of the capture's true head-camera path, at ``width`` x 9/16 width."""
     gt = json.loads((Path(capture) / "gt" / "headcam_poses.json").read_text())
     keys = [k for k in gt if int(k) % every == 0]
-    write_queries(capture, Path(out), [f"{int(k):06d}" for k in keys], np.stack([pose_from_json(gt[k]) for k in keys]),
-                  gopro_like(width, width * 9 // 16 // 2 * 2))
+    write_queries(
+        capture,
+        Path(out),
+        [f"{int(k):06d}" for k in keys],
+        np.stack([pose_from_json(gt[k]) for k in keys]),
+        gopro_like(width, width * 9 // 16 // 2 * 2),
+    )
     return keys
 
 
@@ -72,13 +86,14 @@ def near_database_queries(capture: Path, out: Path, count: int, width: int = 320
 def frame_errors(localization: dict, reference: dict) -> tuple[list[str], np.ndarray, np.ndarray]:
     """The keys of the reference frames that were localized, and their (N,) position and (N,)
     rotation (degrees) errors."""
-    from hps_core.geometry.pose_error import pose_errors
 
     found = [k for k in reference if localization.get(k) is not None]
     if not found:
         return found, np.zeros(0), np.zeros(0)
-    dp, dr = pose_errors(np.stack([pose_from_json(localization[k]) for k in found]),
-                         np.stack([pose_from_json(reference[k]) for k in found]))
+    dp, dr = pose_errors(
+        np.stack([pose_from_json(localization[k]) for k in found]),
+        np.stack([pose_from_json(reference[k]) for k in found]),
+    )
     return found, dp, dr
 
 
@@ -88,15 +103,20 @@ def localization_errors(localization: dict, reference: dict) -> dict:
     found, dp, dr = frame_errors(localization, reference)
     out = {"frames": len(keys), "localized": len(found), "localized_fraction": len(found) / max(len(keys), 1)}
     if found:
-        out.update(position_median_m=float(np.median(dp)), position_p90_m=float(np.percentile(dp, 90)),
-                   rotation_median_deg=float(np.median(dr)), rotation_p90_deg=float(np.percentile(dr, 90)),
-                   # localized, but somewhere else: what the fit's outlier filter has to catch
-                   wrong=int(((dp > 0.5) | (dr > 5.0)).sum()))
+        out.update(
+            position_median_m=float(np.median(dp)),
+            position_p90_m=float(np.percentile(dp, 90)),
+            rotation_median_deg=float(np.median(dr)),
+            rotation_p90_deg=float(np.percentile(dr, 90)),
+            # localized, but somewhere else: what the fit's outlier filter has to catch
+            wrong=int(((dp > 0.5) | (dr > 5.0)).sum()),
+        )
     return out
 
 
-def orbit_views(capture: Path, out: Path, count: int, radius: float = 1.2, phase: float = 0.0,
-                width: int = 320) -> list[str]:
+def orbit_views(
+    capture: Path, out: Path, count: int, radius: float = 1.2, phase: float = 0.0, width: int = 320
+) -> list[str]:
     """``count`` pinhole photos from a circle of ``radius`` around the first room's centre at
     1.5 m, each looking across the room (inwards, 17 degrees off the centre, 11 down): an
     SfM-friendly set with wide baselines. ``phase`` (in steps) shifts the circle's start."""
@@ -111,6 +131,7 @@ def orbit_views(capture: Path, out: Path, count: int, radius: float = 1.2, phase
     height = width * 3 // 4
     f = 0.625 * width
     keys = [f"view_{k:03d}" for k in range(count)]
-    write_queries(capture, Path(out), keys, poses, Camera("PINHOLE", width, height, [f, f, (width - 1) / 2,
-                                                                                    (height - 1) / 2]))
+    write_queries(
+        capture, Path(out), keys, poses, Camera("PINHOLE", width, height, [f, f, (width - 1) / 2, (height - 1) / 2])
+    )
     return keys

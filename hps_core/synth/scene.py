@@ -58,13 +58,21 @@ are connected when both are walkable and their floor heights differ by at most
 ``max_step``; only the connected component that joins the rooms is kept, so every
 walkable cell is reachable from every other (stairs included).
 """
+
 from __future__ import annotations
 
+import colorsys
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
+import trimesh
+from PIL import Image
+from scipy.ndimage import distance_transform_edt
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from hps_core.capture import atomic_path, write_atomic
 from hps_core.geometry.scene_io import export_glb
@@ -97,16 +105,31 @@ class SceneParams:
 
 
 PRESETS: dict[str, SceneParams] = {
-    "tiny": SceneParams(grids=((1, 2), (2, 1)), room_size=(4.0, 5.5), ceiling=(2.8, 3.0),
-                        seats_per_room=(1, 2), stairs=1),
-    "demo": SceneParams(grids=((1, 3), (3, 1), (2, 2)), room_size=(4.5, 6.5), ceiling=(2.8, 3.1),
-                        seats_per_room=(2, 3), stairs=1, extra_door_prob=0.5),
-    "bench": SceneParams(grids=((2, 2), (2, 3), (3, 2)), room_size=(5.0, 8.0), ceiling=(2.8, 3.2),
-                         seats_per_room=(2, 4), stairs=2, posters_per_room=(2, 3), extra_door_prob=1.0),
+    "tiny": SceneParams(
+        grids=((1, 2), (2, 1)), room_size=(4.0, 5.5), ceiling=(2.8, 3.0), seats_per_room=(1, 2), stairs=1
+    ),
+    "demo": SceneParams(
+        grids=((1, 3), (3, 1), (2, 2)),
+        room_size=(4.5, 6.5),
+        ceiling=(2.8, 3.1),
+        seats_per_room=(2, 3),
+        stairs=1,
+        extra_door_prob=0.5,
+    ),
+    "bench": SceneParams(
+        grids=((2, 2), (2, 3), (3, 2)),
+        room_size=(5.0, 8.0),
+        ceiling=(2.8, 3.2),
+        seats_per_room=(2, 4),
+        stairs=2,
+        posters_per_room=(2, 3),
+        extra_door_prob=1.0,
+    ),
 }
 
 
 # --------------------------------------------------------------------------- layout
+
 
 @dataclass
 class WalkableGrid:
@@ -126,21 +149,27 @@ class WalkableGrid:
 
     def index(self, xy) -> tuple[int, int]:
         """(iy, ix) of the cell that holds point ``xy``."""
-        return (int(np.floor((xy[1] - self.origin[1]) / self.cell)),
-                int(np.floor((xy[0] - self.origin[0]) / self.cell)))
+        return (
+            int(np.floor((xy[1] - self.origin[1]) / self.cell)),
+            int(np.floor((xy[0] - self.origin[0]) / self.cell)),
+        )
 
     def to_dict(self) -> dict:
-        return {"cell": self.cell, "origin": list(self.origin), "shape": list(self.walkable.shape),
-                "clearance": self.clearance, "max_step": self.max_step,
-                "walkable": ["".join("1" if v else "0" for v in row) for row in self.walkable],
-                "floor_z": [[None if np.isnan(v) else float(v) for v in row] for row in self.floor_z]}
+        return {
+            "cell": self.cell,
+            "origin": list(self.origin),
+            "shape": list(self.walkable.shape),
+            "clearance": self.clearance,
+            "max_step": self.max_step,
+            "walkable": ["".join("1" if v else "0" for v in row) for row in self.walkable],
+            "floor_z": [[None if np.isnan(v) else float(v) for v in row] for row in self.floor_z],
+        }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "WalkableGrid":
+    def from_dict(cls, d: dict) -> WalkableGrid:
         walkable = np.array([[c == "1" for c in row] for row in d["walkable"]], dtype=bool).reshape(d["shape"])
         floor_z = np.array([[np.nan if v is None else v for v in row] for row in d["floor_z"]], float)
-        return cls(d["cell"], tuple(d["origin"]), walkable, floor_z.reshape(d["shape"]), d["clearance"],
-                   d["max_step"])
+        return cls(d["cell"], tuple(d["origin"]), walkable, floor_z.reshape(d["shape"]), d["clearance"], d["max_step"])
 
 
 @dataclass
@@ -167,7 +196,7 @@ class SceneLayout:
         return json.dumps(self.to_dict(), indent=1, sort_keys=True)
 
     @classmethod
-    def from_json(cls, text: str) -> "SceneLayout":
+    def from_json(cls, text: str) -> SceneLayout:
         d = json.loads(text)
         d.pop("frame", None)
         grid = d.pop("grid")
@@ -229,8 +258,16 @@ def _doorways(rng, params, rows, cols, xs, ys, rooms) -> list[dict]:
         along = _q(rng.uniform(lo + 0.35 + width / 2, hi - 0.35 - width / 2))
         wall = xs[c1] if ax == 0 else ys[r1]
         centre = [wall, along] if ax == 0 else [along, wall]
-        doors.append({"id": len(doors), "rooms": [a, b], "centre": [_q(centre[0]), _q(centre[1]), 0.0],
-                      "width": width, "height": height, "normal": [1.0, 0.0] if ax == 0 else [0.0, 1.0]})
+        doors.append(
+            {
+                "id": len(doors),
+                "rooms": [a, b],
+                "centre": [_q(centre[0]), _q(centre[1]), 0.0],
+                "width": width,
+                "height": height,
+                "normal": [1.0, 0.0] if ax == 0 else [0.0, 1.0],
+            }
+        )
     return doors
 
 
@@ -262,7 +299,7 @@ class _Raster:
     def coarse(self, a: np.ndarray) -> np.ndarray:
         """Sample a fine array at the coarse cell centres (which are fine cell centres: sub is odd)."""
         k = self.sub // 2
-        return a[k::self.sub, k::self.sub]
+        return a[k :: self.sub, k :: self.sub]
 
 
 def _seat_footprint(seat: dict) -> tuple[list, list, float]:
@@ -302,7 +339,7 @@ def _treads(st: dict) -> list[list]:
     d = st["direction"]
     ax = 0 if d[0] else 1
     sg = d[ax]
-    a0, a1 = ((x0, x1) if ax == 0 else (y0, y1))
+    a0, a1 = (x0, x1) if ax == 0 else (y0, y1)
     start = a0 if sg > 0 else a1
     lat = (y0, y1) if ax == 0 else (x0, x1)
     n = st["steps"] - 1
@@ -311,14 +348,14 @@ def _treads(st: dict) -> list[list]:
 
 def walkable_components(walkable: np.ndarray, floor_z: np.ndarray, max_step: float = MAX_STEP) -> np.ndarray:
     """(ny, nx) int labels of the connected walkable regions (4-neighbours, |dz| <= max_step); -1 elsewhere."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
 
     ny, nx = walkable.shape
     ids = np.arange(ny * nx).reshape(ny, nx)
     pairs = []
-    for sl_a, sl_b in (((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
-                       ((slice(0, -1), slice(None)), (slice(1, None), slice(None)))):
+    for sl_a, sl_b in (
+        ((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+        ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
+    ):
         ok = walkable[sl_a] & walkable[sl_b] & (np.abs(floor_z[sl_a] - floor_z[sl_b]) <= max_step + 1e-6)
         pairs.append(np.stack([ids[sl_a][ok], ids[sl_b][ok]], axis=1))
     pairs = np.concatenate(pairs)
@@ -328,7 +365,6 @@ def walkable_components(walkable: np.ndarray, floor_z: np.ndarray, max_step: flo
 
 
 def _walkable_grid(layout: SceneLayout, params: SceneParams, R: _Raster) -> WalkableGrid:
-    from scipy.ndimage import distance_transform_edt
 
     z, free = _heights_and_free(layout, R)
     r = params.clearance
@@ -377,9 +413,19 @@ def _place_stair(rng, params, room: dict, reserved: np.ndarray, R: _Raster) -> d
         d = [0.0, 0.0]
         d[ax] = sg
         top = _q(n * rise)
-        return {"room": room["id"], "footprint": footprint, "direction": d, "width": width, "rise": rise,
-                "going": going, "steps": n, "bottom_z": 0.0, "top_z": top,
-                "landing": {"box": landing, "z": top}, "_reserve": mask}
+        return {
+            "room": room["id"],
+            "footprint": footprint,
+            "direction": d,
+            "width": width,
+            "rise": rise,
+            "going": going,
+            "steps": n,
+            "bottom_z": 0.0,
+            "top_z": top,
+            "landing": {"box": landing, "z": top},
+            "_reserve": mask,
+        }
     return None
 
 
@@ -415,9 +461,17 @@ def _place_seat(rng, params, room: dict, kind: str, reserved: np.ndarray, R: _Ra
         if (keep & reserved).any():
             continue
         approach = np.asarray(c) + facing * (depth / 2 + 0.35)
-        return {"kind": kind, "room": room["id"], "top_centre": [c[0], c[1], height], "height": height,
-                "size": [width, depth], "yaw": yaw, "facing": [round(float(f), 6) for f in facing],
-                "approach": [_q(approach[0]), _q(approach[1])], "_reserve": keep}
+        return {
+            "kind": kind,
+            "room": room["id"],
+            "top_centre": [c[0], c[1], height],
+            "height": height,
+            "size": [width, depth],
+            "yaw": yaw,
+            "facing": [round(float(f), 6) for f in facing],
+            "approach": [_q(approach[0]), _q(approach[1])],
+            "_reserve": keep,
+        }
     return None
 
 
@@ -440,24 +494,36 @@ def _place_posters(rng, params, layout: SceneLayout) -> list[dict]:
                 continue
             a = _q(rng.uniform(lo_al + 0.2 + w / 2, hi_al - 0.2 - w / 2))
             span = (a - w / 2 - 0.1, a + w / 2 + 0.1)
-            if any(s0 < span[1] and span[0] < s1 for s0, s1, _ in doors) or \
-                    any(s0 < span[1] and span[0] < s1 for s0, s1 in taken.get(k, [])):
+            if any(s0 < span[1] and span[0] < s1 for s0, s1, _ in doors) or any(
+                s0 < span[1] and span[0] < s1 for s0, s1 in taken.get(k, [])
+            ):
                 continue
             taken.setdefault(k, []).append(span)
             # Above any landing (at most 0.8 m) and below the ceiling.
             zc = _q(min(rng.uniform(1.4, 1.7), room["ceiling_z"] - 0.15 - h / 2))
             plane = [x0, x1, y0, y1][k]
             centre = [plane, a, zc] if k < 2 else [a, plane, zc]
-            posters.append({"room": room["id"], "centre": centre, "normal": list(map(float, n[:2])),
-                            "size": [w, h], "texture": f"poster_{len(posters)}"})
+            posters.append(
+                {
+                    "room": room["id"],
+                    "centre": centre,
+                    "normal": list(map(float, n[:2])),
+                    "size": [w, h],
+                    "texture": f"poster_{len(posters)}",
+                }
+            )
     return posters
 
 
 def _room_sides(room: dict, doorways: list[dict], t: float) -> list:
     """For the W, E, S, N walls: inward normal, along-wall range and door spans (s0, s1, height)."""
     (x0, y0), (x1, y1) = room["box"]
-    sides = [[np.array([1.0, 0, 0]), y0, y1, []], [np.array([-1.0, 0, 0]), y0, y1, []],
-             [np.array([0, 1.0, 0]), x0, x1, []], [np.array([0, -1.0, 0]), x0, x1, []]]
+    sides = [
+        [np.array([1.0, 0, 0]), y0, y1, []],
+        [np.array([-1.0, 0, 0]), y0, y1, []],
+        [np.array([0, 1.0, 0]), x0, x1, []],
+        [np.array([0, -1.0, 0]), x0, x1, []],
+    ]
     for door in doorways:
         if room["id"] not in door["rooms"]:
             continue
@@ -480,10 +546,16 @@ def _layout(seed: int, preset: str, params: SceneParams) -> SceneLayout:
             for c in range(cols):
                 box = _box2(xs[c] + t / 2, ys[r] + t / 2, xs[c + 1] - t / 2, ys[r + 1] - t / 2)
                 (bx0, by0), (bx1, by1) = box
-                rooms.append({"id": len(rooms), "box": box,
-                              "polygon": [[bx0, by0], [bx1, by0], [bx1, by1], [bx0, by1]],
-                              "floor_z": 0.0, "ceiling_z": ceiling,
-                              "textures": {"wall": f"wall_{len(rooms)}", "floor": f"floor_{len(rooms)}"}})
+                rooms.append(
+                    {
+                        "id": len(rooms),
+                        "box": box,
+                        "polygon": [[bx0, by0], [bx1, by0], [bx1, by1], [bx0, by1]],
+                        "floor_z": 0.0,
+                        "ceiling_z": ceiling,
+                        "textures": {"wall": f"wall_{len(rooms)}", "floor": f"floor_{len(rooms)}"},
+                    }
+                )
         doors = _doorways(rng, params, rows, cols, xs, ys, rooms)
         layout = SceneLayout(seed, preset, t, rooms, doors, [], [], [])
         R = _Raster((-t, -t), (xs[-1] + t, ys[-1] + t), params.grid_cell, 5)
@@ -495,7 +567,7 @@ def _layout(seed: int, preset: str, params: SceneParams) -> SceneLayout:
                 reserved |= R.box([[cx - 1.1, cy - hw], [cx + 1.1, cy + hw]])
             else:
                 reserved |= R.box([[cx - hw, cy - 1.1], [cx + hw, cy + 1.1]])
-        for room_id in rng.permutation(len(rooms))[:params.stairs]:
+        for room_id in rng.permutation(len(rooms))[: params.stairs]:
             st = _place_stair(rng, params, rooms[room_id], reserved, R)
             if st is not None:
                 reserved |= st.pop("_reserve")
@@ -507,8 +579,11 @@ def _layout(seed: int, preset: str, params: SceneParams) -> SceneLayout:
             for k in range(count):
                 # The first room opens with a bench and the second with a chair, so every
                 # scene has both kinds.
-                kind = ("bench" if room["id"] == 0 else "chair") if k == 0 and room["id"] < 2 else \
-                    str(rng.choice(["chair", "bench"]))
+                kind = (
+                    ("bench" if room["id"] == 0 else "chair")
+                    if k == 0 and room["id"] < 2
+                    else str(rng.choice(["chair", "bench"]))
+                )
                 seat = _place_seat(rng, params, room, kind, reserved, R)
                 if seat is not None:
                     reserved |= seat.pop("_reserve")
@@ -550,14 +625,14 @@ def _nearest_walkable(grid: WalkableGrid, xy) -> tuple[int, int] | None:
 VARIANT_MARK = "~"
 TEXTURE_VARIANTS = 4
 
+
 def _noise(rng, size: int, cell: int) -> np.ndarray:
     """(size, size) smooth value noise in [-1, 1] with features about ``cell`` pixels across."""
-    import cv2
 
     n = size // cell + 3
     g = rng.uniform(-1, 1, (n, n)).astype(np.float32)
     big = cv2.resize(g, (n * cell, n * cell), interpolation=cv2.INTER_CUBIC)
-    return np.clip(big[cell:cell + size, cell:cell + size], -1, 1)
+    return np.clip(big[cell : cell + size, cell : cell + size], -1, 1)
 
 
 def _fractal(rng, size: int, cells=(128, 48, 16, 5), gains=(1.0, 0.6, 0.35, 0.2)) -> np.ndarray:
@@ -565,7 +640,6 @@ def _fractal(rng, size: int, cells=(128, 48, 16, 5), gains=(1.0, 0.6, 0.35, 0.2)
 
 
 def _palette(rng, k: int, sat=(0.3, 0.9), val=(0.3, 0.95)) -> np.ndarray:
-    import colorsys
 
     hues = (rng.uniform() + np.arange(k) / k + rng.uniform(-0.05, 0.05, k)) % 1.0
     return np.array([colorsys.hsv_to_rgb(h, rng.uniform(*sat), rng.uniform(*val)) for h in hues]) * 255
@@ -573,7 +647,6 @@ def _palette(rng, k: int, sat=(0.3, 0.9), val=(0.3, 0.95)) -> np.ndarray:
 
 def _shapes(rng, img: np.ndarray, count: int, colours: np.ndarray, size=(6, 60)) -> None:
     """Random filled and outlined circles, boxes, polygons and strokes, drawn in place."""
-    import cv2
 
     T = img.shape[0]
     for _ in range(count):
@@ -603,7 +676,6 @@ def _texture(kind: str, rng, T: int, detail=None) -> np.ndarray:
     """(T, T, 3) uint8: a procedural surface texture, rich in corners and blobs for ORB/SIFT.
     ``rng`` draws the style (colours, layout) and ``detail`` (default: ``rng`` itself) the
     detail (noise, shapes), so variants of one surface share its look but no features."""
-    import cv2
 
     d = rng if detail is None else detail
     if kind == "wall":
@@ -622,8 +694,8 @@ def _texture(kind: str, rng, T: int, detail=None) -> np.ndarray:
         edge = np.zeros((T, T), np.uint8)
         for k in range(n + 1):
             p = min(T - 1, k * T // n)
-            edge[max(0, p - 2):p + 2, :] = 1
-            edge[:, max(0, p - 2):p + 2] = 1
+            edge[max(0, p - 2) : p + 2, :] = 1
+            edge[:, max(0, p - 2) : p + 2] = 1
         img[edge.astype(bool)] = rng.uniform(30, 80)
         img = np.ascontiguousarray(img.astype(np.float32))
         _shapes(d, img, 12, _palette(rng, 3, val=(0.2, 0.5)), size=(3, 14))
@@ -648,8 +720,9 @@ def _texture(kind: str, rng, T: int, detail=None) -> np.ndarray:
             c = tuple(int(v) for v in d.integers(0, T, 2))
             ax = (int(d.integers(6, 18)), int(d.integers(3, 8)))
             cv2.ellipse(img, c, ax, 0, 0, 360, dark, -1, cv2.LINE_AA)
-            cv2.ellipse(img, c, (ax[0] + 5, ax[1] + 4), 0, 0, 360, tuple(float(v) for v in colour * 0.6), 2,
-                        cv2.LINE_AA)
+            cv2.ellipse(
+                img, c, (ax[0] + 5, ax[1] + 4), 0, 0, 360, tuple(float(v) for v in colour * 0.6), 2, cv2.LINE_AA
+            )
         # Wear: scratches, dents and screw heads, the detail a camera locks on to on furniture.
         _shapes(d, img, 60, np.stack([colour * 0.3, colour * 1.25, colour * 0.55]), size=(2, 10))
     elif kind == "ceiling":
@@ -658,12 +731,12 @@ def _texture(kind: str, rng, T: int, detail=None) -> np.ndarray:
         n = 2
         for k in range(n + 1):
             p = min(T - 1, k * T // n)
-            img[max(0, p - 3):p + 3, :] = 150
-            img[:, max(0, p - 3):p + 3] = 150
+            img[max(0, p - 3) : p + 3, :] = 150
+            img[:, max(0, p - 3) : p + 3] = 150
         holes = rng.random((T // 8, T // 8)) < 0.35  # acoustic tile perforations
         yy, xx = np.nonzero(holes)
         for yv, xv in zip(yy * 8 + 4, xx * 8 + 4):
-            img[yv - 1:yv + 2, xv - 1:xv + 2] = 120
+            img[yv - 1 : yv + 2, xv - 1 : xv + 2] = 120
         _shapes(rng, img, 25, _palette(rng, 3, sat=(0.0, 0.3), val=(0.3, 0.7)), size=(6, 30))
     elif kind == "concrete":
         img = 150 + 45 * _fractal(rng, T)[..., None] * np.ones(3) + rng.uniform(-10, 10, 3)
@@ -706,11 +779,12 @@ def _atlas(seed: int, names: list[str], T: int) -> np.ndarray:
         rng = np.random.default_rng([seed, 2, first[base]])
         detail = np.random.default_rng([seed, 3, i]) if variant else None
         r, c = divmod(i, cols)
-        atlas[r * T:(r + 1) * T, c * T:(c + 1) * T] = _texture(kind, rng, T, detail)
+        atlas[r * T : (r + 1) * T, c * T : (c + 1) * T] = _texture(kind, rng, T, detail)
     return atlas
 
 
 # --------------------------------------------------------------------------- mesh
+
 
 class _MeshBuilder:
     """Collects axis-aligned textured rectangles, each cut at every texture repeat."""
@@ -757,9 +831,18 @@ class _MeshBuilder:
         # so the texture does not repeat with the tile's period: a camera, like a real one, sees
         # each patch of wall once, and localization has no wrong copy to lock on to.
         tiles = self.variants[tex]
-        pick = (_hash_unit(np.rint(ks).astype(np.int64) * 7919 + int(round(d * 1000)),
-                           np.rint(kt).astype(np.int64) * 104729 + int(np.argmax(np.abs(n))), 17)
-                * len(tiles)).astype(int) if len(tiles) > 1 else np.zeros(len(ks), int)
+        pick = (
+            (
+                _hash_unit(
+                    np.rint(ks).astype(np.int64) * 7919 + int(round(d * 1000)),
+                    np.rint(kt).astype(np.int64) * 104729 + int(np.argmax(np.abs(n))),
+                    17,
+                )
+                * len(tiles)
+            ).astype(int)
+            if len(tiles) > 1
+            else np.zeros(len(ks), int)
+        )
         row = np.array([tiles[k][0] for k in pick])[:, None]
         col = np.array([tiles[k][1] for k in pick])[:, None]
         pad = 1.0  # keep bilinear lookups off the neighbouring tile
@@ -788,15 +871,12 @@ class _MeshBuilder:
                 self.face(f_lo, f_hi, n, tex, repeat, transform)
 
     def mesh(self, atlas: np.ndarray):
-        import trimesh
-        from PIL import Image
 
         material = trimesh.visual.material.PBRMaterial(
-            name="hps_synth_atlas", baseColorTexture=Image.fromarray(atlas), metallicFactor=0.0,
-            roughnessFactor=0.9)
+            name="hps_synth_atlas", baseColorTexture=Image.fromarray(atlas), metallicFactor=0.0, roughnessFactor=0.9
+        )
         visual = trimesh.visual.TextureVisuals(uv=np.concatenate(self.uvs), material=material)
-        return trimesh.Trimesh(np.concatenate(self.verts), np.concatenate(self.faces), visual=visual,
-                               process=False)
+        return trimesh.Trimesh(np.concatenate(self.verts), np.concatenate(self.faces), visual=visual, process=False)
 
 
 def _cuts(a: float, b: float, step: float) -> np.ndarray:
@@ -928,8 +1008,7 @@ def _stair_faces(B: _MeshBuilder, st: dict, room: dict, rep: float) -> None:
             other = 1 - a
             spans = [(lo2[other], hi2[other], 0.0)]
             if a == ax and sign == -d[ax]:  # the front, where the top riser of the flight meets it
-                spans = [(lo2[other], f_lat[0], 0.0), (f_lat[0], f_lat[1], (n - 1) * rise),
-                         (f_lat[1], hi2[other], 0.0)]
+                spans = [(lo2[other], f_lat[0], 0.0), (f_lat[0], f_lat[1], (n - 1) * rise), (f_lat[1], hi2[other], 0.0)]
             for s0, s1, z0 in spans:
                 lo, hi = np.zeros(3), np.zeros(3)
                 lo[a] = hi[a] = edge
@@ -959,11 +1038,11 @@ def _seat_faces(B: _MeshBuilder, seat: dict) -> None:
         tex, board, panel = "wood_1", 0.05, 0.05
         B.box([-hx, -hy, h - board], [hx, hy, h], tex, 1.0, skip=(), transform=tf)
         for ly in (-hy + 0.05, hy - 0.05 - panel):
-            B.box([-hx + 0.03, ly, 0.0], [hx - 0.03, ly + panel, h - board], tex, 1.0, skip=("-z", "+z"),
-                  transform=tf)
+            B.box([-hx + 0.03, ly, 0.0], [hx - 0.03, ly + panel, h - board], tex, 1.0, skip=("-z", "+z"), transform=tf)
 
 
 # --------------------------------------------------------------------------- API
+
 
 def _params(preset: str) -> SceneParams:
     if preset not in PRESETS:
@@ -975,11 +1054,16 @@ def generate_scene(seed: int, preset: str = "tiny"):
     """One textured ``trimesh.Trimesh`` (a single atlas material) and its ``SceneLayout``."""
     params = _params(preset)
     layout = _layout(int(seed), preset, params)
-    layout.textures = ([f"wall_{r['id']}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
-                       + [f"floor_{r['id']}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
-                       + [f"{name}{VARIANT_MARK}{k}" for name in ("ceiling", "wood_0", "wood_1", "concrete")
-                          for k in range(TEXTURE_VARIANTS)]
-                       + [p["texture"] for p in layout.posters])
+    layout.textures = (
+        [f"wall_{r['id']}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
+        + [f"floor_{r['id']}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
+        + [
+            f"{name}{VARIANT_MARK}{k}"
+            for name in ("ceiling", "wood_0", "wood_1", "concrete")
+            for k in range(TEXTURE_VARIANTS)
+        ]
+        + [p["texture"] for p in layout.posters]
+    )
     atlas = _atlas(int(seed), layout.textures, params.texture_px)
     return _build_mesh(layout, params, atlas), layout
 
@@ -988,7 +1072,9 @@ def _hash_unit(i: np.ndarray, j: np.ndarray, salt: int) -> np.ndarray:
     """A uniform value in [0, 1) from two int64 lattice indices (splitmix64), so every triangle
     that tests a lattice point sees the same jitter."""
     with np.errstate(over="ignore"):
-        x = (i.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (j.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F))
+        x = (i.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (
+            j.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+        )
         x ^= np.uint64(salt * 0x165667B19E3779F9 % (1 << 64))
         x ^= x >> np.uint64(30)
         x *= np.uint64(0xBF58476D1CE4E5B9)
@@ -1083,8 +1169,19 @@ def sample_scan(mesh, spacing: float, seed: int) -> tuple[np.ndarray, np.ndarray
 
 def ply_bytes(points: np.ndarray, colours: np.ndarray, normals: np.ndarray) -> bytes:
     """Binary little-endian PLY with x, y, z, nx, ny, nz (float) and red, green, blue (uchar)."""
-    dtype = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
-                      ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    dtype = np.dtype(
+        [
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("nx", "<f4"),
+            ("ny", "<f4"),
+            ("nz", "<f4"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+        ]
+    )
     rec = np.empty(len(points), dtype)
     for k, name in enumerate("xyz"):
         rec[name] = points[:, k]
@@ -1109,11 +1206,29 @@ def write_scene(root: Path, seed: int, preset: str = "tiny", spacing: float = 0.
     with atomic_path(root / "scene" / "scan.ply") as tmp:
         tmp.write_bytes(ply_bytes(points, colours, normals))
     write_atomic(root / "gt" / "scene.json", layout.to_json())
-    return {"seed": int(seed), "preset": preset, "spacing": spacing, "rooms": len(layout.rooms),
-            "doorways": len(layout.doorways), "seats": len(layout.seats), "stairs": len(layout.stairs),
-            "faces": int(len(mesh.faces)), "area_m2": round(float(mesh.area), 3), "points": int(len(points)),
-            "files": {"mesh": "scene/mesh.glb", "scan": "scene/scan.ply", "layout": "gt/scene.json"}}
+    return {
+        "seed": int(seed),
+        "preset": preset,
+        "spacing": spacing,
+        "rooms": len(layout.rooms),
+        "doorways": len(layout.doorways),
+        "seats": len(layout.seats),
+        "stairs": len(layout.stairs),
+        "faces": int(len(mesh.faces)),
+        "area_m2": round(float(mesh.area), 3),
+        "points": int(len(points)),
+        "files": {"mesh": "scene/mesh.glb", "scan": "scene/scan.ply", "layout": "gt/scene.json"},
+    }
 
 
-__all__ = ["PRESETS", "SceneParams", "SceneLayout", "WalkableGrid", "generate_scene", "sample_scan",
-           "write_scene", "walkable_components", "ply_bytes"]
+__all__ = [
+    "PRESETS",
+    "SceneParams",
+    "SceneLayout",
+    "WalkableGrid",
+    "generate_scene",
+    "sample_scan",
+    "write_scene",
+    "walkable_components",
+    "ply_bytes",
+]

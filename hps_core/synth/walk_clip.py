@@ -20,27 +20,42 @@ package is needed. It keeps the joints that the CMU joint map drives:
 a test rebuilds it from the real recording and compares). :func:`load_walk` retargets a
 clip or a BVH onto a body model.
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from hps_core.capture import atomic_path
 from hps_core.errors import InputError
+from hps_core.geometry.rotations import matrix_to_wxyz
+from hps_core.imu.retarget import SourceMotion, retarget
+from hps_core.imu.source import ImuMotion, bvh_source, load_bvh
 
 CLIP_FORMAT = 1
 SHIPPED_WALK = Path(__file__).resolve().parent / "data" / "cmu_walk.npz"
-_KEYS = ("format", "names", "root", "joint_map", "rotations", "root_positions", "rest_positions", "up",
-         "frame_time", "source", "source_sha256")
+_KEYS = (
+    "format",
+    "names",
+    "root",
+    "joint_map",
+    "rotations",
+    "root_positions",
+    "rest_positions",
+    "up",
+    "frame_time",
+    "source",
+    "source_sha256",
+)
 
 
 def clip_from_bvh(bvh_path: Path) -> dict[str, np.ndarray]:
     """The clip arrays (module doc) of a BVH with a CMU or Xsens joint naming."""
-    from hps_core.imu.source import bvh_source
-    from hps_core.geometry.rotations import matrix_to_wxyz
 
     bvh_path = Path(bvh_path)
     source, joint_map, motion = bvh_source(bvh_path)
@@ -62,7 +77,6 @@ def clip_from_bvh(bvh_path: Path) -> dict[str, np.ndarray]:
 
 
 def write_clip(bvh_path: Path, out: Path) -> Path:
-    from hps_core.capture import atomic_path
 
     arrays = clip_from_bvh(bvh_path)
     out = Path(out)
@@ -74,7 +88,6 @@ def write_clip(bvh_path: Path, out: Path) -> Path:
 
 def read_clip(path: Path) -> dict[str, np.ndarray]:
     """The checked arrays of a clip file."""
-    import zipfile
 
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -89,8 +102,13 @@ def read_clip(path: Path) -> dict[str, np.ndarray]:
     if int(arrays["format"]) != CLIP_FORMAT:
         raise InputError(path, f"walk clip format {int(arrays['format'])}, expected {CLIP_FORMAT}")
     frames, joints = arrays["rotations"].shape[:2]
-    if arrays["rotations"].shape != (frames, joints, 4) or arrays["root_positions"].shape != (frames, 3) \
-            or arrays["rest_positions"].shape != (joints, 3) or len(arrays["names"]) != joints or frames < 2:
+    if (
+        arrays["rotations"].shape != (frames, joints, 4)
+        or arrays["root_positions"].shape != (frames, 3)
+        or arrays["rest_positions"].shape != (joints, 3)
+        or len(arrays["names"]) != joints
+        or frames < 2
+    ):
         raise InputError(path, "inconsistent walk clip shapes")
     return arrays
 
@@ -108,24 +126,33 @@ def default_walk() -> Path:
 def load_walk(model, path: Path | None = None):
     """A walk retargeted onto ``model``, as an :class:`hps_core.imu.source.ImuMotion`: from a
     BVH, or from a clip file (default: :func:`default_walk`)."""
-    from hps_core.imu.source import ImuMotion, load_bvh
-    from hps_core.imu.retarget import SourceMotion, retarget
 
     path = Path(path) if path is not None else default_walk()
     if path.suffix.lower() == ".bvh":
         return load_bvh(path, model)
     z = read_clip(path)
     joints = len(z["names"])
-    source = SourceMotion(names=[str(n) for n in z["names"]], rotations=z["rotations"].astype(np.float64),
-                          root_positions=z["root_positions"].astype(np.float64),
-                          calib_rotations=np.tile(np.eye(3), (joints, 1, 1)), calib_positions=z["rest_positions"],
-                          up=z["up"], root=str(z["root"]), units_to_m=None, floor="motion")
+    source = SourceMotion(
+        names=[str(n) for n in z["names"]],
+        rotations=z["rotations"].astype(np.float64),
+        root_positions=z["root_positions"].astype(np.float64),
+        calib_rotations=np.tile(np.eye(3), (joints, 1, 1)),
+        calib_positions=z["rest_positions"],
+        up=z["up"],
+        root=str(z["root"]),
+        units_to_m=None,
+        floor="motion",
+    )
     try:
         out = retarget(source, json.loads(str(z["joint_map"])), model)
     except ValueError as exc:
         raise InputError(path, str(exc)) from None
     frame_time = float(z["frame_time"])
-    return ImuMotion(path=path, format="walk-clip", times_s=np.arange(len(source.rotations)) * frame_time,
-                     pose=out.pose, trans=out.trans,
-                     meta={"frame_rate": 1.0 / frame_time, "source": str(z["source"]),
-                           "scale_m_per_unit": out.scale})
+    return ImuMotion(
+        path=path,
+        format="walk-clip",
+        times_s=np.arange(len(source.rotations)) * frame_time,
+        pose=out.pose,
+        trans=out.trans,
+        meta={"frame_rate": 1.0 / frame_time, "source": str(z["source"]), "scale_m_per_unit": out.scale},
+    )

@@ -20,29 +20,66 @@ Errors (:class:`ImuErrors`), all seeded:
 - contact-flag errors: a fraction of the foot-contact flags flipped, in short runs;
 - claps: at each clap time, a sharp opposite spike of both hands' accelerations.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-import torch
+import torch  # the export poses in torch  # noqa: TID253
 from scipy.spatial.transform import Rotation
 
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.body.tpose import limb_pose, tpose_directions, tpose_pose
-from hps_core.io.mvnx import STANDARD_JOINTS, MvnxPose, MvnxRecording
-from hps_core.imu.retarget import XSENS_SEGMENTS, global_joint_rotations
 from hps_core.geometry.rotations import matrix_to_wxyz
+from hps_core.imu.retarget import XSENS_SEGMENTS, global_joint_rotations
+from hps_core.io.mvnx import STANDARD_JOINTS, MvnxPose, MvnxRecording
 
-SEGMENTS = ("Pelvis", "L5", "L3", "T12", "T8", "Neck", "Head",
-            "RightShoulder", "RightUpperArm", "RightForeArm", "RightHand",
-            "LeftShoulder", "LeftUpperArm", "LeftForeArm", "LeftHand",
-            "RightUpperLeg", "RightLowerLeg", "RightFoot", "RightToe",
-            "LeftUpperLeg", "LeftLowerLeg", "LeftFoot", "LeftToe")
-SENSORS = ("Pelvis", "T8", "Head", "RightShoulder", "RightUpperArm", "RightForeArm", "RightHand",
-           "LeftShoulder", "LeftUpperArm", "LeftForeArm", "LeftHand", "RightUpperLeg", "RightLowerLeg",
-           "RightFoot", "LeftUpperLeg", "LeftLowerLeg", "LeftFoot")
+SEGMENTS = (
+    "Pelvis",
+    "L5",
+    "L3",
+    "T12",
+    "T8",
+    "Neck",
+    "Head",
+    "RightShoulder",
+    "RightUpperArm",
+    "RightForeArm",
+    "RightHand",
+    "LeftShoulder",
+    "LeftUpperArm",
+    "LeftForeArm",
+    "LeftHand",
+    "RightUpperLeg",
+    "RightLowerLeg",
+    "RightFoot",
+    "RightToe",
+    "LeftUpperLeg",
+    "LeftLowerLeg",
+    "LeftFoot",
+    "LeftToe",
+)
+SENSORS = (
+    "Pelvis",
+    "T8",
+    "Head",
+    "RightShoulder",
+    "RightUpperArm",
+    "RightForeArm",
+    "RightHand",
+    "LeftShoulder",
+    "LeftUpperArm",
+    "LeftForeArm",
+    "LeftHand",
+    "RightUpperLeg",
+    "RightLowerLeg",
+    "RightFoot",
+    "LeftUpperLeg",
+    "LeftLowerLeg",
+    "LeftFoot",
+)
 # The joint whose world rotation a segment carries (L5 moves with the pelvis here).
 SEGMENT_ROTATION_JOINT = {**{s: j for j, s in XSENS_SEGMENTS.items()}, "L5": "pelvis"}
 # Xsens' world at calibration: the subject faces +X, left +Y. Product world -> suit world.
@@ -59,7 +96,7 @@ class ImuErrors:
     acceleration_noise: float = 0.2  # m/s^2
 
     @classmethod
-    def none(cls) -> "ImuErrors":
+    def none(cls) -> ImuErrors:
         return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -79,8 +116,9 @@ XSENS_SEGMENTS_INV = {s: j for j, s in XSENS_SEGMENTS.items()}
 
 def _joints(model: BodyModel, pose: np.ndarray, trans: np.ndarray) -> np.ndarray:
     with torch.no_grad():
-        return model.forward(torch.as_tensor(pose, dtype=torch.float64),
-                             torch.as_tensor(trans, dtype=torch.float64)).joints.numpy()
+        return model.forward(
+            torch.as_tensor(pose, dtype=torch.float64), torch.as_tensor(trans, dtype=torch.float64)
+        ).joints.numpy()
 
 
 def _flip_runs(flags: np.ndarray, rate: float, rng: np.random.Generator, run: int = 3) -> np.ndarray:
@@ -92,7 +130,7 @@ def _flip_runs(flags: np.ndarray, rate: float, rng: np.random.Generator, run: in
     for _ in range(n_runs):
         t = rng.integers(0, max(1, len(out) - run))
         k = rng.integers(0, out.shape[1])
-        out[t:t + run, k] = ~out[t:t + run, k]
+        out[t : t + run, k] = ~out[t : t + run, k]
     return out
 
 
@@ -113,9 +151,18 @@ def clap_spikes(times_s: np.ndarray, clap_times, rng: np.random.Generator) -> np
     return acc
 
 
-def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: float,
-                 foot_contacts: np.ndarray | None = None, clap_times=(), errors: ImuErrors = ImuErrors(),
-                 seed: int = 0, suit_yaw_deg: float | None = None, suit_origin=None) -> MvnxRecording:
+def export_xsens(
+    model: BodyModel,
+    pose: np.ndarray,
+    trans: np.ndarray,
+    rate: float,
+    foot_contacts: np.ndarray | None = None,
+    clap_times=(),
+    errors: ImuErrors = ImuErrors(),
+    seed: int = 0,
+    suit_yaw_deg: float | None = None,
+    suit_origin=None,
+) -> MvnxRecording:
     """An MVNX recording (version 4, 23 segments) of a (T, 24, 3) ``pose`` and (T, 3)
     ``trans`` sampled at ``rate`` Hz on the suit's clock (sample k at k / rate seconds).
 
@@ -136,8 +183,8 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
     g_t = global_joint_rotations(model, tpose[None])[0]
     glob = global_joint_rotations(model, pose)
     heading = Rotation.from_euler(
-        "z", (np.sign(rng.uniform(-1, 1)) * errors.heading_drift_deg_per_min * times / 60.0)[:, None],
-        degrees=True).as_matrix()
+        "z", (np.sign(rng.uniform(-1, 1)) * errors.heading_drift_deg_per_min * times / 60.0)[:, None], degrees=True
+    ).as_matrix()
 
     orientation = np.empty((n, len(SEGMENTS), 3, 3))
     for i, seg in enumerate(SEGMENTS):
@@ -145,8 +192,9 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
         # The segment's world rotation since the T-pose, seen in the suit's world.
         orientation[:, i] = heading @ to_suit @ glob[:, j] @ g_t[j].T @ WORLD_TO_SUIT.T
     if errors.orientation_noise_deg > 0:
-        noise = Rotation.from_rotvec(np.radians(errors.orientation_noise_deg)
-                                     * rng.normal(size=(n * len(SEGMENTS), 3))).as_matrix()
+        noise = Rotation.from_rotvec(
+            np.radians(errors.orientation_noise_deg) * rng.normal(size=(n * len(SEGMENTS), 3))
+        ).as_matrix()
         orientation = orientation @ noise.reshape(orientation.shape)
 
     # Translation drift: a random walk plus a scale error along the path.
@@ -164,7 +212,9 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
     acceleration += rng.normal(0, errors.acceleration_noise, acceleration.shape)
 
     channels = {
-        "orientation": matrix_to_wxyz(orientation), "position": positions, "acceleration": acceleration,
+        "orientation": matrix_to_wxyz(orientation),
+        "position": positions,
+        "acceleration": acceleration,
     }
     if foot_contacts is not None:
         channels["footContacts"] = _flip_runs(np.asarray(foot_contacts, bool), errors.contact_flip_rate, rng)
@@ -176,8 +226,15 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
         lowest = _lowest_sole(model, cal_pose)
         cal_joints[:, 2] -= lowest  # standing on the suit's floor, z = 0
         cal_joints[:, :2] -= cal_joints[J["pelvis"], :2]
-        rot = np.stack([WORLD_TO_SUIT @ g_c[J[SEGMENT_ROTATION_JOINT[s]]] @ g_t[J[SEGMENT_ROTATION_JOINT[s]]].T
-                        @ WORLD_TO_SUIT.T for s in SEGMENTS])
+        rot = np.stack(
+            [
+                WORLD_TO_SUIT
+                @ g_c[J[SEGMENT_ROTATION_JOINT[s]]]
+                @ g_t[J[SEGMENT_ROTATION_JOINT[s]]].T
+                @ WORLD_TO_SUIT.T
+                for s in SEGMENTS
+            ]
+        )
         calibration[kind] = MvnxPose(kind, matrix_to_wxyz(rot), segment_positions(cal_joints) @ WORLD_TO_SUIT.T)
 
     tpose_pos = calibration["tpose"].position
@@ -188,10 +245,20 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
             points[parent][joint] = np.round(offset, 6)
             points[child][joint] = np.zeros(3)
     return MvnxRecording(
-        path=None, version="4", mvn_version="2022.2.0", configuration="FullBody", frame_rate=float(rate),
-        segment_names=list(SEGMENTS), sensor_names=list(SENSORS), joint_names=list(STANDARD_JOINTS),
-        points=points, calibration=calibration, time_ms=times * 1000.0, timecode=[""] * n,
-        index=np.arange(n), channels={k: np.round(v, 6) if v.dtype != bool else v for k, v in channels.items()},
+        path=None,
+        version="4",
+        mvn_version="2022.2.0",
+        configuration="FullBody",
+        frame_rate=float(rate),
+        segment_names=list(SEGMENTS),
+        sensor_names=list(SENSORS),
+        joint_names=list(STANDARD_JOINTS),
+        points=points,
+        calibration=calibration,
+        time_ms=times * 1000.0,
+        timecode=[""] * n,
+        index=np.arange(n),
+        channels={k: np.round(v, 6) if v.dtype != bool else v for k, v in channels.items()},
         comment="synthetic recording (hps synth)",
     )
 
@@ -199,7 +266,7 @@ def export_xsens(model: BodyModel, pose: np.ndarray, trans: np.ndarray, rate: fl
 def _npose(model: BodyModel) -> np.ndarray:
     """The N-pose: the T-pose with the arms hanging straight down."""
     directions = tpose_directions()
-    for (a, b) in directions:
+    for a, b in directions:
         if a.split("_", 1)[1] in ("shoulder", "elbow", "wrist"):
             directions[(a, b)] = np.array([0.0, 0.0, -1.0])
     return limb_pose(model.rest_joints, directions)

@@ -30,29 +30,52 @@ Writes ``report/index.md`` (last), ``report/summary.json``, ``report/summary.md`
 summary table the README embeds) and the plots ``accuracy.png``, ``localization.png``,
 ``fit_speed.png`` and ``rgbd.png``.
 """
+
 from __future__ import annotations
 
+import io
 import json
 import os
 import platform
 import shutil
+import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from hps_core.capture import write_atomic
+from hps_core.capture import Capture, write_atomic
 from hps_core.errors import InputError
+from hps_core.geometry.pose_error import pose_errors
+from hps_core.stages import evaluate, fit, gt, imu
+from hps_core.stages import map as map_stage
+from hps_core.stages.localize import run_localize, stats_path
+from hps_core.synth.database import write_database
+from hps_core.synth.generate import PRESETS, synthesize
+from hps_core.synth.kinect import write_kinects
+from hps_core.synth.localization import simulate_capture_localization
+from hps_core.synth.queries import frame_errors, headcam_queries, localization_errors
+from hps_core.synth.scene import SceneLayout
 
 METHODS = ("imu_only", "camera_only", "hps_main", "hps_modified")
-LABELS = {"imu_only": "IMU-only", "camera_only": "camera-only", "hps_main": "HPS main",
-          "hps_modified": "HPS modified", "gt": "ground-truth motion"}
+LABELS = {
+    "imu_only": "IMU-only",
+    "camera_only": "camera-only",
+    "hps_main": "HPS main",
+    "hps_modified": "HPS modified",
+    "gt": "ground-truth motion",
+}
 # metric key -> (column title, scale from metrics.json's unit to the report's)
-COLUMNS = {"root_error_m": ("root error (cm)", 100.0), "mpjpe_mm": ("MPJPE (mm)", 1.0),
-           "head_pos_error_m": ("head cam. (cm)", 100.0), "head_rot_error_deg": ("head cam. (°)", 1.0),
-           "foot_skate_m": ("foot skate (cm/frame)", 100.0), "penetration_m": ("penetration (cm)", 100.0),
-           "jitter": ("jitter (m/s³)", 1.0)}
+COLUMNS = {
+    "root_error_m": ("root error (cm)", 100.0),
+    "mpjpe_mm": ("MPJPE (mm)", 1.0),
+    "head_pos_error_m": ("head cam. (cm)", 100.0),
+    "head_rot_error_deg": ("head cam. (°)", 1.0),
+    "foot_skate_m": ("foot skate (cm/frame)", 100.0),
+    "penetration_m": ("penetration (cm)", 100.0),
+    "jitter": ("jitter (m/s³)", 1.0),
+}
 BENCH_FILE = "bench.json"
 BENCH_VERSION = 1
 
@@ -72,7 +95,6 @@ class BenchOptions:
     overrides: list[str] = field(default_factory=list)
 
     def check(self) -> None:
-        from hps_core.synth.generate import PRESETS
 
         if self.preset not in PRESETS:
             raise InputError("--preset", f"unknown preset {self.preset!r} (known: {', '.join(PRESETS)})")
@@ -95,42 +117,48 @@ class BenchOptions:
 
     def settings(self) -> dict:
         """What a seed's figures depend on: a kept bench.json with other settings is stale."""
-        return {"version": BENCH_VERSION, "preset": self.preset, "overrides": self.fit_overrides,
-                "localize_every": self.localize_every, "localize_width": self.localize_width,
-                "rgbd": self.rgbd, "kinect_seconds": self.kinect_seconds}
+        return {
+            "version": BENCH_VERSION,
+            "preset": self.preset,
+            "overrides": self.fit_overrides,
+            "localize_every": self.localize_every,
+            "localize_width": self.localize_width,
+            "rgbd": self.rgbd,
+            "kinect_seconds": self.kinect_seconds,
+        }
 
 
 # --------------------------------------------------------------------------- one capture
 
+
 def prepare_capture(cap: Path, opts: BenchOptions, seed: int, log=print) -> None:
     """Make what the capture lacks: the synthetic capture, its database photos, its Kinects."""
-    from hps_core.synth.generate import PRESETS, synthesize
 
     quiet = lambda *_: None  # noqa: E731
     if not (cap / "gt" / "seeds.json").exists():
         log(f"  synthesizing {cap} ({opts.preset}, seed {seed}, no renders)")
         synthesize(cap, preset=opts.preset, seed=seed, render=False, log=quiet)
     if not (cap / "scene" / "database" / "poses.json").exists():
-        from hps_core.synth.database import write_database
-        from hps_core.synth.scene import SceneLayout
-
         log("  rendering the database photos")
         p = PRESETS[opts.preset]
         seeds = json.loads((cap / "gt" / "seeds.json").read_text())
         layout = SceneLayout.from_json((cap / "gt" / "scene.json").read_text())
-        write_database(cap, cap / "scene" / "mesh.glb", layout, seed=seeds["database"], width=p.database_width,
-                       max_stations=p.database_stations, log=quiet)
+        write_database(
+            cap,
+            cap / "scene" / "mesh.glb",
+            layout,
+            seed=seeds["database"],
+            width=p.database_width,
+            max_stations=p.database_stations,
+            log=quiet,
+        )
     if opts.rgbd and not (cap / "sensors" / "rgbd" / "rig.json").exists():
-        from hps_core.synth.kinect import write_kinects
-
         log(f"  placing three Kinects ({opts.kinect_seconds:g} s of RGB-D)")
         write_kinects(cap, seed=seed, seconds=opts.kinect_seconds, log=quiet)
 
 
 def bench_localization(cap: Path, opts: BenchOptions, capture) -> dict:
     """Accuracy and speed of the real localizer on frames rendered along the true path."""
-    from hps_core.stages.localize import run_localize, stats_path
-    from hps_core.synth.queries import frame_errors, headcam_queries, localization_errors
 
     queries = cap / "work" / "bench" / f"queries_{opts.localize_width}_every{opts.localize_every}"
     if not (queries / "query_poses.json").exists():
@@ -139,19 +167,33 @@ def bench_localization(cap: Path, opts: BenchOptions, capture) -> dict:
     for stale in (loc, stats_path(loc)):
         stale.unlink(missing_ok=True)
     t0 = time.perf_counter()
-    summary = run_localize(capture.output("map"), queries / "query_camera.json", loc, capture.config.localize,
-                           images=queries / "images", log=lambda *_: None)
+    summary = run_localize(
+        capture.output("map"),
+        queries / "query_camera.json",
+        loc,
+        capture.config.localize,
+        images=queries / "images",
+        log=lambda *_: None,
+    )
     seconds = time.perf_counter() - t0
     found, reference = json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text())
     _, dp, dr = frame_errors(found, reference)  # per localized frame, for the plot
     frames = json.loads(stats_path(loc).read_text())["frames"]
     stages = next(iter(frames.values()))["seconds"].keys() if frames else ()
     split = {k: float(np.mean([s["seconds"][k] for s in frames.values()])) for k in stages}
-    return {**localization_errors(found, reference), "fps": summary["fps"], "seconds": seconds,
-            "width": opts.localize_width, "workers": capture.config.localize.workers,
-            "top_k": capture.config.localize.top_k, "stage_seconds_per_frame": split,
-            "frame_errors": {"position_m": [round(float(v), 6) for v in dp],
-                             "rotation_deg": [round(float(v), 5) for v in dr]}}
+    return {
+        **localization_errors(found, reference),
+        "fps": summary["fps"],
+        "seconds": seconds,
+        "width": opts.localize_width,
+        "workers": capture.config.localize.workers,
+        "top_k": capture.config.localize.top_k,
+        "stage_seconds_per_frame": split,
+        "frame_errors": {
+            "position_m": [round(float(v), 6) for v in dp],
+            "rotation_deg": [round(float(v), 5) for v in dr],
+        },
+    }
 
 
 def clear_fits(cap: Path) -> None:
@@ -164,13 +206,19 @@ def clear_fits(cap: Path) -> None:
 
 def step_time(cap: Path, overrides: list[str], steps: int = 30) -> float:
     """Milliseconds per Adam step of the modified algorithm on the first 100-frame window."""
-    from hps_core.capture import Capture
-    from hps_core.stages import fit
 
     capture = Capture.open(cap, [o for o in overrides if not o.startswith("fit.steps=")] + [f"fit.steps={steps}"])
     conf = capture.config.fit
-    problem = fit.build_problem(capture.output("imu"), capture.output("localize"), capture.input("scan"),
-                                capture.work, capture.config, "modified", capture.root, log=lambda *_: None)
+    problem = fit.build_problem(
+        capture.output("imu"),
+        capture.output("localize"),
+        capture.input("scan"),
+        capture.work,
+        capture.config,
+        "modified",
+        capture.root,
+        log=lambda *_: None,
+    )
     stop = min(conf.window, len(problem.init_pose))
     fit.optimize_window(problem, 0, stop, 0, None)  # warm-up
     t0 = time.perf_counter()
@@ -180,9 +228,6 @@ def step_time(cap: Path, overrides: list[str], steps: int = 30) -> float:
 
 def bench_fit(cap: Path, opts: BenchOptions, seed: int) -> dict:
     """Both fits from scratch (timed) on a simulated localization, then the evaluation."""
-    from hps_core.capture import Capture
-    from hps_core.stages import evaluate, fit, imu
-    from hps_core.synth.localization import simulate_capture_localization
 
     quiet = lambda *_: None  # noqa: E731
     simulate_capture_localization(cap, seed=seed)
@@ -195,16 +240,18 @@ def bench_fit(cap: Path, opts: BenchOptions, seed: int) -> dict:
         seconds[algorithm] = time.perf_counter() - t0
     metrics = json.loads(Path(evaluate.run_capture(Capture.open(cap, opts.fit_overrides), log=quiet)).read_text())
     frames = int(metrics["frames"])
-    return {"methods": metrics["methods"], "ground_truth": metrics["notes"].get("ground_truth"), "frames": frames,
-            "fit_seconds": seconds, "fit_frames_per_second": {a: frames / s for a, s in seconds.items()},
-            "step_ms": step_time(cap, opts.fit_overrides)}
+    return {
+        "methods": metrics["methods"],
+        "ground_truth": metrics["notes"].get("ground_truth"),
+        "frames": frames,
+        "fit_seconds": seconds,
+        "fit_frames_per_second": {a: frames / s for a, s in seconds.items()},
+        "step_ms": step_time(cap, opts.fit_overrides),
+    }
 
 
 def bench_rgbd(cap: Path, opts: BenchOptions) -> dict:
     """Register the Kinects, extract the clouds (timed), and the Chamfer distances."""
-    from hps_core.capture import Capture
-    from hps_core.geometry.pose_error import pose_errors
-    from hps_core.stages import gt
 
     quiet = lambda *_: None  # noqa: E731
     rgbd = cap / "work" / "rgbd"
@@ -226,15 +273,27 @@ def bench_rgbd(cap: Path, opts: BenchOptions) -> dict:
         dp, dr = pose_errors(est[None], ref[None])
         start = np.asarray(entry["stages"]["localize"]["depth_to_world"], float)
         dp0, dr0 = pose_errors(start[None], ref[None])
-        cameras[name] = {"position_error_cm": 100.0 * float(dp[0]), "rotation_error_deg": float(dr[0]),
-                         "localized_position_error_cm": 100.0 * float(dp0[0]),
-                         "localized_rotation_error_deg": float(dr0[0])}
+        cameras[name] = {
+            "position_error_cm": 100.0 * float(dp[0]),
+            "rotation_error_deg": float(dr[0]),
+            "localized_position_error_cm": 100.0 * float(dp0[0]),
+            "localized_rotation_error_deg": float(dr0[0]),
+        }
     speed = cloud_speed(clouds_path)
-    return {"cameras": cameras, "register_seconds": register_s, "cloud_seconds": cloud_s, **speed,
-            "chamfer": {m: {k: v for k, v in c.items() if k != "per_frame"} for m, c in chamfer.items()
-                        if isinstance(c, dict) and "chamfer_cm" in c},
-            "chamfer_per_frame": {m: c["per_frame"]["chamfer_cm"] for m, c in chamfer.items()
-                                  if isinstance(c, dict) and "per_frame" in c}}
+    return {
+        "cameras": cameras,
+        "register_seconds": register_s,
+        "cloud_seconds": cloud_s,
+        **speed,
+        "chamfer": {
+            m: {k: v for k, v in c.items() if k != "per_frame"}
+            for m, c in chamfer.items()
+            if isinstance(c, dict) and "chamfer_cm" in c
+        },
+        "chamfer_per_frame": {
+            m: c["per_frame"]["chamfer_cm"] for m, c in chamfer.items() if isinstance(c, dict) and "per_frame" in c
+        },
+    }
 
 
 def cloud_speed(clouds_path: Path) -> dict:
@@ -242,15 +301,17 @@ def cloud_speed(clouds_path: Path) -> dict:
     of the whole extraction of a frame (reading the PNGs to the kept points)."""
     with np.load(clouds_path) as z:
         frames = len(z["times_s"])
-        return {"frames": frames, "foreground_points_per_frame": float(z["count_foreground"].mean()),
-                "points_per_frame": float(z["count_kept"].mean()),
-                "dbscan_ms": float(np.median(z["dbscan_ms"])), "frame_ms": float(np.median(z["frame_ms"]))}
+        return {
+            "frames": frames,
+            "foreground_points_per_frame": float(z["count_foreground"].mean()),
+            "points_per_frame": float(z["count_kept"].mean()),
+            "dbscan_ms": float(np.median(z["dbscan_ms"])),
+            "frame_ms": float(np.median(z["frame_ms"])),
+        }
 
 
 def bench_seed(opts: BenchOptions, seed: int, log=print) -> dict:
     """One seed's figures: from ``<capture>/work/bench.json`` when kept with the same settings."""
-    from hps_core.capture import Capture
-    from hps_core.stages import map as map_stage
 
     cap = opts.root / f"{opts.preset}_{seed}"
     kept = cap / "work" / BENCH_FILE
@@ -271,13 +332,17 @@ def bench_seed(opts: BenchOptions, seed: int, log=print) -> dict:
     log(f"  map: {time.perf_counter() - t0:.0f} s")
     t0 = time.perf_counter()
     loc = bench_localization(cap, opts, capture)
-    log(f"  localization: {loc['localized']}/{loc['frames']} frames, {loc['fps']} frames/s "
-        f"({time.perf_counter() - t0:.0f} s)")
+    log(
+        f"  localization: {loc['localized']}/{loc['frames']} frames, {loc['fps']} frames/s "
+        f"({time.perf_counter() - t0:.0f} s)"
+    )
     t0 = time.perf_counter()
     fitted = bench_fit(cap, opts, seed)
-    log(f"  fit: main {fitted['fit_seconds']['main']:.0f} s, modified {fitted['fit_seconds']['modified']:.0f} s, "
+    log(
+        f"  fit: main {fitted['fit_seconds']['main']:.0f} s, modified {fitted['fit_seconds']['modified']:.0f} s, "
         f"root error {100 * fitted['methods']['hps_modified']['root_error_m']:.1f} cm (modified) "
-        f"({time.perf_counter() - t0:.0f} s)")
+        f"({time.perf_counter() - t0:.0f} s)"
+    )
     result = {"settings": opts.settings(), "seed": seed, "capture": str(cap), "localization": loc, "fit": fitted}
     if opts.rgbd:
         t0 = time.perf_counter()
@@ -291,6 +356,7 @@ def bench_seed(opts: BenchOptions, seed: int, log=print) -> dict:
 
 # --------------------------------------------------------------------------- the report
 
+
 def _mean(values) -> float | None:
     vals = [v for v in values if v is not None and np.isfinite(v)]
     return float(np.mean(vals)) if vals else None
@@ -301,32 +367,47 @@ def summarize(runs: list[dict]) -> dict:
     out = {"methods": {}, "localization": {}, "fit": {}, "rgbd": None}
     for m in METHODS:
         out["methods"][m] = {k: _mean(r["fit"]["methods"][m].get(k) for r in runs) for k in COLUMNS}
-        out["methods"][m]["chamfer_cm"] = _mean(r.get("rgbd", {}).get("chamfer", {}).get(m, {}).get("chamfer_cm")
-                                                for r in runs) if runs[0].get("rgbd") else None
+        out["methods"][m]["chamfer_cm"] = (
+            _mean(r.get("rgbd", {}).get("chamfer", {}).get(m, {}).get("chamfer_cm") for r in runs)
+            if runs[0].get("rgbd")
+            else None
+        )
     loc = [r["localization"] for r in runs]
     out["localization"] = {
-        "frames": int(sum(x["frames"] for x in loc)), "localized": int(sum(x["localized"] for x in loc)),
+        "frames": int(sum(x["frames"] for x in loc)),
+        "localized": int(sum(x["localized"] for x in loc)),
         "wrong": int(sum(x.get("wrong", 0) for x in loc)),
         "position_median_cm": _mean(100.0 * x["position_median_m"] for x in loc if "position_median_m" in x),
         "rotation_median_deg": _mean(x["rotation_median_deg"] for x in loc if "rotation_median_deg" in x),
-        "fps": _mean(x["fps"] for x in loc), "width": loc[0]["width"], "workers": loc[0]["workers"],
-        "top_k": loc[0]["top_k"]}
-    out["fit"] = {"frames": _mean(r["fit"]["frames"] for r in runs), "step_ms": _mean(r["fit"]["step_ms"] for r in runs),
-                  **{f"{a}_seconds": _mean(r["fit"]["fit_seconds"][a] for r in runs) for a in ("main", "modified")},
-                  **{f"{a}_frames_per_second": _mean(r["fit"]["fit_frames_per_second"][a] for r in runs)
-                     for a in ("main", "modified")}}
+        "fps": _mean(x["fps"] for x in loc),
+        "width": loc[0]["width"],
+        "workers": loc[0]["workers"],
+        "top_k": loc[0]["top_k"],
+    }
+    out["fit"] = {
+        "frames": _mean(r["fit"]["frames"] for r in runs),
+        "step_ms": _mean(r["fit"]["step_ms"] for r in runs),
+        **{f"{a}_seconds": _mean(r["fit"]["fit_seconds"][a] for r in runs) for a in ("main", "modified")},
+        **{
+            f"{a}_frames_per_second": _mean(r["fit"]["fit_frames_per_second"][a] for r in runs)
+            for a in ("main", "modified")
+        },
+    }
     if runs[0].get("rgbd"):
         rg = [r["rgbd"] for r in runs]
         cams = [c for x in rg for c in x["cameras"].values()]
-        out["rgbd"] = {"cameras": len(cams),
-                       "position_error_cm_max": max(c["position_error_cm"] for c in cams),
-                       "rotation_error_deg_max": max(c["rotation_error_deg"] for c in cams),
-                       "position_error_cm_mean": _mean(c["position_error_cm"] for c in cams),
-                       "rotation_error_deg_mean": _mean(c["rotation_error_deg"] for c in cams),
-                       "dbscan_ms": _mean(x["dbscan_ms"] for x in rg), "frame_ms": _mean(x["frame_ms"] for x in rg),
-                       "foreground_points_per_frame": _mean(x["foreground_points_per_frame"] for x in rg),
-                       "register_seconds": _mean(x["register_seconds"] / max(len(x["cameras"]), 1) for x in rg),
-                       "gt_chamfer_cm": _mean(x["chamfer"].get("gt", {}).get("chamfer_cm") for x in rg)}
+        out["rgbd"] = {
+            "cameras": len(cams),
+            "position_error_cm_max": max(c["position_error_cm"] for c in cams),
+            "rotation_error_deg_max": max(c["rotation_error_deg"] for c in cams),
+            "position_error_cm_mean": _mean(c["position_error_cm"] for c in cams),
+            "rotation_error_deg_mean": _mean(c["rotation_error_deg"] for c in cams),
+            "dbscan_ms": _mean(x["dbscan_ms"] for x in rg),
+            "frame_ms": _mean(x["frame_ms"] for x in rg),
+            "foreground_points_per_frame": _mean(x["foreground_points_per_frame"] for x in rg),
+            "register_seconds": _mean(x["register_seconds"] / max(len(x["cameras"]), 1) for x in rg),
+            "gt_chamfer_cm": _mean(x["chamfer"].get("gt", {}).get("chamfer_cm") for x in rg),
+        }
     return out
 
 
@@ -353,8 +434,8 @@ def summary_table(summary: dict) -> str:
 
 
 def _figure(width: float, height: float, cols: int = 1):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib: heavy, only to plot  # noqa: PLC0415
+    from matplotlib.figure import Figure  # matplotlib: heavy, only to plot  # noqa: PLC0415
 
     fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
@@ -362,7 +443,6 @@ def _figure(width: float, height: float, cols: int = 1):
 
 
 def _png(fig) -> bytes:
-    import io
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -374,12 +454,18 @@ def plot_accuracy(runs: list[dict]) -> bytes:
     fig, axes = _figure(11, 4, 3)
     x = np.arange(len(METHODS))
     w = 0.8 / len(runs)
-    for ax, (key, title, scale) in zip(axes, (("root_error_m", "root error (cm)", 100.0),
-                                              ("head_pos_error_m", "head-camera position error (cm)", 100.0),
-                                              ("jitter", "jitter (m/s³)", 1.0))):
+    for ax, (key, title, scale) in zip(
+        axes,
+        (
+            ("root_error_m", "root error (cm)", 100.0),
+            ("head_pos_error_m", "head-camera position error (cm)", 100.0),
+            ("jitter", "jitter (m/s³)", 1.0),
+        ),
+    ):
         for i, r in enumerate(runs):
-            vals = [np.nan if r["fit"]["methods"][m][key] is None else r["fit"]["methods"][m][key] * scale
-                    for m in METHODS]
+            vals = [
+                np.nan if r["fit"]["methods"][m][key] is None else r["fit"]["methods"][m][key] * scale for m in METHODS
+            ]
             ax.bar(x + (i - (len(runs) - 1) / 2) * w, vals, w, label=f"seed {r['seed']}")
         ax.set_xticks(x, [LABELS[m] for m in METHODS], rotation=20)
         ax.set_yscale("log")  # IMU-only drifts an order of magnitude further than the rest
@@ -412,8 +498,12 @@ def plot_fit_speed(runs: list[dict]) -> bytes:
     x = np.arange(2)
     w = 0.8 / len(runs)
     for i, r in enumerate(runs):
-        ax.bar(x + (i - (len(runs) - 1) / 2) * w, [r["fit"]["fit_seconds"][a] for a in ("main", "modified")], w,
-               label=f"seed {r['seed']} ({r['fit']['frames']} frames)")
+        ax.bar(
+            x + (i - (len(runs) - 1) / 2) * w,
+            [r["fit"]["fit_seconds"][a] for a in ("main", "modified")],
+            w,
+            label=f"seed {r['seed']} ({r['fit']['frames']} frames)",
+        )
     ax.set_xticks(x, ["HPS main", "HPS modified"])
     ax.set(ylabel="seconds per capture", title="fit time")
     ax.legend(fontsize="small")
@@ -434,87 +524,148 @@ def plot_rgbd(runs: list[dict]) -> bytes:
 
 
 def _environment() -> dict:
-    import subprocess
 
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip() or None
+        commit = (
+            subprocess.run(
+                ["git", "rev-parse", "--short", "HEAD"],
+                capture_output=True,
+                text=True,
+                cwd=Path(__file__).resolve().parent,
+                timeout=10,
+            ).stdout.strip()
+            or None
+        )
     except (OSError, subprocess.SubprocessError):
         commit = None
-    return {"cpus": os.cpu_count(), "machine": platform.machine(), "python": platform.python_version(),
-            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "commit": commit,
-            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    return {
+        "cpus": os.cpu_count(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "commit": commit,
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
 
 
 def write_report(out: Path, opts: BenchOptions, runs: list[dict]) -> Path:
     """report/index.md and its figures, index.md last."""
     summary = summarize(runs)
     env = _environment()
-    pictures = {"accuracy.png": plot_accuracy(runs), "localization.png": plot_localization(runs),
-                "fit_speed.png": plot_fit_speed(runs)}
+    pictures = {
+        "accuracy.png": plot_accuracy(runs),
+        "localization.png": plot_localization(runs),
+        "fit_speed.png": plot_fit_speed(runs),
+    }
     if summary["rgbd"]:
         pictures["rgbd.png"] = plot_rgbd(runs)
     table = summary_table(summary)
     loc, fit, rg = summary["localization"], summary["fit"], summary["rgbd"]
     seeds = ", ".join(str(r["seed"]) for r in runs)
-    md = ["# HPS benchmark report", "",
-          f"`{opts.preset}` preset, seeds {seeds}; {env['date']}; {env['cpus']} CPUs ({env['machine']}), "
-          f"Python {env['python']}, OMP_NUM_THREADS={env['omp_num_threads'] or 'unset'}"
-          + (f", commit {env['commit']}" if env['commit'] else "") + ".", "",
-          "Reproduce: `hps bench --out " + str(out) + f" --preset {opts.preset} --seeds {' '.join(map(str, opts.seeds))}"
-          + (f" --steps {opts.steps}" if opts.steps else "") + "`.", "",
-          "## Accuracy (mean over seeds)", "",
-          f"Each method against the ground truth of {_cell(fit['frames'], 0)} frames per capture (`hps evaluate`); "
-          "the fits use a simulated localization (1 cm and 0.5° of noise, 10 % missing, 3 % wrong). "
-          "The RGB-D Chamfer distance is between the clouds of three virtual Kinects, segmented by background "
-          "subtraction and DBSCAN, and each method's body surface.", "",
-          table, "![accuracy](accuracy.png)", "",
-          "## Localization", "",
-          f"The real localizer on every {opts.localize_every}th frame of the true head-camera path, rendered at "
-          f"{loc['width']} px through the GoPro-like lens ({loc['workers']} "
-          f"process{'es' if loc['workers'] != 1 else ''}, top {loc['top_k']} retrieved images).", "",
-          "| seed | frames | localized | wrong (> 0.5 m or 5°) | median position (cm) | median rotation (°) "
-          "| frames/s |", "|---|---:|---:|---:|---:|---:|---:|"]
+    md = [
+        "# HPS benchmark report",
+        "",
+        f"`{opts.preset}` preset, seeds {seeds}; {env['date']}; {env['cpus']} CPUs ({env['machine']}), "
+        f"Python {env['python']}, OMP_NUM_THREADS={env['omp_num_threads'] or 'unset'}"
+        + (f", commit {env['commit']}" if env["commit"] else "")
+        + ".",
+        "",
+        "Reproduce: `hps bench --out "
+        + str(out)
+        + f" --preset {opts.preset} --seeds {' '.join(map(str, opts.seeds))}"
+        + (f" --steps {opts.steps}" if opts.steps else "")
+        + "`.",
+        "",
+        "## Accuracy (mean over seeds)",
+        "",
+        f"Each method against the ground truth of {_cell(fit['frames'], 0)} frames per capture (`hps evaluate`); "
+        "the fits use a simulated localization (1 cm and 0.5° of noise, 10 % missing, 3 % wrong). "
+        "The RGB-D Chamfer distance is between the clouds of three virtual Kinects, segmented by background "
+        "subtraction and DBSCAN, and each method's body surface.",
+        "",
+        table,
+        "![accuracy](accuracy.png)",
+        "",
+        "## Localization",
+        "",
+        f"The real localizer on every {opts.localize_every}th frame of the true head-camera path, rendered at "
+        f"{loc['width']} px through the GoPro-like lens ({loc['workers']} "
+        f"process{'es' if loc['workers'] != 1 else ''}, top {loc['top_k']} retrieved images).",
+        "",
+        "| seed | frames | localized | wrong (> 0.5 m or 5°) | median position (cm) | median rotation (°) | frames/s |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
     for r in runs:
         x = r["localization"]
-        md.append(f"| {r['seed']} | {x['frames']} | {100 * x['localized_fraction']:.1f} % | {x.get('wrong', 0)} | "
-                  f"{_cell(100 * x['position_median_m'] if 'position_median_m' in x else None)} | "
-                  f"{_cell(x.get('rotation_median_deg'), 3)} | {_cell(x['fps'])} |")
-    md += [f"| **all** | {loc['frames']} | {100 * loc['localized'] / max(loc['frames'], 1):.1f} % | {loc['wrong']} | "
-           f"{_cell(loc['position_median_cm'])} | {_cell(loc['rotation_median_deg'], 3)} | {_cell(loc['fps'])} |", "",
-           "Seconds per frame and process, by stage (first seed): " + ", ".join(
-               f"{k} {v:.3f}" for k, v in runs[0]["localization"]["stage_seconds_per_frame"].items()) + ".", "",
-           "![localization](localization.png)", "",
-           "## Fit speed", "",
-           "| algorithm | seconds per capture | frames/s |", "|---|---:|---:|",
-           f"| HPS main | {_cell(fit['main_seconds'], 1)} | {_cell(fit['main_frames_per_second'], 1)} |",
-           f"| HPS modified | {_cell(fit['modified_seconds'], 1)} | {_cell(fit['modified_frames_per_second'], 1)} |", "",
-           f"One Adam step of the modified algorithm on a 100-frame window: {_cell(fit['step_ms'], 1)} ms.", "",
-           "![fit speed](fit_speed.png)", ""]
+        md.append(
+            f"| {r['seed']} | {x['frames']} | {100 * x['localized_fraction']:.1f} % | {x.get('wrong', 0)} | "
+            f"{_cell(100 * x['position_median_m'] if 'position_median_m' in x else None)} | "
+            f"{_cell(x.get('rotation_median_deg'), 3)} | {_cell(x['fps'])} |"
+        )
+    md += [
+        f"| **all** | {loc['frames']} | {100 * loc['localized'] / max(loc['frames'], 1):.1f} % | {loc['wrong']} | "
+        f"{_cell(loc['position_median_cm'])} | {_cell(loc['rotation_median_deg'], 3)} | {_cell(loc['fps'])} |",
+        "",
+        "Seconds per frame and process, by stage (first seed): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in runs[0]["localization"]["stage_seconds_per_frame"].items())
+        + ".",
+        "",
+        "![localization](localization.png)",
+        "",
+        "## Fit speed",
+        "",
+        "| algorithm | seconds per capture | frames/s |",
+        "|---|---:|---:|",
+        f"| HPS main | {_cell(fit['main_seconds'], 1)} | {_cell(fit['main_frames_per_second'], 1)} |",
+        f"| HPS modified | {_cell(fit['modified_seconds'], 1)} | {_cell(fit['modified_frames_per_second'], 1)} |",
+        "",
+        f"One Adam step of the modified algorithm on a 100-frame window: {_cell(fit['step_ms'], 1)} ms.",
+        "",
+        "![fit speed](fit_speed.png)",
+        "",
+    ]
     if rg:
-        md += ["## RGB-D ground truth", "",
-               f"Three virtual Kinects per capture ({opts.kinect_seconds:g} s at 30 fps), registered in three stages "
-               "(the localizer on the colour image, point-to-plane ICP on the averaged empty depth, corrections + "
-               "final ICP).", "",
-               "| seed | camera | localized: position (cm) | rotation (°) | registered: position (cm) | rotation (°) |",
-               "|---|---|---:|---:|---:|---:|"]
+        md += [
+            "## RGB-D ground truth",
+            "",
+            f"Three virtual Kinects per capture ({opts.kinect_seconds:g} s at 30 fps), registered in three stages "
+            "(the localizer on the colour image, point-to-plane ICP on the averaged empty depth, corrections + "
+            "final ICP).",
+            "",
+            "| seed | camera | localized: position (cm) | rotation (°) | registered: position (cm) | rotation (°) |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
         for r in runs:
             for name, c in r["rgbd"]["cameras"].items():
-                md.append(f"| {r['seed']} | {name} | {c['localized_position_error_cm']:.2f} | "
-                          f"{c['localized_rotation_error_deg']:.3f} | {c['position_error_cm']:.2f} | "
-                          f"{c['rotation_error_deg']:.3f} |")
-        md += ["", f"Per 3-camera frame (median, {_cell(rg['foreground_points_per_frame'], 0)} foreground points): "
-                   f"DBSCAN {_cell(rg['dbscan_ms'], 1)} ms ({_cell(1000 / rg['dbscan_ms'], 0)} frames/s against the "
-                   f"30 fps target), the whole extraction (reading the PNGs, subtraction, unprojection, DBSCAN) "
-                   f"{_cell(rg['frame_ms'], 1)} ms ({_cell(1000 / rg['frame_ms'], 0)} frames/s). Registration: "
-                   f"{_cell(rg['register_seconds'], 1)} s per camera. The ground-truth motion itself scores a "
-                   f"Chamfer distance of {_cell(rg['gt_chamfer_cm'])} cm: the floor set by depth noise and "
-                   "the sampling of the body.", "", "![rgbd](rgbd.png)", ""]
+                md.append(
+                    f"| {r['seed']} | {name} | {c['localized_position_error_cm']:.2f} | "
+                    f"{c['localized_rotation_error_deg']:.3f} | {c['position_error_cm']:.2f} | "
+                    f"{c['rotation_error_deg']:.3f} |"
+                )
+        md += [
+            "",
+            f"Per 3-camera frame (median, {_cell(rg['foreground_points_per_frame'], 0)} foreground points): "
+            f"DBSCAN {_cell(rg['dbscan_ms'], 1)} ms ({_cell(1000 / rg['dbscan_ms'], 0)} frames/s against the "
+            f"30 fps target), the whole extraction (reading the PNGs, subtraction, unprojection, DBSCAN) "
+            f"{_cell(rg['frame_ms'], 1)} ms ({_cell(1000 / rg['frame_ms'], 0)} frames/s). Registration: "
+            f"{_cell(rg['register_seconds'], 1)} s per camera. The ground-truth motion itself scores a "
+            f"Chamfer distance of {_cell(rg['gt_chamfer_cm'])} cm: the floor set by depth noise and "
+            "the sampling of the body.",
+            "",
+            "![rgbd](rgbd.png)",
+            "",
+        ]
     out.mkdir(parents=True, exist_ok=True)
     for name, data in pictures.items():
         write_atomic(out / name, data)
-    write_atomic(out / "summary.json", json.dumps({"environment": env, "options": opts.settings(), "seeds": opts.seeds,
-                                                   "summary": summary, "runs": runs}, indent=1) + "\n")
+    write_atomic(
+        out / "summary.json",
+        json.dumps(
+            {"environment": env, "options": opts.settings(), "seeds": opts.seeds, "summary": summary, "runs": runs},
+            indent=1,
+        )
+        + "\n",
+    )
     write_atomic(out / "summary.md", table)
     write_atomic(out / "index.md", "\n".join(md) + "\n")
     return out / "index.md"

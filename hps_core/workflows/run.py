@@ -15,20 +15,25 @@ so that a rerun after a crash or Ctrl-C resumes where the work stopped.
 ``hps demo`` writes the synthetic ``demo`` capture with ``hps synth`` (once), runs
 this pipeline on it, and renders the fit's video (:func:`render_result`).
 """
+
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
+from hps_core.capture import Capture
 from hps_core.errors import InputError
+from hps_core.stages import calibrate, evaluate, fit, imu, localize, sync
+from hps_core.stages import map as map_stage
+from hps_core.stages.render import render_video
+from hps_core.synth.generate import synthesize
 
 STAGES = ("calibrate", "map", "localize", "sync", "imu", "fit", "evaluate")
 
 
 def run_pipeline(capture, log=print) -> dict:
     """Run every stage of ``capture``; returns {stage: seconds, or "skipped: why"}."""
-    from hps_core.stages import calibrate
-    from hps_core.stages import evaluate, fit, imu, localize, map as map_stage, sync
 
     video = capture.find_input("headcam")
     has_gt = (capture.root / "gt" / "motion.npz").exists()
@@ -47,8 +52,9 @@ def run_pipeline(capture, log=print) -> dict:
         stage("sync", sync.run_capture, capture)
     else:
         if not capture.output("localize").exists():
-            raise InputError(capture.root / "sensors", "no head-camera video, and no work/localization.json "
-                                                       "to fit against")
+            raise InputError(
+                capture.root / "sensors", "no head-camera video, and no work/localization.json to fit against"
+            )
         for name in ("calibrate", "map", "localize", "sync"):
             report[name] = "skipped: no head-camera video"
     stage("imu", imu.run_capture, capture)
@@ -78,10 +84,18 @@ def render_result(capture, overrides=(), last: int = -1, width: int = 640, heigh
     if capture.is_up_to_date(out, [result], digest):
         log(f"{out} is up to date")
         return out
-    from hps_core.stages.render import render_video
 
-    render_video(capture.root, out, source="fit", split=split, last=last, width=width, height=height, log=log,
-                 overrides=tuple(overrides))
+    render_video(
+        capture.root,
+        out,
+        source="fit",
+        split=split,
+        last=last,
+        width=width,
+        height=height,
+        log=log,
+        overrides=tuple(overrides),
+    )
     capture.mark_done(out, digest)
     return out
 
@@ -89,10 +103,6 @@ def render_result(capture, overrides=(), last: int = -1, width: int = 640, heigh
 def run_demo(out: Path, seed: int = 0, overrides=(), log=print) -> dict:
     """``hps synth --preset demo`` into ``out`` (unless it is already there), then
     :func:`run_pipeline`."""
-    import json
-
-    from hps_core.capture import Capture
-    from hps_core.synth.generate import synthesize
 
     out = Path(out)
     t_start = time.perf_counter()
@@ -101,8 +111,11 @@ def run_demo(out: Path, seed: int = 0, overrides=(), log=print) -> dict:
     if seeds.exists():
         made = json.loads(seeds.read_text())
         if (made.get("preset"), made.get("seed")) != ("demo", seed):
-            raise InputError(out, f"holds a {made.get('preset')} capture with seed {made.get('seed')}, not the "
-                                  f"demo with seed {seed}; choose another --out")
+            raise InputError(
+                out,
+                f"holds a {made.get('preset')} capture with seed {made.get('seed')}, not the "
+                f"demo with seed {seed}; choose another --out",
+            )
         log(f"using the synthetic capture already in {out}")
     else:
         # A synth that was interrupted left some of these; it is deterministic, so it is redone.
