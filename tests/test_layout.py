@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import ROOT
+from helpers import ROOT
 
 BPY_IMPORT = re.compile(r"^\s*(import\s+bpy\b|from\s+bpy\b|import\s+mathutils\b|from\s+mathutils\b)", re.M)
 

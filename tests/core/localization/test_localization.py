@@ -7,7 +7,7 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from conftest import run_hps
+from helpers import run_hps
 
 from hps_core.geometry.camera import Camera, pose_from_json
 from hps_core.geometry.rotations import matrix_to_wxyz

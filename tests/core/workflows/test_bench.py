@@ -6,7 +6,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import run_hps
+from helpers import run_hps
 
 
 def _run(seed: int, root_cm: dict, chamfer: dict | None) -> dict:

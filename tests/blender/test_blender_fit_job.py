@@ -9,7 +9,7 @@ import sys
 import time
 
 import pytest
-from conftest import copy_inputs, run_hps
+from helpers import copy_inputs, run_hps
 
 SHORT = ["--set", "fit.steps=5"]
 

@@ -2,7 +2,7 @@ import re
 
 import numpy as np
 import pytest
-from conftest import real_file
+from helpers import real_file
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation

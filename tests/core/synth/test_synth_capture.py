@@ -5,7 +5,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-from conftest import run_hps
+from helpers import run_hps
 
 from hps_core.capture import Capture
 from hps_core.io.mvnx import read_mvnx

@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 import pytest
-from conftest import FIT_STEPS as STEPS
-from conftest import ROOT, run_hps
+from helpers import FIT_STEPS as STEPS
+from helpers import ROOT, run_hps
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import real_file
+from helpers import real_file
 
 from hps_core.errors import InputError
 from hps_core.synth.motion import load_gait

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import roma
 import torch
-from conftest import ROOT
+from helpers import ROOT
 
 from hps_core.body import tpose_pose
 from hps_core.body.anny_model import JOINT_BONES, bone_to_joint

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from conftest import run_hps
+from helpers import run_hps
 
 from hps_core import cli
 
@@ -112,7 +112,7 @@ def test_internal_failure_exits_1(monkeypatch, capsys):
 
 
 def test_inspect_real_mvnx_and_bvh():
-    from conftest import real_file
+    from helpers import real_file
 
     mvnx = json.loads(run_hps("inspect", str(real_file("xsens_mvnx_full_body/Meri-020.mvnx")), "--json").stdout)
     assert (mvnx["format"], mvnx["version"], mvnx["configuration"]) == ("MVNX", "3", "FullBody")
@@ -127,7 +127,7 @@ def test_inspect_real_mvnx_and_bvh():
 
 
 def test_inspect_truncated_mvnx_names_the_line(tmp_path):
-    from conftest import real_file
+    from helpers import real_file
 
     bad = tmp_path / "cut.mvnx"
     bad.write_text(real_file("xsens_mvnx_full_body/Meri-020.mvnx").read_text()[:30000])

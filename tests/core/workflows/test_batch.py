@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT, copy_inputs, run_hps
+from helpers import ROOT, copy_inputs, run_hps
 
 SCRIPT = ROOT / "scripts" / "hps_batch.py"
 

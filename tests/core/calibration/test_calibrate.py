@@ -8,7 +8,7 @@ from fractions import Fraction
 import cv2
 import numpy as np
 import pytest
-from conftest import real_file, run_hps
+from helpers import real_file, run_hps
 
 from hps_core.calibration import checkerboard as cal
 from hps_core.errors import InputError

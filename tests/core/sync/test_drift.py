@@ -7,7 +7,7 @@ import wave
 
 import numpy as np
 import pytest
-from conftest import run_hps
+from helpers import run_hps
 from scipy import signal
 
 from hps_core.errors import InputError

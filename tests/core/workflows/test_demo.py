@@ -7,7 +7,7 @@ import sys
 import cv2
 import pytest
 import trimesh
-from conftest import ROOT, run_hps
+from helpers import ROOT, run_hps
 
 
 def run_demo(out, *extra):

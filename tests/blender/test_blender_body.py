@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import run_hps
+from helpers import run_hps
 
 from hps_core.body.skeleton import JOINT_NAMES, VERTEX_SET_NAMES
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import real_file
+from helpers import real_file
 from lxml import etree
 
 from hps_core.errors import InputError

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, real_file
+from helpers import ROOT, real_file
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_hps
+from helpers import run_hps
 
 pytest.importorskip("bpy")
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from conftest import real_file
+from helpers import real_file
 
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.errors import InputError
@@ -135,7 +135,7 @@ def test_mvnx_foot_contacts_become_the_labels(tmp_path):
     """An MVNX with footContacts: `hps imu` takes them instead of the detector."""
     import dataclasses
 
-    from conftest import run_hps
+    from helpers import run_hps
 
     from hps_core.io.mvnx import read_mvnx, write_mvnx
 

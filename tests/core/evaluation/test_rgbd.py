@@ -8,7 +8,7 @@ import shutil
 import cv2
 import numpy as np
 import pytest
-from conftest import run_hps
+from helpers import run_hps
 
 from hps_core.config import RgbdSection
 from hps_core.errors import InputError

@@ -7,10 +7,10 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from conftest import run_hps
+from helpers import run_hps
+from helpers.signals import clap_burst, pink_noise, walking_hands, write_video
+from helpers.xsens import XSENS_NAMES, export_xsens
 from scipy.spatial.transform import Rotation, Slerp
-from test_clap import clap_burst, pink_noise, walking_hands, write_video
-from test_retarget import XSENS_NAMES, export_xsens
 
 from hps_core.body.capsule import make_capsule_body
 from hps_core.geometry.rotations import matrix_to_wxyz
