@@ -196,7 +196,8 @@ def read_database(poses_path, cameras_path) -> tuple[list[DatabaseView], dict]:
     """The posed photos of ``poses.json`` ({image: {camera, position, quaternion}},
     camera-to-world, OpenCV axes) sorted by name, and the cameras of ``cameras.json``
     ({name: camera.json entry}) they use."""
-    from hps_core.geometry.camera import Camera, pose_from_json
+    from hps_core.geometry.camera import Camera
+    from hps_core.outputs import pose_from_json
 
     poses_json = read_json(poses_path, "poses")
     cameras_json = read_json(cameras_path, "cameras")

@@ -488,7 +488,7 @@ def render_capture_video(
 
     InputError, with nothing written, on bad input: unknown source or engine, no result
     for that source, no scene, a bad output suffix, an empty frame range."""
-    from hps_core.capture import atomic_path
+    from hps_core.atomic import atomic_path
     from hps_core.errors import InputError
     from hps_core.media.video import audio_clip, write_mp4
     from hps_core.outputs import check_mp4, log_file, render_output

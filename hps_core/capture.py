@@ -1,7 +1,7 @@
 """The capture folder: find the inputs, name the outputs, write atomically, and
 decide when a stage is up to date.
 
-Layout (DESIGN.md)::
+Layout (the README's "Capture folder" section)::
 
     CAPTURE/
       capture.toml      what is where, fps, subject, body model, config overrides
@@ -19,16 +19,16 @@ output as ``work/.<output name>.stamp.json``.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from hps_core.atomic import write_atomic
 from hps_core.config import Config, load_config
 from hps_core.errors import InputError
+from hps_core.outputs import STAGE_OUTPUTS
 
 # Conventional locations of each input, tried in order when capture.toml is silent.
 INPUT_PATTERNS: dict[str, tuple[str, ...]] = {
@@ -39,57 +39,6 @@ INPUT_PATTERNS: dict[str, tuple[str, ...]] = {
     "headcam": ("sensors/*.mp4", "sensors/*.mov", "sensors/*.mkv", "sensors/*.avi"),
     "calibration": ("sensors/calibration",),
 }
-
-# One output file per stage, all under work/.
-STAGE_OUTPUTS: dict[str, str] = {
-    "calibrate": "camera.json",
-    "map": "database.h5",
-    "localize": "localization.json",
-    "sync": "sync.json",
-    "imu": "imu.npz",
-    "filter": "filter.npz",
-    "init": "init.npz",
-    "fit": "result.npz",
-}
-
-
-def _current_umask() -> int:
-    # os.umask can only be read by setting it; this is quick, and outputs are written from
-    # the main thread.
-    umask = os.umask(0o077)
-    os.umask(umask)
-    return umask
-
-
-@contextlib.contextmanager
-def atomic_path(path: Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it over ``path`` only when the
-    block succeeds, so a crash or Ctrl-C never leaves a partial output.
-
-    The temporary name keeps the suffix, so writers that pick a format from the
-    extension still work.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
-        yield tmp_path
-        if tmp_path.exists():  # mkstemp makes it private (0600); give it the usual permissions
-            os.chmod(tmp_path, 0o666 & ~_current_umask())
-        os.replace(tmp_path, path)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
-
-
-def write_atomic(path: Path, data: bytes | str) -> None:
-    with atomic_path(path) as tmp:
-        if isinstance(data, str):
-            tmp.write_text(data, encoding="utf-8")
-        else:
-            tmp.write_bytes(data)
 
 
 def _newest_mtime(paths: Iterable[Path]) -> float:

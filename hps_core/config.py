@@ -2,8 +2,9 @@
 
 Typed defaults live in the dataclasses below. ``capture.toml`` overrides them
 (one TOML table per section), and the CLI overrides both with
-``--set section.key=value``. Unknown sections or keys, and values of the wrong
-type, are input errors that name where they came from.
+``--set section.key=value``; the CLI's flags that set a config value are such
+overrides too. Unknown sections or keys, values of the wrong type, and choices
+outside a ``Literal`` field's list are input errors that name where they came from.
 """
 
 from __future__ import annotations
@@ -16,9 +17,19 @@ import typing
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from hps_core.errors import InputError
+
+# The choices of the enum-like fields. The loader refuses any other value; a library
+# module that keeps its own registry of these names (tests check that they agree):
+BodyModelName = Literal["anny", "smpl", "capsule"]  # hps_core.body.BODY_MODELS
+BvhSkeleton = Literal["auto", "cmu", "xsens"]  # auto, and hps_core.imu.retarget.BVH_JOINT_MAPS
+CalibrationModel = Literal["OPENCV", "FULL_OPENCV", "PINHOLE"]  # hps_core.calibration.checkerboard
+ExtractorName = Literal["sift"]  # hps_core.localization.features.EXTRACTORS
+MatcherName = Literal["mutual_ratio"]  # hps_core.localization.matching.MATCHERS
+MatchPrecision = Literal["auto", "float32", "bfloat16"]  # hps_core.localization.matching.match_dtype
+FitAlgorithm = Literal["main", "modified"]  # hps_core.stages.fit.ALGORITHMS
 
 
 @dataclass
@@ -46,7 +57,7 @@ class InputsSection:
 class BodySection:
     """Which body model, and its shape."""
 
-    model: str = "anny"  # anny | smpl | capsule (the procedural test body)
+    model: BodyModelName = "anny"  # anny | smpl | capsule (the procedural test body)
     smpl_file: str = ""  # the user's own SMPL .pkl/.npz (never shipped)
     vertex_sets: str = ""  # a vertex-set JSON that replaces the shipped defaults
     # Anny phenotype, each in [0, 1].
@@ -64,7 +75,7 @@ class BodySection:
 class ImuSection:
     """Reading, retargeting and labelling the IMU recording (``hps imu``)."""
 
-    bvh_skeleton: str = "auto"  # auto | cmu | xsens: the joint naming of a BVH
+    bvh_skeleton: BvhSkeleton = "auto"  # auto | cmu | xsens: the joint naming of a BVH
     contact_height: float = 0.03  # m above the lowest sole point that still counts as contact
     contact_speed: float = 0.25  # m/s a contact set may move and still count as contact
     sit_delta1: float = 0.66  # sitting: heel-pelvis distance below this fraction of standing
@@ -87,24 +98,40 @@ class CalibrateSection:
 
     board: str = "9x6"  # inner corners, COLSxROWS
     square_m: float = 0.04  # side of one square; it scales only the board poses, never the intrinsics
-    model: str = "OPENCV"  # OPENCV (k3 = 0, as the paper) | FULL_OPENCV | PINHOLE
-    fix_aspect_ratio: bool = False
-    zero_tangent: bool = False
+    model: CalibrationModel = "OPENCV"  # OPENCV (k3 = 0, as the paper) | FULL_OPENCV | PINHOLE
+    fix_aspect_ratio: bool = False  # solve with fx = fy
+    zero_tangent: bool = False  # solve with p1 = p2 = 0
     max_views: int = 30  # video: views kept for the solve
+    min_views: int = 5  # fewer views than this after rejection is an error
+    stride: int = 0  # video: detect on every stride-th frame (0: about video_candidates frames in all)
+    video_candidates: int = 300  # video: frames sampled when stride is 0
+    detect_max_side: int = 800  # video: detect on a copy this size at most, refine at full resolution
+    # Half-size of the sub-pixel window, in pixels (0: window_fraction of the corner spacing, 3..11).
+    # OpenCV's sample uses 11 always; on a board with a thin white margin (OpenCV's own left02.jpg)
+    # that window reaches the board's outer edge and drags the outer corners by up to 6 px.
+    subpix_window: int = 0
+    window_fraction: float = 0.3  # the sub-pixel half-window as a fraction of the corner spacing
+    subpix_eps: float = 1e-4  # px: refinement stops when a corner moves less than this
+    min_corner_fraction: float = 0.75  # a view keeps at least this share of its corners, or is rejected
+    reject_factor: float = 3.0  # a view whose RMS is above max(reject_factor x median, reject_floor_px)
+    reject_floor_px: float = 1.0  # is dropped, worst first, and the camera solved again
+    blur_factor: float = 1.5  # video: a frame whose edges are this much blurrier than the median,
+    blur_floor_px: float = 1.5  # and blurrier than this (edge sigma in px), is skipped
+    duplicate_fraction: float = 0.02  # video: boards closer than this share of the diagonal are duplicates
 
 
 @dataclass
 class MapSection:
     """The localization database (``hps map``)."""
 
-    extractor: str = "sift"  # local features (hps_core.localization.features.EXTRACTORS)
+    extractor: ExtractorName = "sift"  # local features (hps_core.localization.features.EXTRACTORS)
     max_keypoints: int = 4096  # per database image
     sift_contrast: float = 0.02  # SIFT contrast threshold (OpenCV's default is 0.04)
     codebook_size: int = 64  # VLAD words for retrieval
     fisheye_fov_deg: float = 110.0  # field of view of the perspective camera fisheye photos are undistorted onto
     point_size_m: float = 0.015  # splat width of a scan point: about 1.5x the scan spacing closes the lattice gaps
     depth_tolerance: float = 0.03  # a keypoint whose 3x3 depths spread more than this fraction is on an edge
-    matcher: str = "mutual_ratio"  # colmap and sfm modes (hps_core.localization.matching.MATCHERS)
+    matcher: MatcherName = "mutual_ratio"  # colmap and sfm modes (hps_core.localization.matching.MATCHERS)
     ratio: float = 0.8  # Lowe's ratio test (colmap and sfm modes)
     exhaustive_below: int = 60  # colmap/sfm: match every pair below this many images, else by retrieval
     sfm_pairs: int = 20  # colmap/sfm: retrieval neighbours matched per image
@@ -118,8 +145,8 @@ class LocalizeSection:
     max_side: int = 1024  # frames are shrunk to this longer side before feature extraction
     max_keypoints: int = 4096
     top_k: int = 40  # database images retrieved per frame (as in the paper)
-    matcher: str = "mutual_ratio"  # hps_core.localization.matching.MATCHERS
-    match_precision: str = "auto"  # auto (bfloat16 where the CPU has it natively) | float32 | bfloat16
+    matcher: MatcherName = "mutual_ratio"  # hps_core.localization.matching.MATCHERS
+    match_precision: MatchPrecision = "auto"  # auto (bfloat16 where the CPU has it natively) | float32 | bfloat16
     ratio: float = 0.8  # Lowe's ratio test
     max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)
     min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)
@@ -135,7 +162,7 @@ class LocalizeSection:
 class FitSection:
     """The joint optimization (``hps fit``): filter, initialization, windows of Adam."""
 
-    algorithm: str = "modified"  # main (the paper's) | modified (the supplementary's: + interpenetration)
+    algorithm: FitAlgorithm = "modified"  # main (the paper's) | modified (the supplementary's: + interpenetration)
     window: int = 100  # frames per window; consecutive windows share one frame
     steps: int = 300  # Adam steps per window (100 to 2000)
     lr_pose: float = 0.01  # Adam step size of the joint axis-angles (rad)
@@ -229,6 +256,11 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     if annotation is str:
         if not isinstance(value, str):
             raise InputError(where, f"expected a string, got {value!r}")
+        return value
+    if origin is Literal:
+        choices = typing.get_args(annotation)
+        if value not in choices:
+            raise InputError(where, f"expected one of {', '.join(map(str, choices))}, got {value!r}")
         return value
     if origin is list:
         (item,) = typing.get_args(annotation)

@@ -13,8 +13,19 @@ import numpy as np
 
 from hps_core.body.skeleton import NUM_JOINTS, VERTEX_SET_NAMES
 from hps_core.errors import InputError, read_json
-from hps_core.geometry.camera import pose_from_json
-from hps_core.geometry.rotations import wxyz_to_matrix
+from hps_core.geometry.rotations import matrix_to_wxyz, wxyz_to_matrix
+
+# One output file per stage, all under work/.
+STAGE_OUTPUTS: dict[str, str] = {
+    "calibrate": "camera.json",
+    "map": "database.h5",
+    "localize": "localization.json",
+    "sync": "sync.json",
+    "imu": "imu.npz",
+    "filter": "filter.npz",
+    "init": "init.npz",
+    "fit": "result.npz",
+}
 
 FOOT_SETS = VERTEX_SET_NAMES[:4]
 
@@ -192,7 +203,7 @@ def method_paths(work: Path) -> dict[str, Path]:
 
 # ---------------------------------------------------------------- where things are
 # Every path under a capture's work/ and gt/ that more than one module builds.
-# (capture.STAGE_OUTPUTS names each stage's one output; Capture.output() is its API.)
+# (STAGE_OUTPUTS above names each stage's one output; Capture.output() is its API.)
 
 
 def work_file(capture_dir: str | os.PathLike, name: str) -> Path:
@@ -244,3 +255,23 @@ def check_mp4(out_mp4: str | os.PathLike) -> Path:
     if out.is_dir():
         raise InputError(out, "the output is a folder, not an .mp4 file")
     return out
+
+
+# ---------------------------------------------------------------- poses
+
+
+def pose_to_json(cam_to_world: np.ndarray, digits: int | None = None) -> dict:
+    """A (4, 4) camera-to-world pose as ``{"position": [x, y, z], "quaternion": [w, x, y, z]}``,
+    the HPS pose format of localization.json and the pose files, numbers rounded to ``digits`` decimals when given."""
+
+    values = {"position": cam_to_world[:3, 3], "quaternion": matrix_to_wxyz(cam_to_world[:3, :3])}
+    return {k: [float(v) if digits is None else round(float(v), digits) for v in vec] for k, vec in values.items()}
+
+
+def pose_from_json(pose: dict) -> np.ndarray:
+    """The (4, 4) camera-to-world matrix of a :func:`pose_to_json` pose."""
+
+    m = np.eye(4)
+    m[:3, :3] = wxyz_to_matrix(np.asarray(pose["quaternion"], dtype=np.float64))
+    m[:3, 3] = pose["position"]
+    return m

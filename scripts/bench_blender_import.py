@@ -1,4 +1,4 @@
-"""Benchmark of the Blender result import (issue 7: at least 10,000 frames in under 10 s).
+"""Benchmark of the Blender result import (the target: at least 10,000 frames in under 10 s).
 
     python scripts/bench_blender_import.py [--frames 10000] [--capture DIR]
 

@@ -1,4 +1,4 @@
-"""Benchmark of `hps fit`: accuracy on synthetic captures against the issue's targets, and speed.
+"""Benchmark of `hps fit`: accuracy on synthetic captures against its targets, and speed.
 
     python scripts/bench_fit.py [--preset bench] [--seeds 0 1 2] [--steps N] [--root DIR]
 
@@ -8,7 +8,7 @@ the true clock mapping as work/sync.json, `hps imu`, a simulated localization
 wrong by 0.3 to 4 m), then `hps fit` with both algorithms and `hps evaluate`. Captures are
 kept under --root and reused by later runs (the synthetic motion takes minutes).
 
-Prints, per method, the mean over seeds of every metric, the targets of issue 6 with
+Prints, per method, the mean over seeds of every metric, the targets with
 PASS/FAIL, and the speed: the milliseconds of one Adam step on a 100-frame window
 (measured on its own, after a warm-up), and the seconds of each fit.
 """

@@ -29,7 +29,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from hps_blender.render import render_pinhole_views
-    from hps_core.geometry.camera import Camera, pose_from_json
+    from hps_core.geometry.camera import Camera
+    from hps_core.outputs import pose_from_json
     from hps_core.synth.headcam import covering_pinhole
 
     gt = json.loads((args.capture / "gt" / "headcam_poses.json").read_text())

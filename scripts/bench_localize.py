@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(2)
     from hps_core.config import LocalizeSection, MapSection
     from hps_core.stages.localize import run_localize
-    from hps_core.stages.map import map_scan
+    from hps_core.stages.mapping import map_scan
     from hps_core.synth.generate import synthesize
     from hps_core.synth.queries import headcam_queries, localization_errors
 

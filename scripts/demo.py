@@ -24,8 +24,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-render", action="store_true", help="write the PLY only")
     args = parser.parse_args(argv)
 
+    from hps_core.atomic import atomic_path
     from hps_core.body import load_body_model
-    from hps_core.capture import atomic_path
     from hps_core.config import load_config
     from hps_core.errors import InputError
     from hps_core.synth.demo_scene import build_demo_scene, merged

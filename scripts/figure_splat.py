@@ -35,7 +35,7 @@ def main(argv=None) -> int:
 
     from PIL import Image
 
-    from hps_core.capture import atomic_path
+    from hps_core.atomic import atomic_path
     from hps_core.geometry.scene_io import load_scene
     from hps_core.geometry.splat import estimate_spacing, render_splats
     from hps_core.synth.database import load_database_poses

@@ -30,7 +30,7 @@ def main(argv=None) -> int:
     from hps_core.geometry.camera import gopro_like, look_at
     from hps_core.geometry.scene_io import export_glb
     from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
-    from hps_core.synth.scene import generate_scene
+    from hps_core.synth.scene.build import generate_scene
 
     mesh, layout = generate_scene(args.seed, args.preset)
     lo, hi = mesh.bounds
@@ -50,10 +50,10 @@ def main(argv=None) -> int:
 
         export_glb(mesh, glb)
         seat = layout.seats[0]
-        room = next(r for r in layout.rooms if r["id"] == seat["room"])
-        (x0, y0), (x1, y1) = room["box"]
+        room = next(r for r in layout.rooms if r.id == seat.room)
+        (x0, y0), (x1, y1) = room.box
         eye = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 1.65])
-        target = np.array(seat["top_centre"])
+        target = np.array(seat.top_centre)
         if np.linalg.norm(target[:2] - eye[:2]) < 0.5:
             eye[:2] += 1.0
         cam = gopro_like(640, 360)

@@ -188,7 +188,17 @@ def _imported_core_modules(name: str, path: Path, modules: dict[str, Path]) -> s
             targets = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base for alias in node.names]
         else:
             continue
-        found.update(t for t in targets if t in modules and t != name)
+        for target in targets:
+            if target not in modules or target == name:
+                continue
+            found.add(target)
+            # Importing a.b.c runs a/__init__ and a/b/__init__ first: an edge to each
+            # package above the target that does not also hold the importer.
+            parts = target.split(".")
+            for k in range(2, len(parts)):
+                parent = ".".join(parts[:k])
+                if parent in modules and not name.startswith(parent + "."):
+                    found.add(parent)
     return found
 
 
@@ -238,10 +248,7 @@ def test_core_never_names_the_blender_package():
 
 
 def test_no_import_cycle_in_the_core():
-    graph = _import_graph()
-    # A package's __init__ importing its own modules is not a cycle of concern; the
-    # packages here keep their __init__ free of imports except body's public API.
-    assert _cycles(graph) == []
+    assert _cycles(_import_graph()) == []
 
 
 def test_the_cycle_check_can_fail():

@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from hps_core.atomic import atomic_path
 from hps_core.body.skeleton import NUM_JOINTS, PARENTS, VERTEX_SET_NAMES
-from hps_core.capture import atomic_path
 from hps_core.geometry.rotations import rotvec_to_matrix
 
 if TYPE_CHECKING:

@@ -37,5 +37,5 @@ PARENTS: np.ndarray = np.array(
 NUM_JOINTS = 24
 JOINT_INDEX = {name: i for i, name in enumerate(JOINT_NAMES)}
 
-# The contact vertex sets of DESIGN.md, in this order wherever they are stacked.
+# The contact vertex sets (README, "Contact vertex sets"), in this order wherever they are stacked.
 VERTEX_SET_NAMES: tuple[str, ...] = ("left_heel", "left_toe", "right_heel", "right_toe", "hips")

@@ -26,9 +26,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hps_core.atomic import write_atomic
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.body.skeleton import VERTEX_SET_NAMES
-from hps_core.capture import write_atomic
 from hps_core.errors import InputError, read_json
 
 if TYPE_CHECKING:

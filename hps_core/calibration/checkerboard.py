@@ -16,10 +16,12 @@ Board size is counted in inner corners (a 10 x 7 squares board is ``9x6``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import sys
 import time
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,36 +30,17 @@ import cv2
 import numpy as np
 
 from hps_core.calibration.board import board_corners
+from hps_core.config import CalibrateSection, CalibrationModel
 from hps_core.errors import InputError
 from hps_core.geometry.camera import PARAM_COUNT, Camera
 from hps_core.media.audio import open_media
 from hps_core.media.images import IMAGE_SUFFIXES
 from hps_core.progress import EVERY_S
 
-CALIBRATION_MODELS = ("OPENCV", "FULL_OPENCV", "PINHOLE")
+CALIBRATION_MODELS = typing.get_args(CalibrationModel)
 
-DEFAULTS = {
-    "model": "OPENCV",  # OPENCV (k3 fixed at 0, as the HPS paper), FULL_OPENCV (k3 free) or PINHOLE
-    "fix_aspect_ratio": False,  # fx = fy
-    "zero_tangent": False,  # p1 = p2 = 0
-    "max_views": 30,  # video: views kept for the solve
-    "min_views": 5,  # fewer views than this after rejection is an error
-    "stride": 0,  # video: detect on every stride-th frame (0: about video_candidates frames in all)
-    "video_candidates": 300,
-    "detect_max_side": 800,  # video: detect on a copy this size at most, refine at full resolution
-    # Half-size of the sub-pixel window, in pixels (0: window_fraction of the corner spacing, 3..11).
-    # OpenCV's sample uses 11 always; on a board with a thin white margin (OpenCV's own left02.jpg)
-    # that window reaches the board's outer edge and drags the outer corners by up to 6 px.
-    "subpix_window": 0,
-    "window_fraction": 0.3,
-    "subpix_eps": 1e-4,  # px: refinement stops when a corner moves less than this
-    "min_corner_fraction": 0.75,  # a view keeps at least this share of its corners, or is rejected
-    "reject_factor": 3.0,  # a view whose RMS is above max(reject_factor x median, reject_floor_px)
-    "reject_floor_px": 1.0,  # is dropped, worst first, and the camera solved again
-    "blur_factor": 1.5,  # video: a frame whose edges are this much blurrier than the median,
-    "blur_floor_px": 1.5,  # and blurrier than this (edge sigma in px), is skipped
-    "duplicate_fraction": 0.02,  # video: boards closer than this share of the diagonal are duplicates
-}
+# The fields of CalibrateSection that are calibrate()'s own arguments, not options.
+_NOT_OPTIONS = ("board", "square_m")
 
 _FLAG_NAMES = (
     "CALIB_USE_INTRINSIC_GUESS",
@@ -81,12 +64,16 @@ class View:
     ids: np.ndarray
 
 
-def options(**overrides) -> dict:
-    """:data:`DEFAULTS` with ``overrides``; a ValueError for an unknown key."""
-    unknown = set(overrides) - set(DEFAULTS)
+def options(section: CalibrateSection | None = None, **overrides) -> dict:
+    """The settings of a solve, as a dict: the fields of ``section`` (the config's defaults
+    when None) but the board and square size, then ``overrides``; a ValueError for an
+    unknown key."""
+    base = dataclasses.asdict(section if section is not None else CalibrateSection())
+    conf = {k: v for k, v in base.items() if k not in _NOT_OPTIONS}
+    unknown = set(overrides) - set(conf)
     if unknown:
         raise ValueError(f"unknown calibrate option(s): {', '.join(sorted(unknown))}")
-    return {**DEFAULTS, **overrides}
+    return {**conf, **overrides}
 
 
 def parse_board(text: str) -> tuple[int, int]:
@@ -133,7 +120,7 @@ def corner_spacing(points: np.ndarray, cols: int, rows: int) -> float:
     )
 
 
-def subpix_window(points: np.ndarray, cols: int, rows: int, fraction: float = DEFAULTS["window_fraction"]) -> int:
+def subpix_window(points: np.ndarray, cols: int, rows: int, fraction: float = CalibrateSection.window_fraction) -> int:
     """The cornerSubPix half-window for a board whose corners are (cols * rows, 2) ``points``:
     large enough to average the noise down, small enough to stay inside the corner's own
     four squares (and off the board's outer edge when its margin is thin)."""
@@ -157,7 +144,7 @@ def detect_board(gray: np.ndarray, cols: int, rows: int, max_side: int = 0) -> n
 
 
 def refine_corners(
-    gray: np.ndarray, points: np.ndarray, window: int, eps: float = DEFAULTS["subpix_eps"]
+    gray: np.ndarray, points: np.ndarray, window: int, eps: float = CalibrateSection.subpix_eps
 ) -> np.ndarray:
     """(N, 2) float32 sub-pixel corners from (N, 2) approximate ``points`` in (H, W) uint8
     ``gray``, with a (2 window + 1)-pixel square search window."""

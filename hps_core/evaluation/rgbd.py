@@ -1,4 +1,4 @@
-"""RGB-D ground truth (issue 8): body point clouds from static depth cameras registered to
+"""RGB-D ground truth: body point clouds from static depth cameras registered to
 the scan, and their Chamfer distance to a fitted body.
 
 The data contract (``sensors/rgbd/``, ``work/rgbd/``) is in the README's ``hps gt`` part;
@@ -54,7 +54,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from hps_core.capture import write_atomic
+from hps_core.atomic import write_atomic
 from hps_core.errors import InputError, read_json
 from hps_core.geometry.camera import Camera
 from hps_core.geometry.pose_error import pose_errors

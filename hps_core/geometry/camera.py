@@ -38,9 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.capture import write_atomic
+from hps_core.atomic import write_atomic
 from hps_core.errors import InputError, read_json
-from hps_core.geometry.rotations import matrix_to_wxyz, wxyz_to_matrix
 
 PARAM_COUNT = {"PINHOLE": 4, "OPENCV": 8, "FULL_OPENCV": 12, "OPENCV_FISHEYE": 8}
 OCAM_MIN_PARAMS = 7  # cx, cy, c, d, e and at least a0, a1
@@ -325,23 +324,6 @@ def look_at(eye, target, roll_rad: float = 0.0) -> np.ndarray:
     pose[..., :3, :3] = np.stack([x, y, z], axis=-1)
     pose[..., :3, 3] = eye
     return pose
-
-
-def pose_to_json(cam_to_world: np.ndarray, digits: int | None = None) -> dict:
-    """A (4, 4) camera-to-world pose as ``{"position": [x, y, z], "quaternion": [w, x, y, z]}``,
-    the pose format of DESIGN.md, numbers rounded to ``digits`` decimals when given."""
-
-    values = {"position": cam_to_world[:3, 3], "quaternion": matrix_to_wxyz(cam_to_world[:3, :3])}
-    return {k: [float(v) if digits is None else round(float(v), digits) for v in vec] for k, vec in values.items()}
-
-
-def pose_from_json(pose: dict) -> np.ndarray:
-    """The (4, 4) camera-to-world matrix of a :func:`pose_to_json` pose."""
-
-    m = np.eye(4)
-    m[:3, :3] = wxyz_to_matrix(np.asarray(pose["quaternion"], dtype=np.float64))
-    m[:3, 3] = pose["position"]
-    return m
 
 
 def _radial(r2, k):

@@ -70,8 +70,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hps_core.atomic import atomic_path
 from hps_core.cache import cache_dir
-from hps_core.capture import atomic_path
 from hps_core.errors import InputError, require_file
 from hps_core.geometry.scene_io import load_scene
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.capture import atomic_path
+from hps_core.atomic import atomic_path
 from hps_core.errors import InputError
 
 WORLD_TO_GLTF = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])

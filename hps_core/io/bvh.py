@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.capture import atomic_path
+from hps_core.atomic import atomic_path
 from hps_core.errors import InputError
 from hps_core.io.text_table import format_rows, parse_rows, read_input_bytes
 

@@ -46,9 +46,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hps_core.atomic import atomic_path
 from hps_core.body.skeleton import JOINT_NAMES, NUM_JOINTS
 from hps_core.body.smpl_model import Y_TO_Z
-from hps_core.capture import atomic_path
 from hps_core.errors import InputError
 from hps_core.io.text_table import format_rows, parse_rows, read_input_bytes
 

@@ -75,7 +75,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 from lxml import etree
 
-from hps_core.capture import atomic_path
+from hps_core.atomic import atomic_path
 from hps_core.errors import InputError, require_file
 
 NAMESPACE = "http://www.xsens.com/mvn/mvnx"

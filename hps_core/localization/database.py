@@ -28,7 +28,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from hps_core.capture import atomic_path
+from hps_core.atomic import atomic_path
 from hps_core.errors import InputError
 from hps_core.localization.retrieval import train_codebook, vlad
 

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hps_core.calibration.checkerboard import calibrate, options, tty_progress
+from hps_core.config import CalibrateSection
 from hps_core.geometry.camera import Camera
 
 
@@ -14,26 +15,26 @@ def run_calibrate(
     out: Path,
     images: Path | None = None,
     video: Path | None = None,
-    board: str = "9x6",
-    square: float = 0.025,
+    board: str = CalibrateSection.board,
+    square: float = CalibrateSection.square_m,
     conf: dict | None = None,
     log: Callable[[str], None] = print,
     progress: Callable[[str], None] = tty_progress,
 ) -> Camera:
-    """:func:`calibrate`, written atomically to ``out``."""
+    """:func:`calibrate`, written atomically to ``out``. The board, square size and ``conf``
+    (see :func:`options`) default to the config's ``[calibrate]`` defaults."""
     camera = calibrate(images, video, board, square, conf, log, progress)
     camera.save(Path(out))
     log(f"calibrate: wrote {out}")
     return camera
 
 
-def run_capture(capture, board: str | None = None, square: float | None = None, log=print) -> Path:
+def run_capture(capture, log=print) -> Path:
     """The capture form: ``sensors/calibration`` (photos or a video) -> ``work/camera.json``,
-    with the ``[calibrate]`` settings; skipped when up to date."""
+    with the ``[calibrate]`` settings (the CLI's flags are overrides of them); skipped when
+    up to date."""
     c = capture.config.calibrate
-    conf = options(
-        model=c.model, fix_aspect_ratio=c.fix_aspect_ratio, zero_tangent=c.zero_tangent, max_views=c.max_views
-    )
+    conf = options(c)
     source = capture.input("calibration")
     out = capture.output("calibrate")
     digest = capture.config.digest("calibrate")
@@ -47,9 +48,10 @@ def run_capture(capture, board: str | None = None, square: float | None = None, 
         out,
         images=None if is_video else source,
         video=source if is_video else None,
-        board=board or c.board,
-        square=square or c.square_m,
+        board=c.board,
+        square=c.square_m,
         conf=conf,
+        log=log,
     )
     capture.mark_done(out, digest)
     return out

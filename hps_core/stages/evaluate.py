@@ -48,9 +48,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from hps_core.atomic import write_atomic
 from hps_core.body import load_body_model
 from hps_core.body.skeleton import JOINT_INDEX
-from hps_core.capture import Capture, write_atomic
+from hps_core.capture import Capture
 from hps_core.errors import InputError
 from hps_core.evaluation import metrics
 from hps_core.geometry.scene_field import SceneSurface, load_scan_with_normals

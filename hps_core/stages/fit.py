@@ -46,10 +46,10 @@ import torch  # the fit optimizes in torch  # noqa: TID253
 import trimesh
 from scipy.spatial import cKDTree
 
+from hps_core.atomic import atomic_path, write_atomic
 from hps_core.body import load_body_model
 from hps_core.body.model import BodyModel
 from hps_core.body.skeleton import JOINT_INDEX, VERTEX_SET_NAMES
-from hps_core.capture import atomic_path, write_atomic
 from hps_core.config import Config, FitSection
 from hps_core.errors import InputError
 from hps_core.fusion import energies as E
@@ -721,7 +721,9 @@ def run_capture(capture, algorithm: str | None = None, log=print) -> Path:
     for path, stage in ((imu, "imu"), (loc, "localize")):
         if not path.exists():
             raise InputError(path, f"missing (run `hps {stage}` first)")
-    config = capture.config
+    # The stamp and the checkpoints depend on the algorithm fitted, not on which one the
+    # config names as the default (`hps run` fits both).
+    config = dataclasses.replace(capture.config, fit=dataclasses.replace(capture.config.fit, algorithm=algorithm))
     digest = config.digest("body", "fit") + algorithm
     inputs = [imu, loc, scan]
     if config.body.vertex_sets:

@@ -1,4 +1,4 @@
-"""``hps gt``: the RGB-D ground truth of a capture (issue 8), in three steps.
+"""``hps gt``: the RGB-D ground truth of a capture, in three steps.
 
 - ``hps gt register CAPTURE [--corrections FILE]`` -> ``work/rgbd/registration.json``: each
   depth camera's depth_to_world in the scan, from its empty-scene recording
@@ -35,9 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hps_core.atomic import atomic_path
 from hps_core.body import load_body_model
 from hps_core.body.skeleton import NUM_JOINTS
-from hps_core.capture import atomic_path
 from hps_core.errors import InputError, read_json
 from hps_core.evaluation import rgbd
 from hps_core.geometry.scene_field import _read_scan

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hps_core.atomic import atomic_path
 from hps_core.body import load_body_model
-from hps_core.capture import atomic_path
 from hps_core.config import Config
 from hps_core.errors import InputError, read_json
 from hps_core.imu.contacts import ContactConfig, contact_labels, detect_foot_contacts, detect_sitting

@@ -27,14 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.capture import write_atomic
+from hps_core.atomic import write_atomic
 from hps_core.config import LocalizeSection
 from hps_core.errors import InputError
-from hps_core.geometry.camera import Camera, pose_to_json
+from hps_core.geometry.camera import Camera
 from hps_core.localization.database import FeatureDatabase
 from hps_core.localization.localizer import Localizer
 from hps_core.media.audio import open_media, video_frame_times
 from hps_core.media.images import list_images, read_rgb
+from hps_core.outputs import pose_to_json
 from hps_core.progress import Progress
 
 FLUSH_EVERY = 25

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.capture import write_atomic
+from hps_core.atomic import write_atomic
 from hps_core.errors import InputError
 
 

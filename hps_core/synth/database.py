@@ -29,9 +29,9 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.capture import write_atomic
-from hps_core.geometry.camera import Camera, pose_from_json, pose_to_json
-from hps_core.outputs import log_file
+from hps_core.atomic import write_atomic
+from hps_core.geometry.camera import Camera
+from hps_core.outputs import log_file, pose_from_json, pose_to_json
 from hps_core.progress import Progress
 from hps_core.render.renderer import Renderer, find_renderer
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps

@@ -36,17 +36,17 @@ import numpy as np
 from scipy import signal
 from scipy.spatial.transform import Rotation
 
+from hps_core.atomic import atomic_path, write_atomic
 from hps_core.body import load_body_model
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.body.skeleton import VERTEX_SET_NAMES
-from hps_core.capture import atomic_path, write_atomic
 from hps_core.config import load_config
 from hps_core.errors import InputError
-from hps_core.geometry.camera import gopro_like, pose_to_json
+from hps_core.geometry.camera import gopro_like
 from hps_core.imu.resample import resample_motion
 from hps_core.io.mvnx import write_mvnx
 from hps_core.io.mvnx_schema import validate_mvnx
-from hps_core.outputs import log_file
+from hps_core.outputs import log_file, pose_to_json
 from hps_core.progress import Progress
 from hps_core.render.renderer import Renderer, find_renderer
 from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
@@ -133,6 +133,182 @@ def clap_sound(rate: int, seconds: float, clap_s: float, rng: np.random.Generato
     return (burst + tone).astype(np.float32)
 
 
+CLAP_VIDEO_S = 0.6  # the clap, in seconds into the video
+IMU_RATE = 60.0  # Hz, the Xsens export's
+AUDIO_RATE = 48000  # Hz, the head-camera video's sound
+
+
+@dataclass(frozen=True)
+class _SuitClock:
+    """The suit's clock against the video's: ``imu_time = offset_s + scale * video_time``."""
+
+    offset_s: float
+    scale: float
+    drift_ms_per_hour: float
+
+    def imu_time(self, video_time):
+        return self.offset_s + self.scale * video_time
+
+    def video_time(self, imu_time):
+        return (imu_time - self.offset_s) / self.scale
+
+
+def _preset(preset: str, scan_spacing: float | None, drift_ms_per_hour: float | None) -> SynthPreset:
+    """The preset ``preset`` with the options that override it, checked."""
+    p = PRESETS[preset]
+    if scan_spacing is not None:
+        if not 0.005 <= scan_spacing <= 0.02:
+            raise InputError("--scan-spacing", f"{scan_spacing} m is outside 0.005 to 0.02")
+        p = dataclasses.replace(p, scan_spacing=scan_spacing)
+    if drift_ms_per_hour is not None:
+        if abs(drift_ms_per_hour) > 3600.0:
+            raise InputError("--drift-ms-per-hour", f"{drift_ms_per_hour} is not a plausible clock drift")
+        p = dataclasses.replace(p, drift_ms_per_hour=drift_ms_per_hour)
+    return p
+
+
+def _step_seeds(seed: int, kinects: bool) -> dict[str, int]:
+    """The seed of every random draw, each derived from ``seed`` and its place in the list
+    (``gt/seeds.json``)."""
+    names = ("scene", "database", "motion", "imu", "clock", "audio", "calibration", *(("kinects",) if kinects else ()))
+    return {name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0]) for k, name in enumerate(names)}
+
+
+def _write_scene(out: Path, seed: int, preset: str, spacing: float) -> tuple[SceneLayout, Path]:
+    """Step **scene**: the procedural scene; returns its layout and ``scene/mesh.glb``."""
+    write_scene(out, seed, preset, spacing=spacing)
+    return SceneLayout.from_json((out / "gt" / "scene.json").read_text()), out / "scene" / "mesh.glb"
+
+
+def _make_motion(layout: SceneLayout, p: SynthPreset, seed: int):
+    """Step **motion**: the configured body model, the subject's ground-truth motion at the
+    video rate, and its (T,) frame times."""
+    model = load_body_model(load_config().body)
+    fps = float(p.fps)
+    motion = make_motion(model, layout, p.seconds, seed, fps=fps)
+    return model, motion, np.arange(len(motion.pose)) / fps
+
+
+def _write_imu(out: Path, model, motion, frame_times: np.ndarray, p: SynthPreset, seeds: dict) -> _SuitClock:
+    """Step **imu**: draw the suit's clock, resample the motion at 60 Hz on it and write the
+    Xsens export with its errors and the clap (``sensors/imu.mvnx``, validated); returns the
+    clock."""
+    rng = np.random.default_rng(seeds["clock"])
+    offset = float(rng.uniform(1.0, 3.0))  # the suit starts first
+    clock = _SuitClock(offset, 1.0 + p.drift_ms_per_hour / 3.6e6, p.drift_ms_per_hour)
+    imu_times = np.arange(int(clock.imu_time(frame_times[-1]) * IMU_RATE) + 1) / IMU_RATE
+    res = resample_motion(frame_times, motion.pose, motion.trans, clock.video_time(imu_times), motion.contacts[:, :4])
+    recording = export_xsens(
+        model,
+        res.pose,
+        res.trans,
+        IMU_RATE,
+        foot_contacts=res.flags,
+        clap_times=[clock.imu_time(CLAP_VIDEO_S)],
+        errors=ImuErrors(),
+        seed=seeds["imu"],
+    )
+    mvnx = out / "sensors" / "imu.mvnx"
+    mvnx.parent.mkdir(parents=True, exist_ok=True)
+    write_mvnx(mvnx, recording, version="4")
+    validate_mvnx(mvnx)
+    return clock
+
+
+def _distorted_frames(views, maps, bar: Progress):
+    """The rendered pinhole ``views`` through the lens distortion, one frame at a time."""
+    for view in views:
+        yield distort(view, maps)
+        bar.update()
+
+
+def _write_headcam(
+    out: Path, glb: Path, camera, cam_poses: np.ndarray, p: SynthPreset, renderer: Renderer, audio_seed: int, log
+) -> None:
+    """Step **headcam**: render the forehead camera's views of the mesh with ``renderer``,
+    distort them through the lens and encode them with the clap in the audio
+    (``sensors/headcam.mp4``)."""
+    pinhole = covering_pinhole(camera, oversample=p.render_oversample)
+    maps = distortion_maps(camera, pinhole)
+    views = renderer.pinhole_views(
+        glb, cam_poses, pinhole.width, pinhole.height, pinhole.f, log_path=log_file(out, "synth_blender")
+    )
+    seconds = len(cam_poses) / float(p.fps)
+    audio = clap_sound(AUDIO_RATE, seconds, CLAP_VIDEO_S, np.random.default_rng(audio_seed))
+    with Progress("synth headcam", total=len(cam_poses), unit="frame", log=log) as bar:
+        write_video(out / "sensors" / "headcam.mp4", _distorted_frames(views, maps, bar), p.fps, audio, AUDIO_RATE)
+
+
+def _write_calibration(out: Path, camera, photos: int, seed: int) -> None:
+    """Step **calibration**: ``photos`` checkerboard photos taken with the head camera
+    (``sensors/calibration/board_NN.png``)."""
+    crng = np.random.default_rng(seed)
+    calib = out / "sensors" / "calibration"
+    calib.mkdir(parents=True, exist_ok=True)
+    # Boards held close, as one does for a wide lens: they fill much of the frame.
+    boards = random_board_poses(camera, 9, 6, 0.04, photos, crng, distance=(0.8, 1.4), max_tilt_deg=30)
+    for k, (rvec, tvec) in enumerate(boards):
+        image = render_checkerboard(camera, rvec, tvec, 9, 6, 0.04, rng=crng)
+        ok, png = cv2.imencode(".png", image)
+        write_atomic(calib / f"board_{k:02d}.png", png.tobytes())
+
+
+def _write_ground_truth(
+    out: Path, model, motion, frame_times: np.ndarray, fps: float, cam_poses: np.ndarray, camera, clock: _SuitClock
+) -> None:
+    """Step **gt** (the truth): ``gt/motion.npz``, ``gt/headcam_poses.json``,
+    ``gt/camera.json`` and ``gt/sync.json``."""
+    with atomic_path(out / "gt" / "motion.npz") as tmp:
+        np.savez_compressed(
+            tmp,
+            pose=motion.pose.astype(np.float32),
+            trans=motion.trans.astype(np.float32),
+            contacts=motion.contacts,
+            frame_times=frame_times,
+            fps=np.float64(fps),
+            body_model=np.array(model.name),
+            contact_sets=np.array(VERTEX_SET_NAMES),
+            segments=np.array(json.dumps(motion.segments)),
+        )
+    write_atomic(
+        out / "gt" / "headcam_poses.json",
+        json.dumps({str(k): pose_to_json(m, digits=8) for k, m in enumerate(cam_poses)}) + "\n",
+    )
+    camera.save(out / "gt" / "camera.json")
+    write_atomic(
+        out / "gt" / "sync.json",
+        json.dumps(
+            {
+                "mapping": "imu_time = offset_s + scale * video_time",
+                "offset_s": clock.offset_s,
+                "scale": clock.scale,
+                "drift_ms_per_hour": clock.drift_ms_per_hour,
+                "clap_video_time_s": CLAP_VIDEO_S,
+                "clap_imu_time_s": clock.imu_time(CLAP_VIDEO_S),
+            },
+            indent=2,
+        )
+        + "\n",
+    )
+
+
+def _write_capture_files(
+    out: Path, preset: str, seed: int, seeds: dict, fps: float, model_name: str, p: SynthPreset, headcam: bool
+) -> None:
+    """Step **gt** (the capture's own files): ``gt/seeds.json`` and ``capture.toml``
+    (``headcam``: the video was written)."""
+    write_atomic(out / "gt" / "seeds.json", json.dumps({"seed": seed, "preset": preset, **seeds}, indent=2) + "\n")
+    write_atomic(
+        out / "capture.toml",
+        f"# hps synth --preset {preset} --seed {seed}\n[capture]\nfps = {fps!r}\n"
+        f'subject = "synthetic-{seed}"\n\n[body]\nmodel = "{model_name}"\n\n'
+        '[inputs]\nimu = "sensors/imu.mvnx"\n'
+        + ('headcam = "sensors/headcam.mp4"\n' if headcam else "")
+        + 'calibration = "sensors/calibration"\n'
+        + (f"\n[localize]\ntop_k = {p.localize_top_k}\n" if p.localize_top_k else ""),
+    )
+
+
 def synthesize(
     out: Path,
     preset: str = "tiny",
@@ -156,23 +332,10 @@ def synthesize(
         raise InputError("--preset", f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     if render:
         renderer = renderer or find_renderer()
-    p = PRESETS[preset]
-    if scan_spacing is not None:
-        if not 0.005 <= scan_spacing <= 0.02:
-            raise InputError("--scan-spacing", f"{scan_spacing} m is outside 0.005 to 0.02")
-        p = dataclasses.replace(p, scan_spacing=scan_spacing)
-    if drift_ms_per_hour is not None:
-        if abs(drift_ms_per_hour) > 3600.0:
-            raise InputError("--drift-ms-per-hour", f"{drift_ms_per_hour} is not a plausible clock drift")
-        p = dataclasses.replace(p, drift_ms_per_hour=drift_ms_per_hour)
+    p = _preset(preset, scan_spacing, drift_ms_per_hour)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    seeds = {
-        name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-        for k, name in enumerate(
-            ("scene", "database", "motion", "imu", "clock", "audio", "calibration", *(("kinects",) if kinects else ()))
-        )
-    }
+    seeds = _step_seeds(seed, kinects)
     timings: dict[str, float] = {}
     steps = 8 if kinects else 7
 
@@ -184,9 +347,7 @@ def synthesize(
         timings[name] = time.perf_counter() - timings[name]
 
     step("scene")
-    write_scene(out, seeds["scene"], preset, spacing=p.scan_spacing)
-    layout = SceneLayout.from_json((out / "gt" / "scene.json").read_text())
-    glb = out / "scene" / "mesh.glb"
+    layout, glb = _write_scene(out, seeds["scene"], preset, p.scan_spacing)
     done("scene")
 
     step("database")
@@ -204,115 +365,28 @@ def synthesize(
     done("database")
 
     step("motion")
-    model = load_body_model(load_config().body)
-    fps = float(p.fps)
-    motion = make_motion(model, layout, p.seconds, seeds["motion"], fps=fps)
-    frame_times = np.arange(len(motion.pose)) / fps
+    model, motion, frame_times = _make_motion(layout, p, seeds["motion"])
     done("motion")
 
     step("imu")
-    rng = np.random.default_rng(seeds["clock"])
-    offset = float(rng.uniform(1.0, 3.0))  # the suit starts first
-    scale = 1.0 + p.drift_ms_per_hour / 3.6e6
-    clap_video = 0.6  # seconds into the video
-    imu_rate = 60.0
-    imu_times = np.arange(int((offset + scale * frame_times[-1]) * imu_rate) + 1) / imu_rate
-    video_at_imu = (imu_times - offset) / scale
-    res = resample_motion(frame_times, motion.pose, motion.trans, video_at_imu, motion.contacts[:, :4])
-    recording = export_xsens(
-        model,
-        res.pose,
-        res.trans,
-        imu_rate,
-        foot_contacts=res.flags,
-        clap_times=[offset + scale * clap_video],
-        errors=ImuErrors(),
-        seed=seeds["imu"],
-    )
-    mvnx = out / "sensors" / "imu.mvnx"
-    mvnx.parent.mkdir(parents=True, exist_ok=True)
-    write_mvnx(mvnx, recording, version="4")
-    validate_mvnx(mvnx)
+    clock = _write_imu(out, model, motion, frame_times, p, seeds)
     done("imu")
 
     camera = gopro_like(*(p.video or (640, 360)))
     cam_poses = headcam_poses(model, motion.pose, motion.trans)
     step("headcam")
     if p.video is not None and render:
-        pinhole = covering_pinhole(camera, oversample=p.render_oversample)
-        maps = distortion_maps(camera, pinhole)
-
-        views = renderer.pinhole_views(
-            glb, cam_poses, pinhole.width, pinhole.height, pinhole.f, log_path=log_file(out, "synth_blender")
-        )
-        audio_rate = 48000
-        audio = clap_sound(audio_rate, len(cam_poses) / fps, clap_video, np.random.default_rng(seeds["audio"]))
-        with Progress("synth headcam", total=len(cam_poses), unit="frame", log=log) as bar:
-
-            def frames():
-                for view in views:
-                    yield distort(view, maps)
-                    bar.update()
-
-            write_video(out / "sensors" / "headcam.mp4", frames(), p.fps, audio, audio_rate)
+        _write_headcam(out, glb, camera, cam_poses, p, renderer, seeds["audio"], log)
     done("headcam")
 
     step("calibration")
-    crng = np.random.default_rng(seeds["calibration"])
-    calib = out / "sensors" / "calibration"
-    calib.mkdir(parents=True, exist_ok=True)
-    # Boards held close, as one does for a wide lens: they fill much of the frame.
-    boards = random_board_poses(camera, 9, 6, 0.04, p.calibration_photos, crng, distance=(0.8, 1.4), max_tilt_deg=30)
-    for k, (rvec, tvec) in enumerate(boards):
-        image = render_checkerboard(camera, rvec, tvec, 9, 6, 0.04, rng=crng)
-        ok, png = cv2.imencode(".png", image)
-        write_atomic(calib / f"board_{k:02d}.png", png.tobytes())
+    _write_calibration(out, camera, p.calibration_photos, seeds["calibration"])
     done("calibration")
 
     step("gt")
-
-    with atomic_path(out / "gt" / "motion.npz") as tmp:
-        np.savez_compressed(
-            tmp,
-            pose=motion.pose.astype(np.float32),
-            trans=motion.trans.astype(np.float32),
-            contacts=motion.contacts,
-            frame_times=frame_times,
-            fps=np.float64(fps),
-            body_model=np.array(model.name),
-            contact_sets=np.array(VERTEX_SET_NAMES),
-            segments=np.array(json.dumps(motion.segments)),
-        )
-    write_atomic(
-        out / "gt" / "headcam_poses.json",
-        json.dumps({str(k): pose_to_json(m, digits=8) for k, m in enumerate(cam_poses)}) + "\n",
-    )
-    camera.save(out / "gt" / "camera.json")
-    write_atomic(
-        out / "gt" / "sync.json",
-        json.dumps(
-            {
-                "mapping": "imu_time = offset_s + scale * video_time",
-                "offset_s": offset,
-                "scale": scale,
-                "drift_ms_per_hour": p.drift_ms_per_hour,
-                "clap_video_time_s": clap_video,
-                "clap_imu_time_s": offset + scale * clap_video,
-            },
-            indent=2,
-        )
-        + "\n",
-    )
-    write_atomic(out / "gt" / "seeds.json", json.dumps({"seed": seed, "preset": preset, **seeds}, indent=2) + "\n")
-    write_atomic(
-        out / "capture.toml",
-        f"# hps synth --preset {preset} --seed {seed}\n[capture]\nfps = {fps!r}\n"
-        f'subject = "synthetic-{seed}"\n\n[body]\nmodel = "{model.name}"\n\n'
-        '[inputs]\nimu = "sensors/imu.mvnx"\n'
-        + ('headcam = "sensors/headcam.mp4"\n' if p.video and render else "")
-        + 'calibration = "sensors/calibration"\n'
-        + (f"\n[localize]\ntop_k = {p.localize_top_k}\n" if p.localize_top_k else ""),
-    )
+    fps = float(p.fps)
+    _write_ground_truth(out, model, motion, frame_times, fps, cam_poses, camera, clock)
+    _write_capture_files(out, preset, seed, seeds, fps, model.name, p, headcam=bool(p.video and render))
     done("gt")
 
     if kinects:

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.capture import atomic_path
+from hps_core.atomic import atomic_path
 from hps_core.geometry.camera import Camera, remap_maps
 
 

@@ -1,6 +1,6 @@
 """Synthetic Azure Kinects for ``hps synth --kinects``: three RGB-D cameras on tripods
 around the subject, their depth and colour recordings, an empty-scene recording, and the
-ground truth (issue 8; the layout is the contract of ``sensors/rgbd``).
+ground truth (the layout is the contract of ``sensors/rgbd``).
 
 Written into an existing synthetic capture (``scene/mesh.glb``, ``scene/scan.ply``,
 ``gt/motion.npz``, ``gt/scene.json``)::
@@ -61,6 +61,7 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 
@@ -70,9 +71,9 @@ import trimesh
 from trimesh.ray.ray_pyembree import RayMeshIntersector
 from trimesh.triangles import closest_point
 
+from hps_core.atomic import current_umask, write_atomic
 from hps_core.body import load_body_model
 from hps_core.body.skeleton import JOINT_NAMES
-from hps_core.capture import _current_umask, write_atomic
 from hps_core.config import load_config
 from hps_core.errors import InputError, require_file
 from hps_core.geometry.camera import Camera, look_at
@@ -315,7 +316,7 @@ def _load_inputs(root: Path) -> dict:
 
 def _room_of(layout, xy) -> dict:
     def gap(room):
-        (x0, y0), (x1, y1) = room["box"]
+        (x0, y0), (x1, y1) = room.box
         return max(x0 - xy[0], xy[0] - x1, y0 - xy[1], xy[1] - y1)
 
     return min(layout.rooms, key=gap)
@@ -341,7 +342,7 @@ def place_cameras(
     trans_mean = np.asarray(pelvis, np.float64).mean(axis=0)
     floor = float(body_frames[..., 2].min())
     room = _room_of(inputs["layout"], trans_mean[:2])
-    (x0, y0), (x1, y1) = room["box"]
+    (x0, y0), (x1, y1) = room.box
     target = np.array([trans_mean[0], trans_mean[1], floor + P["target_height_m"]])
     sample = body_frames[np.linspace(0, len(body_frames) - 1, min(3, len(body_frames))).round().astype(int)]
     sample = sample[:, rng.permutation(body_frames.shape[1])[:40]].reshape(-1, 3)
@@ -357,7 +358,7 @@ def place_cameras(
             h = rng.uniform(*P["height_m"])
             roll = np.radians(rng.uniform(-P["max_roll_deg"], P["max_roll_deg"]))
             a = np.radians(az)
-            eye = np.array([target[0] + d * np.cos(a), target[1] + d * np.sin(a), room["floor_z"] + h])
+            eye = np.array([target[0] + d * np.cos(a), target[1] + d * np.sin(a), room.floor_z + h])
             cands.append(
                 {"bin": b, "azimuth_deg": az % 360.0, "distance_m": d, "height_m": h, "roll_rad": roll, "eye": eye}
             )
@@ -368,7 +369,7 @@ def place_cameras(
         & (eyes[:, 0] < x1 - margin)
         & (eyes[:, 1] > y0 + margin)
         & (eyes[:, 1] < y1 - margin)
-        & (eyes[:, 2] < room["ceiling_z"] - margin)
+        & (eyes[:, 2] < room.ceiling_z - margin)
     )
     clearance = np.full(len(cands), -1.0)
     clearance[inside] = surface_distance(inputs["scene_vertices"], inputs["scene_faces"], eyes[inside])
@@ -455,7 +456,7 @@ def place_cameras(
             "clearance_m": c["clearance_m"],
             "min_eigenvalue": c["min_eigenvalue"],
             "target": target.tolist(),
-            "room": int(room["id"]),
+            "room": int(room.id),
         }
         for c in choice
     ]
@@ -510,7 +511,7 @@ def _bbox_pixels(camera: Camera, local: np.ndarray, pad: int = 3) -> np.ndarray 
 
 def _publish_dir(tmp: Path, dst: Path) -> None:
     """Rename the finished ``tmp`` folder over ``dst`` (the old one removed afterwards)."""
-    os.chmod(tmp, 0o777 & ~_current_umask())
+    os.chmod(tmp, 0o777 & ~current_umask())
     old = None
     if dst.exists():
         old = dst.with_name(f".{dst.name}.old-{os.getpid()}")
@@ -529,6 +530,273 @@ def _write_png(path: Path, image: np.ndarray) -> None:
 
 def _matrix(m: np.ndarray) -> list:
     return [[float(v) for v in row] for row in np.asarray(m)]
+
+
+@dataclass(frozen=True)
+class _Kinect:
+    """One placed Kinect: its depth and colour cameras, where it stands, and the seed of its noise."""
+
+    name: str
+    depth: Camera
+    colour: Camera
+    colour_from_depth: np.ndarray  # (4, 4)
+    depth_to_world: np.ndarray  # (4, 4)
+    colour_to_world: np.ndarray  # (4, 4)
+    placement: dict  # an entry of place_cameras()
+    seed: np.random.SeedSequence
+
+
+@dataclass(frozen=True)
+class _Subject:
+    """What every Kinect records: the scene's caster and the posed body over the recording."""
+
+    scene: Caster
+    body: np.ndarray  # (N, V, 3) posed vertices, one row per frame
+    faces: np.ndarray  # (F, 3) the body's triangles
+    face_colours: np.ndarray  # (F, 3) RGB in [0, 1], from _body_colours()
+
+
+@dataclass(frozen=True)
+class _EmptyView:
+    """The empty scene as one Kinect sees it: noise-free depth along the depth camera's rays, and colour."""
+
+    rays: np.ndarray  # (H * W, 3) unit rays of the depth pixels, row-major, in camera axes
+    z: np.ndarray  # (H, W) depth along z in m, inf where nothing is hit
+    cos_incidence: np.ndarray  # (H, W)
+    colour: np.ndarray  # (h, w, 3) uint8 RGB of the colour camera
+
+
+def _recording_window(
+    motion: dict, motion_file: Path, seconds: float, empty_frames: int, start_s: float | None
+) -> tuple[int, float, np.ndarray]:
+    """The recording's frame count, start time and (N,) video times: ``seconds`` at ``FPS`` from
+    video time ``start_s`` (None: centred in the motion, rounded to the millisecond). Raises
+    :class:`InputError` for an empty recording, no empty-scene frame, or a window outside the
+    motion."""
+    n_frames = int(round(float(seconds) * FPS))
+    if n_frames < 1:
+        raise InputError("seconds", f"{seconds} s holds no frame at {FPS:g} fps")
+    if int(empty_frames) < 1:
+        raise InputError("empty_frames", f"the empty-scene recording needs at least one frame, got {empty_frames}")
+    t0, t1 = float(motion["frame_times"][0]), float(motion["frame_times"][-1])
+    span = (n_frames - 1) / FPS
+    if start_s is None:
+        start_s = round(0.5 * (t0 + t1 - span), 3)
+    start_s = float(start_s)
+    if start_s < t0 - 1e-9 or start_s + span > t1 + 1e-9:
+        raise InputError(
+            motion_file,
+            f"the recording {start_s:.3f} to {start_s + span:.3f} s lies outside the motion's {t0:.3f} to {t1:.3f} s",
+        )
+    return n_frames, start_s, start_s + np.arange(n_frames) / FPS
+
+
+def _posed_body(root: Path, motion: dict, motion_file: Path, times: np.ndarray, model=None):
+    """The body model of the motion (None: loaded as the capture's configuration says; it
+    must be the motion's), the (N, 3) pelvis positions and the (N, V, 3) float64 posed
+    vertices at the video ``times``."""
+    if model is None:
+        model = load_body_model(load_config(root / "capture.toml").body)
+    if str(motion["body_model"]) != model.name:
+        raise InputError(motion_file, f"the motion is of body model {str(motion['body_model'])!r}, not {model.name!r}")
+    res = resample_motion(
+        motion["frame_times"], motion["pose"].astype(np.float64), motion["trans"].astype(np.float64), times
+    )
+    _, _, body = model.posed(res.pose, res.trans, np.arange(model.num_vertices))
+    return model, res.trans, body.astype(np.float64)
+
+
+def _place_kinects(
+    inputs: dict, scene: Caster, body: np.ndarray, pelvis: np.ndarray, seed: int, log=print
+) -> list[_Kinect]:
+    """Place the cameras: draw the three Kinects' intrinsics (:func:`make_intrinsics`), place
+    them around the body (:func:`place_cameras`) and give each its own noise seed, all from
+    ``seed``; logs where each one stands."""
+    ss = np.random.SeedSequence([int(seed), 8008])
+    intr_seed, place_seed, *cam_seeds = ss.spawn(2 + len(CAMERA_NAMES))
+    intr_rng = np.random.default_rng(intr_seed)
+    intrinsics = [make_intrinsics(intr_rng) for _ in CAMERA_NAMES]
+    placed = place_cameras(
+        inputs, scene, body, pelvis, [d for d, _, _ in intrinsics], np.random.default_rng(place_seed), log
+    )
+    for name, p in zip(CAMERA_NAMES, placed):
+        log(
+            f"{name}: azimuth {p['azimuth_deg']:.0f} deg, {p['distance_m']:.2f} m away, {p['height_m']:.2f} m high, "
+            f"{p['clearance_m']:.2f} m from the nearest surface, ICP information min eigenvalue "
+            f"{p['min_eigenvalue']:.1f}"
+        )
+    kinects = []
+    for name, (dcam, ccam, c_from_d), p, cseed in zip(CAMERA_NAMES, intrinsics, placed, cam_seeds):
+        d2w = p["depth_to_world"]
+        kinects.append(_Kinect(name, dcam, ccam, c_from_d, d2w, d2w @ np.linalg.inv(c_from_d), p, cseed))
+    return kinects
+
+
+def _rig_entry(kinect: _Kinect) -> dict:
+    """The Kinect's entry in ``sensors/rgbd/rig.json``: what its factory calibration tells."""
+    return {
+        "depth_camera": kinect.depth.to_json(),
+        "colour_camera": kinect.colour.to_json(),
+        "colour_from_depth": _matrix(kinect.colour_from_depth),
+    }
+
+
+def _gt_entry(kinect: _Kinect) -> dict:
+    """The Kinect's entry in ``gt/rgbd.json``: its true poses and how it was placed."""
+    return {
+        "depth_to_world": _matrix(kinect.depth_to_world),
+        "colour_to_world": _matrix(kinect.colour_to_world),
+        "placement": {k: v for k, v in kinect.placement.items() if k != "depth_to_world"},
+    }
+
+
+def _temporary_folders(sensors: Path, gt: Path) -> tuple[Path, Path]:
+    """Fresh hidden folders under ``sensors`` and ``gt`` for the recording and its masks until
+    they are complete; the old ``gt/rgbd.json`` is removed first, as it goes with the old
+    recording."""
+    sensors.mkdir(parents=True, exist_ok=True)
+    gt.mkdir(parents=True, exist_ok=True)
+    (gt / "rgbd.json").unlink(missing_ok=True)
+    tmp_s = Path(tempfile.mkdtemp(prefix=".rgbd.", suffix=".tmp", dir=sensors))
+    tmp_g = Path(tempfile.mkdtemp(prefix=".rgbd.", suffix=".tmp", dir=gt))
+    return tmp_s, tmp_g
+
+
+def _render_empty_colour(renderer: Renderer, glb: Path, kinect: _Kinect, out: Path, log_path: Path) -> np.ndarray:
+    """Render the empty scene's colour: one view of ``glb`` through the Kinect's colour camera
+    drawn by ``renderer``, saved as ``out/empty/colour.png``; returns it as (h, w, 3) RGB."""
+    ccam = kinect.colour
+    background = next(
+        iter(
+            renderer.pinhole_views(
+                glb, kinect.colour_to_world[None], ccam.width, ccam.height, float(ccam.params[0]), log_path=log_path
+            )
+        )
+    )
+    _write_png(out / "empty" / "colour.png", cv2.cvtColor(background, cv2.COLOR_RGB2BGR))
+    return background
+
+
+def _empty_view(scene: Caster, kinect: _Kinect, colour: np.ndarray) -> _EmptyView:
+    """Ray-cast the empty scene through every pixel of the Kinect's depth camera (noise-free)."""
+    W, H = DEPTH_SIZE
+    _, rays = pixel_grid(kinect.depth)
+    hits = scene_hits(scene, kinect.depth_to_world, rays)
+    return _EmptyView(rays, hits["z"].reshape(H, W), hits["cos_incidence"].reshape(H, W), colour)
+
+
+def _write_empty_depth(out: Path, empty: _EmptyView, frames: int, rng: np.random.Generator) -> None:
+    """The empty-scene depth recording: ``frames`` depth PNGs of the empty scene under
+    ``out/empty/depth/``, each with fresh noise from ``rng``."""
+    for k in range(frames):
+        depth, _ = measure(empty.z, empty.cos_incidence, rng)
+        _write_png(out / "empty" / "depth" / f"{k:06d}.png", depth)
+
+
+def _frame_depth(
+    kinect: _Kinect, empty: _EmptyView, caster: Caster, verts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One frame's noise-free depth: the empty scene's (H * W,) z and cosines of incidence with
+    the posed body (``caster``, its (V, 3) ``verts``) where it is nearer, cast along the rays
+    of the body's bounding box only; and the (H * W,) mask of the pixels the body won."""
+    W, H = DEPTH_SIZE
+    R, c = kinect.depth_to_world[:3, :3], kinect.depth_to_world[:3, 3]
+    z = empty.z.ravel().copy()
+    cos = empty.cos_incidence.ravel().copy()
+    from_body = np.zeros(H * W, bool)
+    idx = _bbox_pixels(kinect.depth, (verts - c) @ R)
+    if idx is not None:
+        tb, tri = caster.cast(c, empty.rays[idx] @ R.T)
+        zb = tb * empty.rays[idx, 2]
+        nearer = zb < z[idx]
+        sel = idx[nearer]
+        z[sel] = zb[nearer]
+        n_cam = caster.normals[tri[nearer]] @ R
+        cos[sel] = np.abs(np.einsum("ij,ij->i", n_cam, empty.rays[sel]))
+        from_body[sel] = True
+    return z, cos, from_body
+
+
+def _frame_colour(
+    kinect: _Kinect, empty: _EmptyView, subject: _Subject, caster: Caster, verts: np.ndarray
+) -> np.ndarray:
+    """One frame's colour: the body over the empty scene's colour where it is nearer than the
+    scene (rays of the body's bounding box only), its face colours shaded by the normal."""
+    ccam = kinect.colour
+    cR, cc = kinect.colour_to_world[:3, :3], kinect.colour_to_world[:3, 3]
+    image = empty.colour.copy()
+    cidx = _bbox_pixels(ccam, (verts - cc) @ cR)
+    if cidx is not None:
+        dirs = ccam.pixel_rays(np.stack([cidx % ccam.width, cidx // ccam.width], axis=1)) @ cR.T
+        tb, tri = caster.cast(cc, dirs)
+        hit = tri >= 0
+        ts, _ = subject.scene.cast(cc, dirs[hit])
+        front = np.flatnonzero(hit)[tb[hit] < ts]
+        n = caster.normals[tri[front]]
+        shade = 0.35 + 0.65 * np.abs(np.einsum("ij,ij->i", n, dirs[front]))
+        rgb = np.clip(subject.face_colours[tri[front]] * shade[:, None] * 255.0, 0, 255).astype(np.uint8)
+        image.reshape(-1, 3)[cidx[front]] = rgb
+    return image
+
+
+def _body_frames(
+    kinect: _Kinect, out: Path, subject: _Subject, empty: _EmptyView, masks: np.ndarray, rng: np.random.Generator
+):
+    """Write each frame's depth PNG under ``out/depth/`` and its body mask into ``masks``
+    (N, H, W), yielding its colour frame: the video is encoded as they come, never held in
+    memory."""
+    W, H = DEPTH_SIZE
+    for k, verts in enumerate(subject.body):
+        caster = Caster(verts, subject.faces)
+        z, cos, from_body = _frame_depth(kinect, empty, caster, verts)
+        depth, flying = measure(z.reshape(H, W), cos.reshape(H, W), rng)
+        _write_png(out / "depth" / f"{k:06d}.png", depth)
+        masks[k] = from_body.reshape(H, W) & (depth > 0) & ~flying
+        yield _frame_colour(kinect, empty, subject, caster, verts)
+
+
+def _record_body(
+    kinect: _Kinect, out: Path, subject: _Subject, empty: _EmptyView, rng: np.random.Generator
+) -> np.ndarray:
+    """The recording with the body: the depth PNGs (``out/depth/``) and the colour video
+    (``out/colour.mp4``) of every frame; returns the (N, H, W) body masks."""
+    W, H = DEPTH_SIZE
+    masks = np.zeros((len(subject.body), H, W), bool)
+    write_video(out / "colour.mp4", _body_frames(kinect, out, subject, empty, masks, rng), Fraction(int(FPS), 1))
+    return masks
+
+
+def _write_rig(folder: Path, start_s: float, rig_cams: dict) -> None:
+    """``rig.json`` of the recording in ``folder``: the cameras' intrinsics and
+    colour_from_depth, the frame rate, the start time and the depth unit."""
+    rig = {
+        "format": "hps-rgbd/1",
+        "fps": FPS,
+        "start_time_s": float(start_s),
+        "depth_unit_m": 0.001,
+        "cameras": rig_cams,
+    }
+    write_atomic(folder / "rig.json", json.dumps(rig, indent=2) + "\n")
+
+
+def _write_ground_truth(path: Path, gt_cams: dict, times: np.ndarray, seed: int, counts: dict) -> None:
+    """``gt/rgbd.json``: the true poses, the frame times, the noise model, the placement rules,
+    the seed and each camera's body pixels per frame."""
+    write_atomic(
+        path,
+        json.dumps(
+            {
+                "cameras": gt_cams,
+                "frame_times_s": [float(v) for v in times],
+                "noise": NOISE,
+                "placement": PLACEMENT,
+                "seed": int(seed),
+                "body_pixels": counts,
+            },
+            indent=1,
+        )
+        + "\n",
+    )
 
 
 def write_kinects(
@@ -554,151 +822,42 @@ def write_kinects(
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
     inputs = _load_inputs(root)
-    motion = inputs["motion"]
     files = inputs["files"]
-    n_frames = int(round(float(seconds) * FPS))
-    if n_frames < 1:
-        raise InputError("seconds", f"{seconds} s holds no frame at {FPS:g} fps")
-    if int(empty_frames) < 1:
-        raise InputError("empty_frames", f"the empty-scene recording needs at least one frame, got {empty_frames}")
-    t0, t1 = float(motion["frame_times"][0]), float(motion["frame_times"][-1])
-    span = (n_frames - 1) / FPS
-    if start_s is None:
-        start_s = round(0.5 * (t0 + t1 - span), 3)
-    start_s = float(start_s)
-    if start_s < t0 - 1e-9 or start_s + span > t1 + 1e-9:
-        raise InputError(
-            files["motion"],
-            f"the recording {start_s:.3f} to {start_s + span:.3f} s lies outside the motion's {t0:.3f} to {t1:.3f} s",
-        )
-    times = start_s + np.arange(n_frames) / FPS
-    if model is None:
-        model = load_body_model(load_config(root / "capture.toml").body)
-    if str(motion["body_model"]) != model.name:
-        raise InputError(
-            files["motion"], f"the motion is of body model {str(motion['body_model'])!r}, not {model.name!r}"
-        )
-    res = resample_motion(
-        motion["frame_times"], motion["pose"].astype(np.float64), motion["trans"].astype(np.float64), times
-    )
-    _, _, body = model.posed(res.pose, res.trans, np.arange(model.num_vertices))
-    body = body.astype(np.float64)
+    n_frames, start_s, times = _recording_window(inputs["motion"], files["motion"], seconds, empty_frames, start_s)
+    model, pelvis, body = _posed_body(root, inputs["motion"], files["motion"], times, model)
     faces = np.asarray(model.faces, np.int64)
     scene = Caster(inputs["scene_vertices"], inputs["scene_faces"])
     timings["inputs"] = time.perf_counter() - t_start
 
     t = time.perf_counter()
-    ss = np.random.SeedSequence([int(seed), 8008])
-    intr_seed, place_seed, *cam_seeds = ss.spawn(2 + len(CAMERA_NAMES))
-    intr_rng = np.random.default_rng(intr_seed)
-    intrinsics = [make_intrinsics(intr_rng) for _ in CAMERA_NAMES]
-    placed = place_cameras(
-        inputs, scene, body, res.trans, [d for d, _, _ in intrinsics], np.random.default_rng(place_seed), log
-    )
-    for name, p in zip(CAMERA_NAMES, placed):
-        log(
-            f"{name}: azimuth {p['azimuth_deg']:.0f} deg, {p['distance_m']:.2f} m away, {p['height_m']:.2f} m high, "
-            f"{p['clearance_m']:.2f} m from the nearest surface, ICP information min eigenvalue "
-            f"{p['min_eigenvalue']:.1f}"
-        )
+    kinects = _place_kinects(inputs, scene, body, pelvis, seed, log)
     timings["placement"] = time.perf_counter() - t
 
     sensors, gt = root / "sensors", root / "gt"
-    sensors.mkdir(parents=True, exist_ok=True)
-    gt.mkdir(parents=True, exist_ok=True)
-    (gt / "rgbd.json").unlink(missing_ok=True)  # the ground truth goes with the recording written below
-    tmp_s = Path(tempfile.mkdtemp(prefix=".rgbd.", suffix=".tmp", dir=sensors))
-    tmp_g = Path(tempfile.mkdtemp(prefix=".rgbd.", suffix=".tmp", dir=gt))
-    face_colours = _body_colours(model)
+    tmp_s, tmp_g = _temporary_folders(sensors, gt)
+    subject = _Subject(scene, body, faces, _body_colours(model))
 
     rig_cams, gt_cams, counts = {}, {}, {}
     t_frames = 0.0
     t_render = 0.0
     try:
-        for name, (dcam, ccam, c_from_d), p, cseed in zip(CAMERA_NAMES, intrinsics, placed, cam_seeds):
-            rng = np.random.default_rng(cseed)
-            d2w = p["depth_to_world"]
-            c2w = d2w @ np.linalg.inv(c_from_d)
-            rig_cams[name] = {
-                "depth_camera": dcam.to_json(),
-                "colour_camera": ccam.to_json(),
-                "colour_from_depth": _matrix(c_from_d),
-            }
-            gt_cams[name] = {
-                "depth_to_world": _matrix(d2w),
-                "colour_to_world": _matrix(c2w),
-                "placement": {k: v for k, v in p.items() if k != "depth_to_world"},
-            }
+        for kinect in kinects:
+            name = kinect.name
+            rng = np.random.default_rng(kinect.seed)
+            rig_cams[name] = _rig_entry(kinect)
+            gt_cams[name] = _gt_entry(kinect)
             out = tmp_s / name
             (out / "depth").mkdir(parents=True)
             (out / "empty" / "depth").mkdir(parents=True)
 
             t = time.perf_counter()
-            background = next(
-                iter(
-                    renderer.pinhole_views(
-                        files["glb"],
-                        c2w[None],
-                        ccam.width,
-                        ccam.height,
-                        float(ccam.params[0]),
-                        log_path=log_file(root, "synth_blender"),
-                    )
-                )
-            )
-            _write_png(out / "empty" / "colour.png", cv2.cvtColor(background, cv2.COLOR_RGB2BGR))
+            background = _render_empty_colour(renderer, files["glb"], kinect, out, log_file(root, "synth_blender"))
             t_render += time.perf_counter() - t
 
             t = time.perf_counter()
-            W, H = DEPTH_SIZE
-            _, rays = pixel_grid(dcam)
-            hits = scene_hits(scene, d2w, rays)
-            z_scene, cos_scene = hits["z"].reshape(H, W), hits["cos_incidence"].reshape(H, W)
-            for k in range(int(empty_frames)):
-                depth, _ = measure(z_scene, cos_scene, rng)
-                _write_png(out / "empty" / "depth" / f"{k:06d}.png", depth)
-            R, c = d2w[:3, :3], d2w[:3, 3]
-            cR, cc = c2w[:3, :3], c2w[:3, 3]
-            masks = np.zeros((n_frames, H, W), bool)
-
-            def colour_frames():
-                """Each frame's depth PNG and mask, yielding its colour frame: the video is
-                encoded as they come, never held in memory."""
-                for k in range(n_frames):
-                    verts = body[k]
-                    caster = Caster(verts, faces)
-                    z = z_scene.ravel().copy()
-                    cos = cos_scene.ravel().copy()
-                    from_body = np.zeros(H * W, bool)
-                    idx = _bbox_pixels(dcam, (verts - c) @ R)
-                    if idx is not None:
-                        tb, tri = caster.cast(c, rays[idx] @ R.T)
-                        zb = tb * rays[idx, 2]
-                        nearer = zb < z[idx]
-                        sel = idx[nearer]
-                        z[sel] = zb[nearer]
-                        n_cam = caster.normals[tri[nearer]] @ R
-                        cos[sel] = np.abs(np.einsum("ij,ij->i", n_cam, rays[sel]))
-                        from_body[sel] = True
-                    depth, flying = measure(z.reshape(H, W), cos.reshape(H, W), rng)
-                    _write_png(out / "depth" / f"{k:06d}.png", depth)
-                    masks[k] = from_body.reshape(H, W) & (depth > 0) & ~flying
-                    # colour: the body over the empty scene where it is nearer
-                    image = background.copy()
-                    cidx = _bbox_pixels(ccam, (verts - cc) @ cR)
-                    if cidx is not None:
-                        dirs = ccam.pixel_rays(np.stack([cidx % ccam.width, cidx // ccam.width], axis=1)) @ cR.T
-                        tb, tri = caster.cast(cc, dirs)
-                        hit = tri >= 0
-                        ts, _ = scene.cast(cc, dirs[hit])
-                        front = np.flatnonzero(hit)[tb[hit] < ts]
-                        n = caster.normals[tri[front]]
-                        shade = 0.35 + 0.65 * np.abs(np.einsum("ij,ij->i", n, dirs[front]))
-                        rgb = np.clip(face_colours[tri[front]] * shade[:, None] * 255.0, 0, 255).astype(np.uint8)
-                        image.reshape(-1, 3)[cidx[front]] = rgb
-                    yield image
-
-            write_video(out / "colour.mp4", colour_frames(), Fraction(int(FPS), 1))
+            empty = _empty_view(scene, kinect, background)
+            _write_empty_depth(out, empty, int(empty_frames), rng)
+            masks = _record_body(kinect, out, subject, empty, rng)
             counts[name] = masks.reshape(n_frames, -1).sum(axis=1).tolist()
             np.savez_compressed(tmp_g / f"{name}_body_mask.npz", mask=masks)
             t_frames += time.perf_counter() - t
@@ -706,31 +865,10 @@ def write_kinects(
                 f"{name}: {n_frames} frames + {empty_frames} empty, body pixels per frame "
                 f"{min(counts[name])} to {max(counts[name])}"
             )
-        rig = {
-            "format": "hps-rgbd/1",
-            "fps": FPS,
-            "start_time_s": float(start_s),
-            "depth_unit_m": 0.001,
-            "cameras": rig_cams,
-        }
-        write_atomic(tmp_s / "rig.json", json.dumps(rig, indent=2) + "\n")
+        _write_rig(tmp_s, start_s, rig_cams)
         _publish_dir(tmp_s, sensors / "rgbd")
         _publish_dir(tmp_g, gt / "rgbd")
-        write_atomic(
-            gt / "rgbd.json",
-            json.dumps(
-                {
-                    "cameras": gt_cams,
-                    "frame_times_s": [float(v) for v in times],
-                    "noise": NOISE,
-                    "placement": PLACEMENT,
-                    "seed": int(seed),
-                    "body_pixels": counts,
-                },
-                indent=1,
-            )
-            + "\n",
-        )
+        _write_ground_truth(gt / "rgbd.json", gt_cams, times, seed, counts)
     finally:
         for d in (tmp_s, tmp_g):
             if d.exists():
@@ -750,5 +888,5 @@ def write_kinects(
         "start_time_s": float(start_s),
         "seconds_per_camera_frame": per,
         "timings": timings,
-        "placement": {n: {k: v for k, v in p.items() if k != "depth_to_world"} for n, p in zip(CAMERA_NAMES, placed)},
+        "placement": {k.name: {n: v for n, v in k.placement.items() if n != "depth_to_world"} for k in kinects},
     }

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.capture import write_atomic
-from hps_core.geometry.camera import pose_from_json, pose_to_json
+from hps_core.atomic import write_atomic
+from hps_core.outputs import pose_from_json, pose_to_json
 
 
 @dataclass(frozen=True)

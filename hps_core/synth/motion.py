@@ -570,14 +570,14 @@ class _Builder:
 
     def sit(self, seat: dict, seconds: float) -> None:
         """Sit down on ``seat`` from where the subject stands, stay, and stand up again."""
-        f = np.asarray(seat["facing"], float)
+        f = np.asarray(seat.facing, float)
         h = heading_of(f)
         self.turn(h)
         h = self.h
-        pose_s, root_above, hips_to_root = seated_pose_for(self.model, seat["height"])
+        pose_s, root_above, hips_to_root = seated_pose_for(self.model, seat.height)
         rot = _rz2(np.array([h]))[0]
-        centre = np.asarray(seat["top_centre"][:2], float) + 0.03 * f
-        seated_trans = np.r_[centre + rot @ hips_to_root, seat["top_centre"][2] + root_above]
+        centre = np.asarray(seat.top_centre[:2], float) + 0.03 * f
+        seated_trans = np.r_[centre + rot @ hips_to_root, seat.top_centre[2] + root_above]
         seated = _with_heading(pose_s[None], np.array([h]))
         stand = _with_heading(self.stand[None], np.array([h]))
         m = self._n(SIT_BLEND_S)
@@ -605,7 +605,7 @@ class _Builder:
         labels = np.zeros((len(pose), 5), bool)
         labels[:, :4] = True
         labels[m : m + hold, 4] = True
-        self._emit("sit", pose, trans, labels, seat=int(seat["id"]), seated=[self.frames + m, self.frames + m + hold])
+        self._emit("sit", pose, trans, labels, seat=int(seat.id), seated=[self.frames + m, self.frames + m + hold])
 
     def arrays(self):
         return (np.concatenate(self.pose), np.concatenate(self.trans), np.concatenate(self.labels))
@@ -623,14 +623,14 @@ def _stair_snap(layout, xy_centre: np.ndarray, half_length: float) -> float:
     """Shift (m, along the stair) that moves a foot centred at ``xy_centre`` off any riser
     edge onto one tread; 0 off the stairs. Returns a 2-vector as the shift."""
     for st in layout.stairs:
-        (x0, y0), (x1, y1) = st["footprint"]
-        ax = 0 if st["direction"][0] else 1
+        (x0, y0), (x1, y1) = st.footprint
+        ax = 0 if st.direction[0] else 1
         lat = xy_centre[1 - ax]
         lo, hi = (y0, y1) if ax == 0 else (x0, x1)
         if not (lo - 0.05 <= lat <= hi + 0.05):
             continue
         a0, a1 = (x0, x1) if ax == 0 else (y0, y1)
-        edges = np.linspace(a0, a1, st["steps"])  # the risers' faces along the axis
+        edges = np.linspace(a0, a1, st.steps)  # the risers' faces along the axis
         c = xy_centre[ax]
         margin = half_length + 0.01
         near = edges[np.abs(edges - c) < margin]
@@ -780,7 +780,7 @@ def contact_report(model: BodyModel, layout, motion: GtMotion) -> dict:
         for sg in motion.segments:
             if sg["kind"] == "sit":
                 a, e = sg["seated"]
-                seat_top[a:e] = next(s for s in layout.seats if s["id"] == sg["seat"])["top_centre"][2]
+                seat_top[a:e] = next(s for s in layout.seats if s.id == sg["seat"]).top_centre[2]
         low = v[:, b[4] : b[5], 2].min(axis=1)
         out["seat_gap_abs_max_m"] = float(np.abs(low - seat_top)[seated].max())
     return out
@@ -791,14 +791,14 @@ def contact_report(model: BodyModel, layout, motion: GtMotion) -> dict:
 
 def _room_of(layout, xy) -> int | None:
     for r in layout.rooms:
-        (x0, y0), (x1, y1) = r["box"]
+        (x0, y0), (x1, y1) = r.box
         if x0 <= xy[0] <= x1 and y0 <= xy[1] <= y1:
-            return r["id"]
+            return r.id
     return None
 
 
 def _random_spot(rng, grid: _Grid, layout, room: int, avoid=None, min_dist: float = 0.0) -> np.ndarray:
-    (x0, y0), (x1, y1) = layout.rooms[room]["box"]
+    (x0, y0), (x1, y1) = layout.rooms[room].box
     c = grid.centres
     ok = grid.walk & (c[..., 0] > x0) & (c[..., 0] < x1) & (c[..., 1] > y0) & (c[..., 1] < y1) & (grid.z == 0.0)
     if avoid is not None:
@@ -811,11 +811,11 @@ def _random_spot(rng, grid: _Grid, layout, room: int, avoid=None, min_dist: floa
 
 def _pre_sit_spot(b: _Builder, seat: dict) -> np.ndarray:
     """Where to stand, back to the seat, so the feet need not move when sitting down."""
-    f = np.asarray(seat["facing"], float)
+    f = np.asarray(seat.facing, float)
     h = heading_of(f)
-    pose_s, root_above, hips_to_root = seated_pose_for(b.model, seat["height"])
+    pose_s, root_above, hips_to_root = seated_pose_for(b.model, seat.height)
     rot = _rz2(np.array([h]))[0]
-    centre = np.asarray(seat["top_centre"][:2], float) + 0.03 * f
+    centre = np.asarray(seat.top_centre[:2], float) + 0.03 * f
     root = centre + rot @ hips_to_root
     soles = np.concatenate([b.model.vertex_sets[n] for n in FOOT_SETS])
     v = _fk(b.model, _with_heading(pose_s[None], np.array([h])), np.r_[root, 0.0][None], soles)[0]
@@ -846,11 +846,11 @@ def make_motion(
     room = int(rng.integers(len(layout.rooms)))
     first_seat = layout.seats[int(rng.integers(len(layout.seats)))]
     b.start(
-        _random_spot(rng, b.grid, layout, room, avoid=first_seat["approach"], min_dist=2.0),
+        _random_spot(rng, b.grid, layout, room, avoid=first_seat.approach, min_dist=2.0),
         float(rng.uniform(-np.pi, np.pi)),
     )
     b.standing(rng.uniform(1.0, 2.0))
-    seat_order = [first_seat["id"]] + [i for i in rng.permutation(len(layout.seats)) if i != first_seat["id"]]
+    seat_order = [first_seat.id] + [i for i in rng.permutation(len(layout.seats)) if i != first_seat.id]
     rounds = 0
     while b.frames < n_target and rounds < 20:
         rounds += 1
@@ -858,7 +858,7 @@ def make_motion(
         seats = (
             seat_order
             if rounds == 1
-            else sorted(seat_order, key=lambda i: (layout.seats[i]["room"] != here, seat_order.index(i)))
+            else sorted(seat_order, key=lambda i: (layout.seats[i].room != here, seat_order.index(i)))
         )
         seat = layout.seats[seats[0]]
         seat_order.remove(seats[0])
@@ -877,9 +877,9 @@ def make_motion(
         if b.frames >= n_target:
             break
         for st in layout.stairs[:1]:
-            landing = np.mean(st["landing"]["box"], axis=0)
-            d = np.asarray(st["direction"], float)
-            (x0, y0), (x1, y1) = st["footprint"]
+            landing = np.mean(st.landing.box, axis=0)
+            d = np.asarray(st.direction, float)
+            (x0, y0), (x1, y1) = st.footprint
             centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
             run = abs(np.dot([x1 - x0, y1 - y0], d))
             foot_of = centre - d * (run / 2 + 0.8)
@@ -908,7 +908,7 @@ def make_motion(
     for sg in segments:
         if sg["kind"] == "sit":
             a, e = sg["seated"]
-            seat_top[a:e] = layout.seats[sg["seat"]]["top_centre"][2]
+            seat_top[a:e] = layout.seats[sg["seat"]].top_centre[2]
     anchor, _, _ = _anchors(model, layout, b.grid, pose, trans, labels, seat_top)
     pose, trans = _lock_contacts(model, b.grid, pose, trans, labels, anchor, iters=ik_iters)
     motion = GtMotion(pose=pose, trans=trans, contacts=labels, fps=float(fps), segments=segments)

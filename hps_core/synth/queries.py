@@ -15,10 +15,10 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hps_core.capture import write_atomic
-from hps_core.geometry.camera import Camera, gopro_like, look_at, pose_from_json, pose_to_json
+from hps_core.atomic import write_atomic
+from hps_core.geometry.camera import Camera, gopro_like, look_at
 from hps_core.geometry.pose_error import pose_errors
-from hps_core.outputs import log_file
+from hps_core.outputs import log_file, pose_from_json, pose_to_json
 from hps_core.render.renderer import Renderer, find_renderer
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
 

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.capture import atomic_path
+from hps_core.atomic import atomic_path
 from hps_core.errors import InputError
 from hps_core.geometry.rotations import matrix_to_wxyz
 from hps_core.imu.retarget import SourceMotion, retarget

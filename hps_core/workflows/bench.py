@@ -45,18 +45,19 @@ from pathlib import Path
 
 import numpy as np
 
-from hps_core.capture import Capture, write_atomic
+from hps_core.atomic import write_atomic
+from hps_core.capture import Capture
 from hps_core.errors import InputError
 from hps_core.geometry.pose_error import pose_errors
 from hps_core.stages import evaluate, fit, gt, imu
-from hps_core.stages import map as map_stage
+from hps_core.stages import mapping as map_stage
 from hps_core.stages.localize import run_localize, stats_path
 from hps_core.synth.database import write_database
 from hps_core.synth.generate import PRESETS, synthesize
 from hps_core.synth.kinect import write_kinects
 from hps_core.synth.localization import simulate_capture_localization
 from hps_core.synth.queries import frame_errors, headcam_queries, localization_errors
-from hps_core.synth.scene import SceneLayout
+from hps_core.synth.scene.layout import SceneLayout
 
 METHODS = ("imu_only", "camera_only", "hps_main", "hps_modified")
 LABELS = {

@@ -25,7 +25,7 @@ from pathlib import Path
 from hps_core.capture import Capture
 from hps_core.errors import InputError
 from hps_core.stages import calibrate, evaluate, fit, imu, localize, sync
-from hps_core.stages import map as map_stage
+from hps_core.stages import mapping as map_stage
 from hps_core.stages.render import render_video
 from hps_core.synth.generate import synthesize
 

@@ -274,12 +274,13 @@ def test_bad_input_raises_and_writes_nothing(blender, tiny_capture, tmp_path):
 
 
 def test_a_failure_mid_render_leaves_no_file(blender, tiny_capture, tmp_path, monkeypatch):
+    import hps_core.media.video
     from hps_blender import video
 
     def broken(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(video, "write_mp4", broken)
+    monkeypatch.setattr(hps_core.media.video, "write_mp4", broken)  # the MP4 writer Blender's side calls
     with pytest.raises(OSError, match="disk full"):
         video.render_capture_video(
             tiny_capture, tmp_path / "out.mp4", source="gt", width=64, height=48, last=3, log=lambda line: None

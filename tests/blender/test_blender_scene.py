@@ -96,7 +96,7 @@ def test_import_scene_scan_mesh_and_cameras(blender, tiny_capture, tiny_scan):
     assert db.name in coll.children
     cams = [o for o in db.objects if o.type == "CAMERA"]
     assert len(cams) == len(poses) == len(db.objects)
-    from hps_core.geometry.camera import pose_from_json
+    from hps_core.outputs import pose_from_json
 
     for cam in (cams[0], cams[-1]):
         expected = pose_from_json(poses[cam["hps_image"]])
@@ -228,7 +228,7 @@ def test_camera_intrinsics_project_like_opencv(blender, tmp_path):
     from bpy_extras.object_utils import world_to_camera_view
     from mathutils import Vector
 
-    from hps_core.geometry.camera import pose_from_json
+    from hps_core.outputs import pose_from_json
 
     root, _, _, cameras, poses = small_capture(tmp_path / "cap")
     s = blender.context.scene.hps

@@ -3,7 +3,8 @@ import time
 
 import pytest
 
-from hps_core.capture import Capture, atomic_path, write_atomic
+from hps_core.atomic import atomic_path, write_atomic
+from hps_core.capture import Capture
 from hps_core.errors import InputError
 
 
@@ -89,7 +90,7 @@ def test_atomic_outputs_get_the_usual_permissions(tmp_path):
     import os
     import stat
 
-    from hps_core.capture import write_atomic
+    from hps_core.atomic import write_atomic
 
     umask = os.umask(0o022)
     try:

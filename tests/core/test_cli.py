@@ -1,3 +1,4 @@
+import argparse
 import json
 
 import numpy as np
@@ -6,6 +7,7 @@ import trimesh
 from helpers import run_hps
 
 from hps_core import cli
+from hps_core.config import CalibrateSection, FitSection, LocalizeSection, load_config
 
 
 @pytest.fixture(scope="module")
@@ -134,3 +136,114 @@ def test_inspect_truncated_mvnx_names_the_line(tmp_path):
     result = run_hps("inspect", str(bad))
     assert result.returncode == 2
     assert result.stderr.startswith(f"hps: error: {bad}:") and len(result.stderr.strip().splitlines()) == 1
+
+
+# --- flags that set config values, and their help --------------------------------------------------
+
+
+def _subparser(name: str) -> argparse.ArgumentParser:
+    sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[name]
+
+
+def test_help_texts_show_the_config_defaults():
+    localize = _subparser("localize").format_help()
+    assert f"(default {LocalizeSection().top_k})" in localize
+    assert f"(default {LocalizeSection().max_side})" in localize
+    assert f"(default {LocalizeSection().workers})" in localize
+    fit = " ".join(_subparser("fit").format_help().split())
+    assert f"Adam steps per window (default {FitSection().steps})" in fit
+    assert f"(default: fit.algorithm, {FitSection().algorithm})" in fit
+    calibrate = " ".join(_subparser("calibrate").format_help().split())
+    assert f"views kept for the solve (default {CalibrateSection().max_views})" in calibrate
+    assert f"(default: about {CalibrateSection().video_candidates} in all)" in calibrate
+    assert f"(default: {CalibrateSection().window_fraction} of the corner spacing" in calibrate
+    assert f"(default {CalibrateSection().model})" in calibrate
+    assert "{FULL_OPENCV,OPENCV,PINHOLE}" in calibrate or "{OPENCV,FULL_OPENCV,PINHOLE}" in calibrate
+
+
+def test_no_help_hard_codes_a_config_default():
+    """Every "(default N)" of a config flag is that field's default."""
+    for name in ("sync", "calibrate", "localize", "fit"):
+        parser = _subparser(name)
+        fields = parser.get_default("config_flags")
+        assert fields, name
+        for action in parser._actions:
+            if action.dest in fields and "(default " in (action.help or ""):
+                assert f"(default {cli.config_default(fields[action.dest])})" in action.help, action.help
+
+
+@pytest.mark.parametrize(
+    "argv, field, value",
+    [
+        (["localize", "--top-k", "7"], "localize.top_k", 7),
+        (["localize", "--last", "-1"], "localize.last", -1),
+        (["fit", "C", "--algorithm", "main"], "fit.algorithm", "main"),
+        (["fit", "C", "--steps", "5"], "fit.steps", 5),
+        (["sync", "--video-time", "1.5"], "sync.video_time", 1.5),
+        (["calibrate", "--board", "7x5"], "calibrate.board", "7x5"),
+        (["calibrate", "--square", "0.03"], "calibrate.square_m", 0.03),
+        (["calibrate", "--model", "PINHOLE"], "calibrate.model", "PINHOLE"),
+        (["calibrate", "--zero-tangent"], "calibrate.zero_tangent", True),
+        (["calibrate", "--subpix-window", "11"], "calibrate.subpix_window", 11),
+    ],
+)
+def test_a_config_flag_is_a_set_override_after_the_others(argv, field, value):
+    args = cli.build_parser().parse_args(argv)
+    assert cli.flag_overrides(args) == [f"{field}={cli._toml(value)}"]
+    section, key = field.split(".")
+    assert getattr(load_config(None, cli.flag_overrides(args)).section(section), key) == value
+    # main() puts the flags after the --set overrides: the flag wins.
+    other = load_config(None, [f"{field}={cli._toml(cli.config_default(field))}", *cli.flag_overrides(args)])
+    assert getattr(other.section(section), key) == value
+
+
+def test_config_flags_reach_the_stage(monkeypatch, tmp_path):
+    seen = {}
+    monkeypatch.setattr(cli.localize, "run_localize", lambda db, camera, out, conf, **kw: seen.update(conf=conf))
+    argv = ["--set", "localize.top_k=3", "localize", "--db", "d", "--camera", "c", "--out", "o"]
+    assert cli.main([*argv, "--set", "localize.every=2", "--top-k", "9", "--workers", "2"]) == 0
+    assert (seen["conf"].top_k, seen["conf"].every, seen["conf"].workers) == (9, 2, 2)
+    assert seen["conf"].max_side == LocalizeSection().max_side
+    # In a capture too: capture.toml, then --set, then the flags.
+    (tmp_path / "capture.toml").write_text("[fit]\nsteps = 11\nwindow = 50\n")
+    monkeypatch.setattr(cli.fit, "run_capture", lambda capture: seen.update(fit=capture.config.fit))
+    assert cli.main(["fit", str(tmp_path), "--set", "fit.steps=12", "--steps", "13", "--algorithm", "main"]) == 0
+    assert (seen["fit"].steps, seen["fit"].window, seen["fit"].algorithm) == (13, 50, "main")
+
+
+def test_a_bad_choice_exits_2_naming_the_flag_or_set(tmp_path, capsys):
+    with pytest.raises(SystemExit) as info:  # argparse's own choices
+        cli.main(["fit", str(tmp_path), "--algorithm", "fancy"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "--algorithm" in err and "modified" in err
+    assert cli.main(["localize", "--db", "d", "--camera", "c", "--out", "o", "--set", "localize.matcher=nope"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "--set localize.matcher=nope" in lines[0] and "mutual_ratio" in lines[0]
+    (tmp_path / "capture.toml").write_text('[body]\nmodel = "nope"\n')
+    assert cli.main(["fit", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "capture.toml") in err and "anny, smpl, capsule" in err
+
+
+def test_every_command_has_its_add_function():
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert list(sub.choices) == [
+        "inspect",
+        "sync",
+        "imu",
+        "calibrate",
+        "map",
+        "localize",
+        "fit",
+        "evaluate",
+        "run",
+        "gt",
+        "demo",
+        "render",
+        "synth",
+        "bench",
+    ]
+    for name in sub.choices:
+        assert callable(getattr(cli, f"add_{name}")) and callable(getattr(cli, f"_cmd_{name}"))

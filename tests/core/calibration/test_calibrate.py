@@ -2,6 +2,7 @@
 the true camera recovered from synthetic photos and video, bad views rejected with a
 reason, and bad input refused with one line and no output."""
 
+import inspect
 import json
 from fractions import Fraction
 
@@ -10,7 +11,9 @@ import numpy as np
 import pytest
 from helpers import real_file, run_hps
 
+from hps_core import cli
 from hps_core.calibration import checkerboard as cal
+from hps_core.config import CalibrateSection
 from hps_core.errors import InputError
 from hps_core.geometry.camera import PARAM_COUNT, Camera, gopro_like
 from hps_core.stages.calibrate import run_calibrate
@@ -368,3 +371,48 @@ def test_cli_bad_input_exits_2_with_one_line_and_no_output(case, reference, tmp_
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and named in lines[0], result.stderr
     assert not out.parent.exists()
+
+
+def test_cli_images_honour_set_calibrate_and_the_flags_win(reference, tmp_path, capsys):
+    """``--images`` mode: the defaults, then ``--set calibrate.*``, then the flags."""
+    folder, ref = reference
+    out = tmp_path / "camera.json"
+    sample = ["calibrate.subpix_window=11", "calibrate.subpix_eps=0.1", "calibrate.reject_factor=inf"]
+    argv = ["--set", "calibrate.model=FULL_OPENCV", "calibrate", "--images", str(folder), "--out", str(out)]
+    argv += ["--board", "9x6", "--square", "0.025", "--set", "calibrate.fix_aspect_ratio=true"]
+    assert cli.main(argv + [a for s in sample for a in ("--set", s)]) == 0, capsys.readouterr().err
+    data = json.loads(out.read_text())
+    # OpenCV's sample settings, from --set alone, reproduce its yml (as the library test above).
+    assert data["model"] == "FULL_OPENCV" and "CALIB_FIX_ASPECT_RATIO" in data["flags"]
+    assert data["rejected"] == [] and len(data["per_view"]) == ref["nframes"]
+    np.testing.assert_allclose(
+        data["params"][:4], [ref["K"][0, 0], ref["K"][1, 1], ref["K"][0, 2], ref["K"][1, 2]], atol=0.05
+    )
+    # A flag is an override after --set: it wins.
+    argv = ["calibrate", "--images", str(folder), "--out", str(out), "--board", "9x6", "--square", "0.025"]
+    argv += ["--set", "calibrate.model=PINHOLE", "--set", "calibrate.square_m=0.5", "--model", "OPENCV"]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    data = json.loads(out.read_text())
+    assert data["model"] == "OPENCV" and data["board"]["square_m"] == 0.025
+
+
+def test_cli_capture_form_takes_the_flags_over_capture_toml(reference, tmp_path, capsys):
+    folder, _ = reference
+    capture = tmp_path / "capture"
+    (capture / "sensors" / "calibration").mkdir(parents=True)
+    for image in sorted(folder.glob("left*.jpg")):
+        (capture / "sensors" / "calibration" / image.name).write_bytes(image.read_bytes())
+    (capture / "capture.toml").write_text('[calibrate]\nsquare_m = 0.025\nmodel = "FULL_OPENCV"\n')
+    assert cli.main(["calibrate", str(capture), "--model", "PINHOLE", "--board", "9x6"]) == 0, capsys.readouterr().err
+    data = json.loads((capture / "work" / "camera.json").read_text())
+    assert data["model"] == "PINHOLE" and data["board"] == {"cols": 9, "rows": 6, "square_m": 0.025}
+
+
+def test_run_calibrate_defaults_are_the_configs(reference, tmp_path):
+    defaults = inspect.signature(run_calibrate).parameters
+    assert defaults["square"].default == CalibrateSection().square_m
+    assert defaults["board"].default == CalibrateSection().board
+    folder, _ = reference
+    camera = run_calibrate(tmp_path / "camera.json", images=folder, **QUIET)
+    assert camera.extra["board"] == {"cols": 9, "rows": 6, "square_m": CalibrateSection().square_m}
+    assert camera.model == CalibrateSection().model

@@ -164,9 +164,9 @@ def _write_result(path, pose, trans, offset_rotation, offset_translation, body_m
 
 
 def _make_capture(root, body, gt=True, main=False, modified_frames=FRAMES, modified_model="capsule"):
-    from hps_core.geometry.camera import pose_to_json
+    from hps_core.outputs import pose_to_json
     from hps_core.synth.generate import MOUNT_OFFSET, headcam_poses, mount_rotation
-    from hps_core.synth.scene import ply_bytes
+    from hps_core.synth.scene.scan import ply_bytes
 
     root.mkdir(parents=True, exist_ok=True)
     (root / "capture.toml").write_text(f'[capture]\nfps = {FPS}\n\n[body]\nmodel = "capsule"\n')

@@ -19,7 +19,7 @@ from hps_core.geometry.scene_field import (
     scene_field_for,
     signed_distance,
 )
-from hps_core.synth.scene import ply_bytes
+from hps_core.synth.scene.scan import ply_bytes
 
 BOX_LO, BOX_HI = np.array([0.2, -0.3, 0.3]), np.array([0.6, 0.1, 0.7])  # a closed box in the air
 F0 = 0.0037  # the floor's samples are at -1 + F0 + 0.01 k

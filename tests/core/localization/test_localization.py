@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from helpers import run_hps
 
-from hps_core.geometry.camera import Camera, pose_from_json
+from hps_core.geometry.camera import Camera
 from hps_core.geometry.rotations import matrix_to_wxyz
 from hps_core.localization.database import FeatureDatabase
+from hps_core.outputs import pose_from_json
 from hps_core.synth.queries import localization_errors, near_database_queries
 
 pytestmark = pytest.mark.slow
@@ -69,7 +70,7 @@ def test_scan_database_points_lie_on_the_scan(mapped):
 
 def test_map_reruns_are_incremental(mapped, tmp_path):
     from hps_core.config import MapSection
-    from hps_core.stages.map import map_scan
+    from hps_core.stages.mapping import map_scan
 
     result = run_hps("map", str(mapped))
     assert result.returncode == 0 and "up to date" in result.stdout

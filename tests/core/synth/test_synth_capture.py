@@ -104,7 +104,7 @@ def test_ground_truth_contacts_touch_the_scene(tiny, anny_body):
     """On the Anny subject of the capture: labelled feet on the floor without gliding,
     hips on the seat."""
     from hps_core.synth.motion import GtMotion, contact_report
-    from hps_core.synth.scene import SceneLayout
+    from hps_core.synth.scene.layout import SceneLayout
 
     z = np.load(tiny / "gt" / "motion.npz")
     layout = SceneLayout.from_json((tiny / "gt" / "scene.json").read_text())

@@ -6,7 +6,7 @@ import pytest
 
 from hps_core.geometry.scene_io import export_glb
 from hps_core.synth.database import load_database_poses, scanner_rig, scanner_stations, write_database
-from hps_core.synth.scene import generate_scene
+from hps_core.synth.scene.build import generate_scene
 
 
 @pytest.fixture(scope="module")

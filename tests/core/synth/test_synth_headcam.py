@@ -32,7 +32,7 @@ def room_with_marker(path, marker):
 
 @pytest.mark.slow
 def test_distorted_render_puts_points_where_the_camera_model_does(tmp_path, capfd, monkeypatch):
-    from hps_blender.render import render_pinhole_views
+    from hps_core.render.renderer import find_renderer
 
     monkeypatch.delenv("HPS_BLENDER_VERBOSE", raising=False)
 
@@ -46,14 +46,14 @@ def test_distorted_render_puts_points_where_the_camera_model_does(tmp_path, capf
     room_with_marker(tmp_path / "room.glb", marker)
     capfd.readouterr()
     (frame,) = list(
-        render_pinhole_views(
+        find_renderer().pinhole_views(
             tmp_path / "room.glb",
             pose[None],
             pinhole.width,
             pinhole.height,
             pinhole.f,
             light="FLAT",
-            blender_log=tmp_path / "logs" / "blender.log",
+            log_path=tmp_path / "logs" / "blender.log",
         )
     )
     # Blender's own lines (the glTF importer's, `Saved:` per frame) went to the log, not the terminal.

@@ -286,7 +286,7 @@ def test_body_mask_pixels_lie_on_the_posed_body(rgbd_capture, truth, bodies, ann
 def test_each_camera_sees_the_body_from_free_space(rgbd_capture, truth, bodies):
     from trimesh.triangles import closest_point
 
-    from hps_core.synth.scene import SceneLayout
+    from hps_core.synth.scene.layout import SceneLayout
 
     layout = SceneLayout.from_json((rgbd_capture / "gt" / "scene.json").read_text())
     mesh = truth["mesh"]
@@ -416,23 +416,26 @@ def test_colour_camera_matches_the_blender_render(truth, rgbd_capture):
 # --------------------------------------------------------------------------- determinism, atomicity, bad input
 
 
-def _fake_render(scene_file, cam_to_world, width, height, focal_px, **_):
-    for _pose in cam_to_world:
-        yield np.full((height, width, 3), 128, np.uint8)
+class _GreyRenderer:
+    """Every view one grey: the depth does not depend on the colour renders."""
+
+    def pinhole_views(self, scene_file, cam_to_world, width, height, focal_px, **_):
+        for _pose in cam_to_world:
+            yield np.full((height, width, 3), 128, np.uint8)
 
 
 @pytest.mark.slow
 def test_same_seed_same_recording_and_a_crash_leaves_nothing(rgbd_capture, anny_body, tmp_path, monkeypatch):
-    import hps_blender.render
-    import hps_core.synth.headcam
+    import hps_core.synth.kinect
     from hps_core.synth.kinect import write_kinects
 
-    monkeypatch.setattr(hps_blender.render, "render_pinhole_views", _fake_render)  # depth does not depend on it
     copy = tmp_path / "capture"
     shutil.copytree(rgbd_capture, copy, ignore=shutil.ignore_patterns("database", "work"))
     for f in (copy / "sensors" / "rgbd").rglob("000003.png"):
         f.unlink()  # the old recording must be replaced as a whole
-    write_kinects(copy, seed=3, seconds=0.5, empty_frames=8, model=anny_body, log=lambda *_: None)
+    write_kinects(
+        copy, seed=3, seconds=0.5, empty_frames=8, model=anny_body, log=lambda *_: None, renderer=_GreyRenderer()
+    )
     for name in CAMS:
         for sub in ("depth", "empty/depth"):
             for k in (0, 3, 7):
@@ -449,9 +452,11 @@ def test_same_seed_same_recording_and_a_crash_leaves_nothing(rgbd_capture, anny_
     for part in ("scene/mesh.glb", "scene/scan.ply", "gt/motion.npz", "gt/scene.json", "capture.toml"):
         (fresh / part).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(rgbd_capture / part, fresh / part)
-    monkeypatch.setattr(hps_core.synth.headcam, "write_video", broken)
+    monkeypatch.setattr(hps_core.synth.kinect, "write_video", broken)
     with pytest.raises(RuntimeError, match="disk full"):
-        write_kinects(fresh, seed=3, seconds=0.2, empty_frames=2, model=anny_body, log=lambda *_: None)
+        write_kinects(
+            fresh, seed=3, seconds=0.2, empty_frames=2, model=anny_body, log=lambda *_: None, renderer=_GreyRenderer()
+        )
     assert not (fresh / "sensors" / "rgbd").exists() and not (fresh / "gt" / "rgbd").exists()
     assert not (fresh / "gt" / "rgbd.json").exists()
     assert not list((fresh / "sensors").glob(".*")) and not list((fresh / "gt").glob(".*"))

@@ -9,7 +9,7 @@ from hps_core.body.skeleton import VERTEX_SET_NAMES
 from hps_core.errors import InputError
 from hps_core.imu.contacts import posed_vertices
 from hps_core.synth.motion import GtMotion, _Grid, load_gait, make_motion
-from hps_core.synth.scene import generate_scene
+from hps_core.synth.scene.build import generate_scene
 
 SEED = 3  # the tiny preset's seed 3 has a bench, a chair and a staircase to a 0.70 m landing
 

@@ -1,6 +1,8 @@
 """The procedural indoor scene of `hps synth`: layout, textured mesh, scan and scene.json."""
 
+import json
 from collections import deque
+from dataclasses import asdict
 
 import cv2
 import numpy as np
@@ -10,7 +12,11 @@ from scipy.spatial import cKDTree
 
 from hps_core.geometry.scene_io import load_scene
 from hps_core.geometry.scene_summary import summarize_scene
-from hps_core.synth.scene import PRESETS, SceneLayout, _layout, generate_scene, sample_scan, write_scene
+from hps_core.synth.scene.build import generate_scene, write_scene
+from hps_core.synth.scene.layout import Landing, Room, SceneLayout, Seat, Stair
+from hps_core.synth.scene.params import PRESETS
+from hps_core.synth.scene.placement import make_layout
+from hps_core.synth.scene.scan import sample_scan
 
 SEED = 11
 
@@ -99,26 +105,64 @@ def test_same_seed_same_arrays_and_other_seeds_other_layouts(tiny, scan):
     points, colours, normals = sample_scan(mesh2, 0.01, SEED)
     assert np.array_equal(points, scan[0]) and np.array_equal(colours, scan[1]) and np.array_equal(normals, scan[2])
     assert points.dtype == np.float32 and colours.dtype == np.uint8 and normals.dtype == np.float32
-    others = {_layout(s, "tiny", PRESETS["tiny"]).to_json() for s in (1, 2, 3)}
+    others = {make_layout(s, "tiny", PRESETS["tiny"]).to_json() for s in (1, 2, 3)}
     assert len(others | {layout.to_json()}) == 4
 
 
+def test_rooms_seats_and_stairs_round_trip_through_scene_json(tiny):
+    _, layout = tiny
+    text = layout.to_json()
+    data = json.loads(text)
+    # scene.json holds one dict per record, keyed by its fields.
+    assert set(data["rooms"][0]) == {"id", "box", "polygon", "floor_z", "ceiling_z", "textures"}
+    assert set(data["seats"][0]) == {"id", "kind", "room", "top_centre", "height", "size", "yaw", "facing", "approach"}
+    assert set(data["stairs"][0]) == {
+        "id",
+        "room",
+        "footprint",
+        "direction",
+        "width",
+        "rise",
+        "going",
+        "steps",
+        "bottom_z",
+        "top_z",
+        "landing",
+    }
+    assert set(data["stairs"][0]["landing"]) == {"box", "z"}
+    assert data["rooms"] == [asdict(r) for r in layout.rooms]
+    assert data["seats"] == [asdict(s) for s in layout.seats]
+    assert data["stairs"] == [asdict(s) for s in layout.stairs]
+
+    back = SceneLayout.from_json(text)
+    assert all(isinstance(r, Room) for r in back.rooms) and all(isinstance(s, Seat) for s in back.seats)
+    assert all(isinstance(s, Stair) and isinstance(s.landing, Landing) for s in back.stairs)
+    assert back.rooms == layout.rooms and back.seats == layout.seats and back.stairs == layout.stairs
+    assert back.to_json() == text
+    # The records read by key as well, as the dicts of the JSON do.
+    room, seat, stair = back.rooms[0], back.seats[0], back.stairs[0]
+    assert room["box"] == room.box and seat["top_centre"] == seat.top_centre
+    assert stair["landing"]["z"] == stair.landing.z == data["stairs"][0]["landing"]["z"]
+    with pytest.raises(KeyError):
+        room["treads"]
+
+
 def test_presets_have_enough_rooms():
-    assert len(_layout(SEED, "tiny", PRESETS["tiny"]).rooms) >= 2
-    assert len(_layout(SEED, "demo", PRESETS["demo"]).rooms) >= 3
-    bench = _layout(SEED, "bench", PRESETS["bench"])
+    assert len(make_layout(SEED, "tiny", PRESETS["tiny"]).rooms) >= 2
+    assert len(make_layout(SEED, "demo", PRESETS["demo"]).rooms) >= 3
+    bench = make_layout(SEED, "bench", PRESETS["bench"])
     assert len(bench.rooms) >= 4 and len(bench.stairs) >= 1
 
 
 @pytest.mark.parametrize("seed", [SEED, 4, 5])
 def test_every_room_reachable_through_the_doorways(seed):
-    layout = _layout(seed, "demo", PRESETS["demo"])
+    layout = make_layout(seed, "demo", PRESETS["demo"])
     grid = layout.grid
     start = tuple(np.argwhere(grid.walkable)[0])
     seen = reachable(grid, start)
     assert seen.sum() == grid.walkable.sum()  # one connected walkable region
     for room in layout.rooms:
-        assert (seen & cells_in(grid, room["box"])).sum() > 50, room["id"]
+        assert (seen & cells_in(grid, room.box)).sum() > 50, room.id
     for door in layout.doorways:
         assert door["width"] >= 0.9 and door["height"] >= 2.0
         assert seen[grid.index(door["centre"][:2])], door  # people pass through the middle of the doorway
@@ -127,7 +171,7 @@ def test_every_room_reachable_through_the_doorways(seed):
     c = grid.centres()
     on_walls = np.zeros_like(grid.walkable)
     for room in layout.rooms:
-        (x0, y0), (x1, y1) = room["box"]
+        (x0, y0), (x1, y1) = room.box
         on_walls |= (np.abs(c[..., 0] - (x0 - t / 2)) < t / 2) & (c[..., 1] > y0) & (c[..., 1] < y1)
     door_zone = np.zeros_like(on_walls)
     for door in layout.doorways:
@@ -147,35 +191,35 @@ def test_seats_stand_on_the_floor_and_can_be_reached(tiny):
     mesh, layout = tiny
     grid = layout.grid
     seen = reachable(grid, tuple(np.argwhere(grid.walkable)[0]))
-    assert {s["kind"] for s in layout.seats} == {"chair", "bench"}
+    assert {s.kind for s in layout.seats} == {"chair", "bench"}
     v = np.asarray(mesh.vertices)
     for seat in layout.seats:
-        assert 0.38 <= seat["height"] <= 0.55
-        floor_z = layout.rooms[seat["room"]]["floor_z"]
-        assert seat["top_centre"][2] == pytest.approx(floor_z + seat["height"])
-        assert seen[grid.index(seat["approach"])], seat  # a person can walk up to it
+        assert 0.38 <= seat.height <= 0.55
+        floor_z = layout.rooms[seat.room].floor_z
+        assert seat.top_centre[2] == pytest.approx(floor_z + seat.height)
+        assert seen[grid.index(seat.approach)], seat  # a person can walk up to it
         # The approach spot is in front of the seat, where the seated person looks.
-        to_approach = np.subtract(seat["approach"], seat["top_centre"][:2])
-        assert np.dot(to_approach, seat["facing"]) > seat["size"][1] / 2
+        to_approach = np.subtract(seat.approach, seat.top_centre[:2])
+        assert np.dot(to_approach, seat.facing) > seat.size[1] / 2
         # In the seat's frame: the mesh under its top.
-        yaw = seat["yaw"]
-        d = v[:, :2] - seat["top_centre"][:2]
+        yaw = seat.yaw
+        d = v[:, :2] - seat.top_centre[:2]
         u = d @ [np.cos(yaw), np.sin(yaw)]
         w = d @ [-np.sin(yaw), np.cos(yaw)]
-        width, depth = seat["size"]
+        width, depth = seat.size
         under = (np.abs(u) <= depth / 2 + 1e-6) & (np.abs(w) <= width / 2 + 1e-6)
         # Its legs or end panels: upright faces from the floor to just under the top board.
         fz = v[mesh.faces, 2]
         support = (
             under[mesh.faces].all(axis=1)
             & (np.abs(fz.min(axis=1) - floor_z) < 1e-6)
-            & (fz.max(axis=1) > seat["top_centre"][2] - 0.07)
+            & (fz.max(axis=1) > seat.top_centre[2] - 0.07)
         )
         assert support.sum() >= 8, seat
-        top = under & (np.abs(v[:, 2] - seat["top_centre"][2]) < 1e-6)
+        top = under & (np.abs(v[:, 2] - seat.top_centre[2]) < 1e-6)
         assert top.sum() >= 4, seat
         # Nobody stands inside a seat.
-        iy, ix = grid.index(seat["top_centre"][:2])
+        iy, ix = grid.index(seat.top_centre[:2])
         assert not grid.walkable[iy, ix]
 
 
@@ -185,19 +229,19 @@ def test_the_stair_climbs_to_a_walkable_landing(tiny):
     assert layout.stairs
     seen = reachable(grid, tuple(np.argwhere(grid.walkable & (grid.floor_z == 0))[0]))
     for st in layout.stairs:
-        assert 0.15 <= st["rise"] <= 0.2 and st["steps"] >= 2 and st["going"] >= 0.25 and st["width"] >= 0.9
-        assert st["top_z"] == pytest.approx(st["bottom_z"] + st["steps"] * st["rise"])
-        assert st["landing"]["z"] == st["top_z"]
-        landing = cells_in(grid, st["landing"]["box"])
-        assert np.allclose(grid.floor_z[landing], st["top_z"])
+        assert 0.15 <= st.rise <= 0.2 and st.steps >= 2 and st.going >= 0.25 and st.width >= 0.9
+        assert st.top_z == pytest.approx(st.bottom_z + st.steps * st.rise)
+        assert st.landing.z == st.top_z
+        landing = cells_in(grid, st.landing.box)
+        assert np.allclose(grid.floor_z[landing], st.top_z)
         assert (seen & landing).sum() > 20  # walked up from the floor of the rooms
         # Every tread height shows up on the walk, one rise at a time.
-        on_flight = cells_in(grid, st["footprint"]) & seen
-        heights = np.unique(np.round(grid.floor_z[on_flight] / st["rise"]).astype(int))
-        assert list(heights) == list(range(1, st["steps"]))
+        on_flight = cells_in(grid, st.footprint) & seen
+        heights = np.unique(np.round(grid.floor_z[on_flight] / st.rise).astype(int))
+        assert list(heights) == list(range(1, st.steps))
         # The mesh has the landing's top at that height.
-        (x0, y0), (x1, y1) = st["landing"]["box"]
-        centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2, st["top_z"]])
+        (x0, y0), (x1, y1) = st.landing.box
+        centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2, st.top_z])
         assert distance_to_mesh(mesh, [centre])[0] < 1e-6
         assert distance_to_mesh(mesh, [centre - [0, 0, 0.05]])[0] == pytest.approx(0.05, abs=1e-6)
 
@@ -227,10 +271,10 @@ def test_scan_lies_on_the_mesh_with_texture_colours(tiny, scan):
     floor = (
         (normals[:, 2] > 0.99)
         & (points[:, 2] == 0)
-        & (points[:, 0] > room["box"][0][0])
-        & (points[:, 0] < room["box"][1][0])
-        & (points[:, 1] > room["box"][0][1])
-        & (points[:, 1] < room["box"][1][1])
+        & (points[:, 0] > room.box[0][0])
+        & (points[:, 0] < room.box[1][0])
+        & (points[:, 1] > room.box[0][1])
+        & (points[:, 1] < room.box[1][1])
     )
     assert len(np.unique(colours[floor], axis=0)) > 500
 
@@ -247,7 +291,7 @@ def test_orb_finds_features_on_the_textures_and_on_a_scanned_wall(tiny):
         tile = atlas[(i // cols) * T : (i // cols + 1) * T, (i % cols) * T : (i % cols + 1) * T]
         assert len(orb.detect(cv2.cvtColor(tile, cv2.COLOR_RGB2GRAY), None)) > 200, name
     # The scan of one wall, projected to an image at 7.5 mm a pixel: what a photo would see.
-    x0 = layout.rooms[0]["box"][0][0]
+    x0 = layout.rooms[0].box[0][0]
     wall = np.nonzero((mesh.face_normals[:, 0] > 0.99) & (np.abs(mesh.triangles_center[:, 0] - x0) < 1e-6))[0]
     p, c, _ = sample_scan(mesh.submesh([wall], append=True), 0.005, SEED)
     res = 0.0075
@@ -267,7 +311,7 @@ def test_textures_keep_their_physical_scale(tiny):
     uv = mesh.visual.uv[mesh.faces] * [W, H]  # (F, 3, 2) pixels
     tri = mesh.triangles
     ratio = np.linalg.norm(uv[:, 1] - uv[:, 0], axis=1) / np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1)
-    x0 = layout.rooms[0]["box"][0][0]
+    x0 = layout.rooms[0].box[0][0]
     floors = np.abs(tri[..., 2]).max(axis=1) < 1e-9
     wall = (mesh.face_normals[:, 0] > 0.99) & (np.abs(mesh.triangles_center[:, 0] - x0) < 1e-6)
     walls_and_floors = floors | wall

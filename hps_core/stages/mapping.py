@@ -33,10 +33,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.capture import write_atomic
+from hps_core.atomic import write_atomic
 from hps_core.config import MapSection
 from hps_core.errors import InputError, read_json, require_file
-from hps_core.geometry.camera import Camera, pose_from_json
+from hps_core.geometry.camera import Camera
 from hps_core.geometry.scene_io import load_scan
 from hps_core.geometry.splat import render_splats, undistort_image, undistort_index_map, undistortion_maps
 from hps_core.localization.database import DbImage, FeatureDatabase
@@ -45,6 +45,7 @@ from hps_core.localization.lifting import lift_keypoints, perspective_target
 from hps_core.localization.matching import make_matcher
 from hps_core.localization.retrieval import top_k, train_codebook, vlad
 from hps_core.media.images import list_images, read_rgb
+from hps_core.outputs import pose_from_json
 from hps_core.progress import Progress
 
 
