@@ -437,13 +437,13 @@ def place_cameras(
                     choice, score = trio, s
     log(
         f"kinects: {len(ok)} of {len(cands)} candidate views usable around ({target[0]:.2f}, {target[1]:.2f}) "
-        f"in room {room['id']} (rejected: {', '.join(f'{k} {v}' for k, v in rejected.items())})"
+        f"in room {room.id} (rejected: {', '.join(f'{k} {v}' for k, v in rejected.items())})"
     )
     if choice is None:
         raise InputError(
             inputs["files"]["layout"],
             f"no three free views {P['min_separation_deg']:.0f} degrees apart around the subject at "
-            f"({target[0]:.2f}, {target[1]:.2f}) in room {room['id']}: try another start time",
+            f"({target[0]:.2f}, {target[1]:.2f}) in room {room.id}: try another start time",
         )
     choice.sort(key=lambda c: c["azimuth_deg"])
     return [

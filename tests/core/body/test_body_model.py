@@ -7,7 +7,7 @@ import torch
 from hps_core.body import BodyModel, load_body_model, tpose_pose
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.body.skeleton import VERTEX_SET_NAMES
-from hps_core.config import load_config
+from hps_core.config import BodySection, load_config
 from hps_core.errors import InputError
 
 
@@ -151,8 +151,10 @@ def test_tpose_straightens_the_limbs(capsule_body):
 
 def test_load_body_model_dispatch_and_errors(tmp_path):
     assert load_body_model(load_config(None, ["body.model=capsule"]).body).name == "capsule"
+    with pytest.raises(InputError, match="expected one of anny, smpl, capsule, got 'smplx'"):
+        load_config(None, ["body.model=smplx"])  # the loader refuses it before any model is made
     with pytest.raises(InputError, match="unknown body model"):
-        load_body_model(load_config(None, ["body.model=smplx"]).body)
+        load_body_model(BodySection(model="smplx"))  # a section built in code is still checked
     with pytest.raises(InputError, match="does not ship SMPL"):
         load_body_model(load_config(None, ["body.model=smpl"]).body)
     with pytest.raises(InputError, match=r"\[0, 1\]"):

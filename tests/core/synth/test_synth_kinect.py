@@ -293,12 +293,10 @@ def test_each_camera_sees_the_body_from_free_space(rgbd_capture, truth, bodies):
     tris = np.asarray(mesh.triangles)
     centre = bodies.mean(axis=(0, 1))
     room = [
-        r
-        for r in layout.rooms
-        if r["box"][0][0] <= centre[0] <= r["box"][1][0] and r["box"][0][1] <= centre[1] <= r["box"][1][1]
+        r for r in layout.rooms if r.box[0][0] <= centre[0] <= r.box[1][0] and r.box[0][1] <= centre[1] <= r.box[1][1]
     ]
     assert len(room) == 1
-    (x0, y0), (x1, y1) = room[0]["box"]
+    (x0, y0), (x1, y1) = room[0].box
     azimuths = []
     for name in CAMS:
         counts = _masks(rgbd_capture, name).reshape(FRAMES, -1).sum(axis=1)
@@ -307,7 +305,7 @@ def test_each_camera_sees_the_body_from_free_space(rgbd_capture, truth, bodies):
         assert x0 + 0.3 <= eye[0] <= x1 - 0.3 and y0 + 0.3 <= eye[1] <= y1 - 0.3, name
         clearance = np.linalg.norm(closest_point(tris, np.tile(eye, (len(tris), 1))) - eye, axis=1).min()
         assert clearance >= 0.3, name
-        assert 1.5 <= eye[2] - room[0]["floor_z"] <= 2.2
+        assert 1.5 <= eye[2] - room[0].floor_z <= 2.2
         assert 1.8 < np.linalg.norm(eye[:2] - centre[:2]) < 3.2
         axis = truth["cams"][name]["d2w"][:3, 2]
         to_body = centre - eye

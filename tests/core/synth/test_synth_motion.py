@@ -67,7 +67,7 @@ def test_segments(motion, layout):
     assert {"walk", "stand", "sit", "stairs"} <= kinds
     ends = [s["end"] for s in motion.segments]
     assert [s["start"] for s in motion.segments][1:] == ends[:-1] and ends[-1] == len(motion.pose)
-    landing = layout.stairs[0]["landing"]["z"]
+    landing = layout.stairs[0].landing.z
     up = next(s for s in motion.segments if s["kind"] == "stairs" and s["rise"] > 0)
     rise = motion.trans[up["end"] - 1, 2] - motion.trans[up["start"], 2]
     assert rise == pytest.approx(landing, abs=0.03)
@@ -119,14 +119,14 @@ def test_sitting_touches_the_seat(anny_body, layout, walk_bvh):
     seat = layout.seats[sit["seat"]]
     low_i = hips[..., 2].argmin(axis=1)
     low = hips[np.arange(len(hips)), low_i]
-    gap = np.abs(low[seated, 2] - seat["top_centre"][2])
+    gap = np.abs(low[seated, 2] - seat.top_centre[2])
     print(f"seat gap max {gap.max() * 1000:.1f} mm; report {m.report}")
     assert gap.max() < 0.01
     # The lowest hips vertex is over the seat's footprint.
-    f = np.asarray(seat["facing"])
-    rel = low[seated, :2] - np.asarray(seat["top_centre"][:2])
+    f = np.asarray(seat.facing)
+    rel = low[seated, :2] - np.asarray(seat.top_centre[:2])
     along, across = rel @ f, rel @ np.array([-f[1], f[0]])
-    width, depth = seat["size"]
+    width, depth = seat.size
     assert np.all(np.abs(along) <= depth / 2) and np.all(np.abs(across) <= width / 2)
     # Seated feet stay on the floor (flat floor around the seats: z = 0).
     feet = np.concatenate(_sets(anny_body, m)[:4], axis=1)[seated]

@@ -139,12 +139,6 @@ def test_rooms_seats_and_stairs_round_trip_through_scene_json(tiny):
     assert all(isinstance(s, Stair) and isinstance(s.landing, Landing) for s in back.stairs)
     assert back.rooms == layout.rooms and back.seats == layout.seats and back.stairs == layout.stairs
     assert back.to_json() == text
-    # The records read by key as well, as the dicts of the JSON do.
-    room, seat, stair = back.rooms[0], back.seats[0], back.stairs[0]
-    assert room["box"] == room.box and seat["top_centre"] == seat.top_centre
-    assert stair["landing"]["z"] == stair.landing.z == data["stairs"][0]["landing"]["z"]
-    with pytest.raises(KeyError):
-        room["treads"]
 
 
 def test_presets_have_enough_rooms():

@@ -53,5 +53,5 @@ def test_demo_renders_with_blender(tmp_path):
 def test_demo_bad_config_exits_2(tmp_path):
     result = run_demo(tmp_path, "--set", "body.model=nosuch")
     assert result.returncode == 2
-    assert "unknown body model" in result.stderr
+    assert "body.model=nosuch: expected one of anny, smpl, capsule" in result.stderr
     assert not (tmp_path / "demo_scene.ply").exists()
