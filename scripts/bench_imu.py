@@ -3,8 +3,8 @@ MVNX recording.
 
     python scripts/bench_imu.py [--minutes 60] [--file PATH] [--keep]
 
-The recording is the real Xsens export in ../shared/data/real (MVN 4.2.4, every
-channel MVN writes) tiled to the requested length at 60 Hz, written once to a
+The recording is a real Xsens export (MVN 4.2.4, every channel MVN writes; by default
+the one in the tests' real-data folder, ``REAL_DATA`` in tests/helpers) tiled to the requested length at 60 Hz, written once to a
 temporary file (or --file). Prints the time of each step, the total, and the
 peak memory. Target: the total under 60 s on a 2-core machine, with bounded memory.
 """

@@ -5,7 +5,7 @@ phenotype (every value 0.5).
 
 Writes hps_core/body/data/anny_default.npz (about 0.5 MB), which ``load_anny`` reads
 instead of building Anny. Run it after an Anny upgrade or a change to the fold
-(``FOLD_VERSION``); tests/test_body_anny.py checks the shipped file against a fresh fold.
+(``FOLD_VERSION``); tests/core/body/test_body_anny.py checks the shipped file against a fresh fold.
 Anny's code is Apache-2.0 and its MakeHuman assets CC0, so the folded model ships freely.
 """
 

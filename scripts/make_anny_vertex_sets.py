@@ -3,7 +3,7 @@
     python scripts/make_anny_vertex_sets.py
 
 Writes hps_core/body/vertex_sets/anny.json. Run it after an Anny upgrade that
-changes the mesh; tests/test_body_anny.py checks the sets geometrically.
+changes the mesh; tests/core/body/test_body_anny.py checks the sets geometrically.
 """
 
 from __future__ import annotations

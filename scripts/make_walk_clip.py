@@ -2,10 +2,11 @@
 
     .venv/bin/python scripts/make_walk_clip.py [PATH/TO/walk.bvh]
 
-The default BVH is ../shared/data/real/cmu_bvh/walk.bvh beside the checkout (the CMU
-Graphics Lab walk in the cgspeed conversion). Writes hps_core/synth/data/cmu_walk.npz,
-which synthetic captures are built from; tests/test_walk_clip.py rebuilds it from the same
-recording and checks that the two agree.
+The BVH is the CMU Graphics Lab walk (mocap.cs.cmu.edu, in the cgspeed BVH conversion);
+by default the copy in the tests' real-data folder (``REAL_DATA`` in tests/helpers). Writes
+hps_core/synth/data/cmu_walk.npz, which synthetic captures are built from;
+tests/core/synth/test_walk_clip.py rebuilds it from the same recording and checks that the
+two agree.
 """
 
 from __future__ import annotations

@@ -100,7 +100,7 @@ def test_extension_modules_import_only_bpy_at_the_top():
 
 
 # What Blender's side imports from the core: it must load in a Blender whose Python has
-# numpy and nothing else (tests/test_blender_zip.py checks the whole extension there).
+# numpy and nothing else (tests/blender/test_blender_zip.py checks the whole extension there).
 BLENDER_FACING = (
     "hps_core.body",
     "hps_core.body.anny_model",

@@ -1,5 +1,5 @@
 """A camera's intrinsics from photos or a video of a checkerboard,
-written as ``camera.json`` (DESIGN.md's format, COLMAP model names and order)::
+written as ``camera.json`` (COLMAP's model names and parameter order)::
 
     {"model": "OPENCV", "width": W, "height": H, "params": [fx, fy, cx, cy, k1, k2, p1, p2],
      "rms_px": ..., "per_view": [{"image", "rms_px"}], "rejected": [{"image", "reason"}],

@@ -663,7 +663,7 @@ class MeshDistance:
     The candidates hold the nearest face unless a face whose centroid is farther than the
     k-th candidate's is nearer, which takes a face much larger than its neighbours: on the
     body meshes (faces of a few mm to 3 cm), k = 16 matches a brute-force search over every
-    face (see tests/test_rgbd.py); where it does not, the answer is still the distance to a
+    face (see tests/core/evaluation/test_rgbd.py); where it does not, the answer is still the distance to a
     real face, an upper bound off by a fraction of a face."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, k: int = 16):

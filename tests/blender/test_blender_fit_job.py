@@ -41,7 +41,7 @@ def start_job():
 @pytest.fixture(scope="module")
 def fit_inputs(tiny_capture, tmp_path_factory):
     """The tiny capture with what `hps fit` reads: work/imu.npz and a simulated
-    work/localization.json, as tests/test_fit.py prepares them."""
+    work/localization.json, as tests/core/stages/test_fit.py prepares them."""
     from hps_core.synth.localization import simulate_capture_localization
 
     cap = copy_inputs(tiny_capture, tmp_path_factory.mktemp("fitjob") / "capture")

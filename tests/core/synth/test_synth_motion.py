@@ -16,7 +16,7 @@ SEED = 3  # the tiny preset's seed 3 has a bench, a chair and a staircase to a 0
 
 @pytest.fixture(scope="module")
 def walk_bvh():
-    """The walk: the shipped CMU clip (tests/test_walk_clip.py checks it against the real BVH)."""
+    """The walk: the shipped CMU clip (tests/core/synth/test_walk_clip.py checks it against the real BVH)."""
     from hps_core.synth.walk_clip import SHIPPED_WALK
 
     return SHIPPED_WALK
