@@ -272,3 +272,14 @@ def test_stages_are_leaves():
         and name != "hps_core.cli"
     )
     assert users == []
+
+
+def test_the_top_level_shim_imports_as_a_plain_module_too():
+    # pytest imports the checkout's __init__.py as a plain module when the checkout's folder
+    # is not a valid package name (a clone in "hps-blender", or mktemp's "tmp.x1y2").
+    import hps_blender
+
+    spec = importlib.util.spec_from_file_location("__init__", ROOT / "__init__.py")
+    shim = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(shim)
+    assert shim.register is hps_blender.register and shim.unregister is hps_blender.unregister
