@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hps_core.geometry.camera import Camera
+from hps_core.geometry.camera import Camera, remap_maps
 from hps_core.media.audio import _origin_s, video_frame_times
 
 
@@ -45,20 +45,18 @@ def read_frames(video: Path, first: int, count: int):
 
 def undistort_maps(camera: Camera, size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """``cv2.remap`` maps that undistort a frame of ``camera`` onto the pinhole of the same
-    focal lengths and principal point (the one a virtual view of it uses), or None for a
-    camera without distortion. ``size``: the frames' (width, height) when they differ from
-    the calibration's (the pinhole is scaled to them)."""
-    if camera.model in ("PINHOLE", "SIMPLE_PINHOLE") or (camera.model != "OCAM" and not np.any(camera.dist)):
+    focal lengths and principal point (the one a virtual view of it uses; the central focal
+    length for OCAM), or None for a camera without distortion. ``size``: the frames'
+    (width, height) when they differ from the calibration's (the pinhole is scaled to them).
+    Where ``camera`` does not see a pinhole ray the maps point outside the frame."""
+    if camera.model != "OCAM" and not np.any(camera.dist):
         return None
     w, h = size or (camera.width, camera.height)
     sx, sy = w / camera.width, h / camera.height
-    fx, fy, cx, cy = camera.K[0, 0], camera.K[1, 1], camera.K[0, 2], camera.K[1, 2]
+    fx, fy, cx, cy = (camera.focal, camera.focal, *camera.params[:2]) if camera.model == "OCAM" else camera.params[:4]
     pinhole = Camera("PINHOLE", w, h, np.array([fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5]))
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    px = camera.project(pinhole.pixel_rays(np.stack([u.ravel(), v.ravel()], axis=1)))
-    map_x = ((px[:, 0] + 0.5) * sx - 0.5).reshape(h, w).astype(np.float32)
-    map_y = ((px[:, 1] + 0.5) * sy - 0.5).reshape(h, w).astype(np.float32)
-    return map_x, map_y
+    map_x, map_y = remap_maps(pinhole, camera)  # in the calibration's pixels
+    return (map_x + 0.5) * sx - 0.5, (map_y + 0.5) * sy - 0.5
 
 
 def compose_split(

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from helpers.signals import write_video
 
-from hps_core.geometry.camera import Camera
+from hps_core.geometry.camera import Camera, equidistant_ocam
 from hps_core.media.video import audio_clip, compose_split, fps_fraction, read_frames, undistort_maps, write_mp4
 
 
@@ -29,6 +29,17 @@ def test_undistortion_maps_follow_a_resized_frame_and_skip_a_pinhole():
     # Pixel (2u + 0.5, 2v + 0.5) of the full frame is pixel (u, v) of the half one.
     np.testing.assert_allclose((half[0] + 0.5) * 2 - 0.5, full[0][::2, ::2] + 0.5, atol=0.6)
     assert undistort_maps(Camera("PINHOLE", 64, 48, [50.0, 50.0, 31.5, 23.5])) is None
+
+
+def test_an_ocam_frame_undistorts_onto_the_pinhole_of_its_central_focal_length():
+    camera = equidistant_ocam(320, 240, fov_deg=180.0)
+    map_x, map_y = undistort_maps(camera)
+    # The principal point stays; a pixel 41 px right of it on the pinhole (f = camera.focal)
+    # is the ray at atan(40.5 / f), which the equidistant lens puts at f times that angle.
+    cy, cx = 119, 159  # the pixel nearest the principal point (159.5, 119.5)
+    assert abs(map_x[cy, cx] - cx) < 0.01 and abs(map_y[cy, cx] - cy) < 0.01
+    f = camera.focal
+    assert map_x[cy, cx + 41] == pytest.approx(159.5 + f * np.arctan(40.5 / f), abs=0.1)
 
 
 @pytest.mark.parametrize(
