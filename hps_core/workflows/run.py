@@ -24,6 +24,7 @@ from pathlib import Path
 
 from hps_core.capture import Capture
 from hps_core.errors import InputError
+from hps_core.outputs import render_output
 from hps_core.stages import calibrate, evaluate, fit, imu, localize, sync
 from hps_core.stages import mapping as map_stage
 from hps_core.stages.render import render_video
@@ -79,7 +80,7 @@ def render_result(capture, overrides=(), last: int = -1, width: int = 640, heigh
     if not result.exists():
         raise InputError(result, "no fit to render (run `hps fit` first)")
     split = capture.find_input("headcam") is not None
-    out = capture.work / "render_fit.mp4"
+    out = render_output(capture.root, "fit")
     digest = capture.config.digest("body") + f"render split={split} last={last} size={width}x{height}"
     if capture.is_up_to_date(out, [result], digest):
         log(f"{out} is up to date")

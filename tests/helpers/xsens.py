@@ -7,32 +7,9 @@ from scipy.spatial.transform import Rotation
 from hps_core.body import tpose_pose
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.imu.retarget import XSENS_SEGMENTS, SourceMotion, global_joint_rotations
+from hps_core.synth.xsens_export import SEGMENTS
 
-XSENS_NAMES = [
-    "Pelvis",
-    "L5",
-    "L3",
-    "T12",
-    "T8",
-    "Neck",
-    "Head",
-    "RightShoulder",
-    "RightUpperArm",
-    "RightForeArm",
-    "RightHand",
-    "LeftShoulder",
-    "LeftUpperArm",
-    "LeftForeArm",
-    "LeftHand",
-    "RightUpperLeg",
-    "RightLowerLeg",
-    "RightFoot",
-    "RightToe",
-    "LeftUpperLeg",
-    "LeftLowerLeg",
-    "LeftFoot",
-    "LeftToe",
-]
+XSENS_NAMES = list(SEGMENTS)  # the 23 segments of an Xsens full-body export, in MVN's order
 # The Xsens world: the subject faces +X with its left towards +Y at calibration.
 XSENS_TO_WORLD = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
