@@ -32,6 +32,7 @@ from hps_core.stages import mapping as map_stage
 from hps_core.stages.calibrate import run_calibrate, run_capture
 from hps_core.stages.render import render_video
 from hps_core.synth.generate import SynthPreset, synthesize
+from hps_core.synth.realism import REALISMS
 from hps_core.workflows.bench import BenchOptions, run_bench
 from hps_core.workflows.run import run_demo, run_pipeline
 
@@ -653,6 +654,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         scan_spacing=args.scan_spacing,
         drift_ms_per_hour=args.drift_ms_per_hour,
         kinects=args.kinects,
+        realism=args.realism,
     )
     print("done: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     return 0
@@ -668,6 +670,14 @@ def add_synth(subparsers: Subparsers) -> None:
         "video with the clap, calibration photos, and gt/. Deterministic for a given seed.",
     )
     p.add_argument("--preset", choices=("tiny", "demo", "bench"), default="tiny")
+    p.add_argument(
+        "--realism",
+        choices=REALISMS,
+        default="clean",
+        help="clean: today's sharp, evenly lit world (default); hard: blank and repeated walls, motion blur, "
+        "auto-exposure, noise and compression, Xsens-sized drift and stream defects, crystal drift, a suit that "
+        "starts and stops apart from the video; what it made goes to gt/realism.json",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="the capture folder to write")
     p.add_argument("--force", action="store_true", help="write into a folder that is not empty")
@@ -692,6 +702,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         out=out,
         root=Path(args.root) if args.root else out / "captures",
         preset=args.preset,
+        realism=args.realism,
         seeds=args.seeds,
         steps=args.steps,
         localize_every=args.localize_every,
@@ -726,6 +737,12 @@ def add_bench(subparsers: Subparsers) -> None:
         choices=("tiny", "demo", "bench"),
         default=default("preset"),
         help="the synthetic preset (default %(default)s: 3 minutes, 5,400 frames)",
+    )
+    p.add_argument(
+        "--realism",
+        choices=REALISMS,
+        default=default("realism"),
+        help="the synthetic world (default %(default)s; see hps synth --help)",
     )
     p.add_argument(
         "--seeds",

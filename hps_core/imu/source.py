@@ -60,8 +60,19 @@ class ImuMotion:
         return float((len(self.times_s) - 1) / (self.times_s[-1] - self.times_s[0])) if len(self.times_s) > 1 else 0.0
 
 
-def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
+MAX_BAD_FRAMES = 0.10  # above this fraction of motion frames with a bad orientation, the file is refused
 
+
+def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
+    """An MVNX export retargeted onto ``model``, robust to a real suit's stream defects.
+
+    Sample times are ``index / frameRate`` when the indices strictly increase (the sample
+    counter is exact: dropped samples stay gaps, jitter on ``time`` is ignored), else the
+    ``time`` attribute, else the frames counted at the frame rate. Frames with a zero (or
+    non-finite) orientation quaternion are dropped, so that resampling interpolates across
+    them; ``meta["bad_orientation_frames"]`` counts them and ``meta["missing_samples"]`` the
+    gaps in the counter. More than 10 % bad frames, or a bad calibration frame, is an error.
+    """
     rec = read_mvnx(path, channels=("orientation", "position", "acceleration", "footContacts"))
     if rec.num_frames < 2:
         raise InputError(path, f"has {rec.num_frames} motion frames; at least 2 are needed")
@@ -77,20 +88,32 @@ def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
         )
     cal = rec.calibration[kind]
     quats = rec.channels["orientation"]
-    for where, q in (("motion frame", quats), (f"{kind} calibration frame", cal.orientation[None])):
-        bad = ~(np.linalg.norm(q, axis=-1) >= 1e-6)  # zero or non-finite
-        if bad.any():
-            t, s = np.argwhere(bad)[0]
-            frame = f" {t}" if where == "motion frame" else ""
-            raise InputError(path, f"zero orientation quaternion in {where}{frame}, segment {rec.segment_names[s]}")
+    bad_cal = ~(np.linalg.norm(cal.orientation, axis=-1) >= 1e-6)  # zero or non-finite
+    if bad_cal.any():
+        s = int(np.flatnonzero(bad_cal)[0])
+        raise InputError(
+            path, f"zero orientation quaternion in {kind} calibration frame, segment {rec.segment_names[s]}"
+        )
+    bad = ~(np.einsum("tsk,tsk->ts", quats, quats) >= 1e-12)  # zero or non-finite, per frame and segment
+    bad_frames = bad.any(axis=1)
+    n_bad = int(bad_frames.sum())
+    if n_bad > MAX_BAD_FRAMES * rec.num_frames or rec.num_frames - n_bad < 2:
+        t, s = np.argwhere(bad)[0]
+        raise InputError(
+            path,
+            f"{n_bad} of {rec.num_frames} motion frames ({100.0 * n_bad / rec.num_frames:.1f} %) have a zero "
+            f"orientation quaternion (the first: frame index {rec.index[t]}, segment {rec.segment_names[s]}); "
+            f"at most {100 * MAX_BAD_FRAMES:.0f} % can be bridged",
+        )
+    good = ~bad_frames if n_bad else slice(None)
     calib_rotations = wxyz_to_matrix(cal.orientation)
     names = list(rec.segment_names)
     if "Pelvis" not in names:
         raise InputError(path, "has no Pelvis segment")
     source = SourceMotion(
         names=names,
-        rotations=quats,
-        root_positions=rec.channels["position"][:, names.index("Pelvis")],
+        rotations=quats[good],
+        root_positions=rec.channels["position"][good, names.index("Pelvis")],
         calib_rotations=calib_rotations,
         calib_positions=cal.position,
         up=np.array([0.0, 0.0, 1.0]),
@@ -104,20 +127,28 @@ def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
         raise InputError(path, str(exc)) from None
     hands = None
     if "acceleration" in rec.channels and {"LeftHand", "RightHand"} <= set(names):
-        acc = rec.channels["acceleration"][:, [names.index("LeftHand"), names.index("RightHand")]]
+        acc = rec.channels["acceleration"][good][:, [names.index("LeftHand"), names.index("RightHand")]]
         hands = acc @ out.axes.T
     contacts = rec.channels.get("footContacts")
-    times = rec.time_ms / 1000.0
-    if np.any(np.diff(times) <= 0):
-        # Some exports round 'time' to whole milliseconds; the frame rate is exact.
-        times = (rec.index - rec.index[0]) / rec.frame_rate
+    steps = np.diff(rec.index)
+    if np.all(steps > 0):
+        # The sample counter is exact; 'time' may jitter, or be rounded to whole milliseconds.
+        times = rec.index / rec.frame_rate
+        missing = int((steps - 1).sum())
+    else:
+        times = rec.time_ms / 1000.0
+        if np.any(np.diff(times) <= 0):
+            times = (rec.index - rec.index[0]) / rec.frame_rate
+            if np.any(np.diff(times) <= 0):
+                times = np.arange(rec.num_frames) / rec.frame_rate
+        missing = 0
     return ImuMotion(
         path=Path(path),
         format="mvnx",
-        times_s=times,
+        times_s=times[good],
         pose=out.pose,
         trans=out.trans,
-        foot_contacts=None if contacts is None else contacts.astype(bool),
+        foot_contacts=None if contacts is None else contacts[good].astype(bool),
         hand_acceleration=hands,
         meta={
             "calibration": kind,
@@ -125,6 +156,8 @@ def load_mvnx(path: Path, model: BodyModel) -> ImuMotion:
             "version": rec.version,
             "frame_rate": rec.frame_rate,
             "joint_sources": out.joint_sources,
+            "bad_orientation_frames": n_bad,
+            "missing_samples": missing,
         },
     )
 

@@ -20,6 +20,12 @@ Steps (each writes its files atomically; ``scripts/bench_synth.py`` times them):
    (the seed of every random draw); and ``capture.toml``.
 8. **kinects** (``kinects=True`` only): three synthetic Azure Kinects around the subject
    (:mod:`hps_core.synth.kinect`): ``sensors/rgbd/`` and ``gt/rgbd.json``, ``gt/rgbd/``.
+
+``realism="hard"`` (:mod:`hps_core.synth.realism`) makes every step harsh: blank and repeated
+surfaces in the scene, a 29.97 fps camera with rooms of their own light, auto-exposure,
+motion blur, noise and compression, a suit at Xsens' error magnitudes with stream defects,
+10 to 50 ppm of crystal drift, a suit that starts and stops apart from the video, one or two
+claps. What it made is in ``gt/realism.json`` (and ``gt/surfaces.npz``).
 """
 
 from __future__ import annotations
@@ -53,7 +59,17 @@ from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
 from hps_core.synth.database import write_database
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps, write_video
 from hps_core.synth.kinect import write_kinects
-from hps_core.synth.motion import make_motion
+from hps_core.synth.motion import GtMotion, make_motion
+from hps_core.synth.realism import (
+    REALISMS,
+    Coverage,
+    HeadcamEffects,
+    HeadcamPlan,
+    draw_coverage,
+    draw_crystal_drift_ms_per_hour,
+    draw_headcam_effects,
+    view_finish_shares,
+)
 from hps_core.synth.scene import SceneLayout, write_scene
 from hps_core.synth.xsens_export import ImuErrors, export_xsens
 
@@ -118,14 +134,18 @@ def headcam_poses(model, pose: np.ndarray, trans: np.ndarray) -> np.ndarray:
     return poses
 
 
-def clap_sound(rate: int, seconds: float, clap_s: float, rng: np.random.Generator) -> np.ndarray:
-    """(N,) room tone with a clap at ``clap_s``: a band-limited burst, 0.3 ms attack, 5 ms decay."""
+def clap_sound(rate: int, seconds: float, clap_s, rng: np.random.Generator) -> np.ndarray:
+    """(N,) room tone with a clap at ``clap_s`` (seconds, or a list of them): a band-limited
+    burst, 0.3 ms attack, 5 ms decay."""
 
     n = int(round(seconds * rate))
-    t = np.arange(n) / rate - clap_s
     attack, tau = 0.0003, 0.005
-    envelope = np.where(t < 0, 0.0, np.where(t < attack, t / attack, np.exp(-(t - attack) / tau)))
-    envelope[t > 0.05] = 0.0
+    envelope = np.zeros(n)
+    for at in np.atleast_1d(clap_s):
+        t = np.arange(n) / rate - at
+        one = np.where(t < 0, 0.0, np.where(t < attack, t / attack, np.exp(-(t - attack) / tau)))
+        one[t > 0.05] = 0.0
+        envelope += one
     band = signal.butter(2, [600.0, min(8000.0, 0.45 * rate)], btype="bandpass", fs=rate, output="sos")
     burst = signal.sosfilt(band, rng.standard_normal(n)) * envelope
     burst *= 0.5 / max(np.abs(burst).max(), 1e-9)
@@ -153,9 +173,12 @@ class _SuitClock:
         return (imu_time - self.offset_s) / self.scale
 
 
-def _preset(preset: str, scan_spacing: float | None, drift_ms_per_hour: float | None) -> SynthPreset:
-    """The preset ``preset`` with the options that override it, checked."""
+def _preset(preset: str, scan_spacing: float | None, drift_ms_per_hour: float | None, realism: str) -> SynthPreset:
+    """The preset ``preset`` with the options that override it, checked (a hard capture's
+    camera runs at 29.97 fps)."""
     p = PRESETS[preset]
+    if realism == "hard":
+        p = dataclasses.replace(p, fps=Fraction(30000, 1001))
     if scan_spacing is not None:
         if not 0.005 <= scan_spacing <= 0.02:
             raise InputError("--scan-spacing", f"{scan_spacing} m is outside 0.005 to 0.02")
@@ -167,46 +190,111 @@ def _preset(preset: str, scan_spacing: float | None, drift_ms_per_hour: float | 
     return p
 
 
-def _step_seeds(seed: int, kinects: bool) -> dict[str, int]:
+@dataclass(frozen=True)
+class _HardWorld:
+    """What a hard capture draws from its ``realism`` seed, in this order."""
+
+    drift_ms_per_hour: float
+    coverage: Coverage
+    imu_errors: ImuErrors
+    headcam: HeadcamEffects
+
+    @classmethod
+    def draw(cls, seed: int, p: SynthPreset, rooms: int, drift_given: float | None) -> _HardWorld:
+        rng = np.random.default_rng(seed)
+        drift = draw_crystal_drift_ms_per_hour(rng)
+        return cls(
+            drift_ms_per_hour=drift if drift_given is None else drift_given,
+            coverage=draw_coverage(rng, p.seconds, float(p.fps)),
+            imu_errors=ImuErrors.hard(rng),
+            headcam=draw_headcam_effects(rng, rooms),
+        )
+
+
+def _step_seeds(seed: int, kinects: bool, realism: str = "clean") -> dict[str, int]:
     """The seed of every random draw, each derived from ``seed`` and its place in the list
-    (``gt/seeds.json``)."""
+    (``gt/seeds.json``); a hard capture adds ``realism``."""
     names = ("scene", "database", "motion", "imu", "clock", "audio", "calibration", *(("kinects",) if kinects else ()))
-    return {name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0]) for k, name in enumerate(names)}
+    seeds = {name: int(np.random.SeedSequence([seed, k]).generate_state(1)[0]) for k, name in enumerate(names)}
+    if realism == "hard":
+        seeds["realism"] = int(np.random.SeedSequence([seed, 100]).generate_state(1)[0])
+    return seeds
 
 
-def _write_scene(out: Path, seed: int, preset: str, spacing: float) -> tuple[SceneLayout, Path]:
+def _write_scene(out: Path, seed: int, preset: str, spacing: float, realism: str) -> tuple[SceneLayout, Path]:
     """Step **scene**: the procedural scene; returns its layout and ``scene/mesh.glb``."""
-    write_scene(out, seed, preset, spacing=spacing)
+    write_scene(out, seed, preset, spacing=spacing, realism=realism)
     return SceneLayout.from_json((out / "gt" / "scene.json").read_text()), out / "scene" / "mesh.glb"
 
 
-def _make_motion(layout: SceneLayout, p: SynthPreset, seed: int):
+def _cut_motion(motion: GtMotion, start: int, count: int) -> GtMotion:
+    """Frames ``start`` to ``start + count`` of ``motion``, its segments cut and renumbered."""
+    segments = []
+    for sg in motion.segments:
+        a, e = max(sg["start"] - start, 0), min(sg["end"] - start, count)
+        if e <= a:
+            continue
+        sg = dict(sg, start=a, end=e)
+        if "seated" in sg:
+            sg["seated"] = [min(max(x - start, 0), count) for x in sg["seated"]]
+        segments.append(sg)
+    sl = slice(start, start + count)
+    return GtMotion(motion.pose[sl], motion.trans[sl], motion.contacts[sl], motion.fps, segments, motion.report)
+
+
+def _make_motion(layout: SceneLayout, p: SynthPreset, seed: int, coverage: Coverage | None = None):
     """Step **motion**: the configured body model, the subject's ground-truth motion at the
-    video rate, and its (T,) frame times."""
+    video rate over the suit's recording and the video (``coverage``: when the suit records;
+    None: the video only), the video's part of it, and the (T,) video times of the whole."""
     model = load_body_model(load_config().body)
     fps = float(p.fps)
-    motion = make_motion(model, layout, p.seconds, seed, fps=fps)
-    return model, motion, np.arange(len(motion.pose)) / fps
+    n_video = int(round(p.seconds * fps))
+    lead = 0 if coverage is None else int(round(max(0.0, -coverage.suit_start_s) * fps))
+    tail = 0 if coverage is None else max(0.0, coverage.suit_stop_s - p.seconds)
+    seconds = p.seconds if coverage is None else (lead + n_video) / fps + tail
+    whole = make_motion(model, layout, seconds, seed, fps=fps)
+    motion_times = (np.arange(len(whole.pose)) - lead) / fps
+    motion = whole if coverage is None else _cut_motion(whole, lead, n_video)
+    return model, whole, motion_times, motion, np.arange(len(motion.pose)) / fps
 
 
-def _write_imu(out: Path, model, motion, frame_times: np.ndarray, p: SynthPreset, seeds: dict) -> _SuitClock:
-    """Step **imu**: draw the suit's clock, resample the motion at 60 Hz on it and write the
-    Xsens export with its errors and the clap (``sensors/imu.mvnx``, validated); returns the
-    clock."""
+def _write_imu(
+    out: Path,
+    model,
+    motion,
+    motion_times: np.ndarray,
+    p: SynthPreset,
+    seeds: dict,
+    hard: _HardWorld | None,
+    report: dict | None = None,
+) -> _SuitClock:
+    """Step **imu**: draw the suit's clock, resample the motion (at video times
+    ``motion_times``) at 60 Hz on it and write the Xsens export with its errors and the claps
+    (``sensors/imu.mvnx``, validated); returns the clock. ``report`` receives what the
+    export's errors made (a hard capture)."""
     rng = np.random.default_rng(seeds["clock"])
     offset = float(rng.uniform(1.0, 3.0))  # the suit starts first
-    clock = _SuitClock(offset, 1.0 + p.drift_ms_per_hour / 3.6e6, p.drift_ms_per_hour)
-    imu_times = np.arange(int(clock.imu_time(frame_times[-1]) * IMU_RATE) + 1) / IMU_RATE
-    res = resample_motion(frame_times, motion.pose, motion.trans, clock.video_time(imu_times), motion.contacts[:, :4])
+    drift = p.drift_ms_per_hour if hard is None else hard.drift_ms_per_hour
+    scale = 1.0 + drift / 3.6e6
+    if hard is None:
+        clock = _SuitClock(offset, scale, drift)
+        stop, claps = clock.imu_time(motion_times[-1]), [CLAP_VIDEO_S]
+    else:
+        cov = hard.coverage
+        clock = _SuitClock(-scale * cov.suit_start_s, scale, drift)
+        stop, claps = clock.imu_time(cov.suit_stop_s), list(cov.claps_s)
+    imu_times = np.arange(int(stop * IMU_RATE) + 1) / IMU_RATE
+    res = resample_motion(motion_times, motion.pose, motion.trans, clock.video_time(imu_times), motion.contacts[:, :4])
     recording = export_xsens(
         model,
         res.pose,
         res.trans,
         IMU_RATE,
         foot_contacts=res.flags,
-        clap_times=[clock.imu_time(CLAP_VIDEO_S)],
-        errors=ImuErrors(),
+        clap_times=[clock.imu_time(c) for c in claps],
+        errors=ImuErrors() if hard is None else hard.imu_errors,
         seed=seeds["imu"],
+        **({} if report is None else {"report": report}),
     )
     mvnx = out / "sensors" / "imu.mvnx"
     mvnx.parent.mkdir(parents=True, exist_ok=True)
@@ -223,20 +311,33 @@ def _distorted_frames(views, maps, bar: Progress):
 
 
 def _write_headcam(
-    out: Path, glb: Path, camera, cam_poses: np.ndarray, p: SynthPreset, renderer: Renderer, audio_seed: int, log
+    out: Path,
+    glb: Path,
+    camera,
+    cam_poses: np.ndarray,
+    p: SynthPreset,
+    renderer: Renderer,
+    seeds: dict,
+    log,
+    claps_s,
+    hard: HeadcamPlan | None = None,
 ) -> None:
     """Step **headcam**: render the forehead camera's views of the mesh with ``renderer``,
-    distort them through the lens and encode them with the clap in the audio
-    (``sensors/headcam.mp4``)."""
+    distort them through the lens and encode them with the claps in the audio
+    (``sensors/headcam.mp4``); a hard capture's frames are blurred and exposed as ``hard`` plans."""
     pinhole = covering_pinhole(camera, oversample=p.render_oversample)
     maps = distortion_maps(camera, pinhole)
     views = renderer.pinhole_views(
         glb, cam_poses, pinhole.width, pinhole.height, pinhole.f, log_path=log_file(out, "synth_blender")
     )
     seconds = len(cam_poses) / float(p.fps)
-    audio = clap_sound(AUDIO_RATE, seconds, CLAP_VIDEO_S, np.random.default_rng(audio_seed))
+    audio = clap_sound(AUDIO_RATE, seconds, claps_s, np.random.default_rng(seeds["audio"]))
     with Progress("synth headcam", total=len(cam_poses), unit="frame", log=log) as bar:
-        write_video(out / "sensors" / "headcam.mp4", _distorted_frames(views, maps, bar), p.fps, audio, AUDIO_RATE)
+        if hard is None:
+            write_video(out / "sensors" / "headcam.mp4", _distorted_frames(views, maps, bar), p.fps, audio, AUDIO_RATE)
+        else:
+            frames = hard.frames(views, maps, pinhole, seeds["realism"], bar)
+            write_video(out / "sensors" / "headcam.mp4", frames, p.fps, audio, AUDIO_RATE, crf=hard.effects.crf)
 
 
 def _write_calibration(out: Path, camera, photos: int, seed: int) -> None:
@@ -254,7 +355,15 @@ def _write_calibration(out: Path, camera, photos: int, seed: int) -> None:
 
 
 def _write_ground_truth(
-    out: Path, model, motion, frame_times: np.ndarray, fps: float, cam_poses: np.ndarray, camera, clock: _SuitClock
+    out: Path,
+    model,
+    motion,
+    frame_times: np.ndarray,
+    fps: float,
+    cam_poses: np.ndarray,
+    camera,
+    clock: _SuitClock,
+    claps_s=(CLAP_VIDEO_S,),
 ) -> None:
     """Step **gt** (the truth): ``gt/motion.npz``, ``gt/headcam_poses.json``,
     ``gt/camera.json`` and ``gt/sync.json``."""
@@ -283,13 +392,76 @@ def _write_ground_truth(
                 "offset_s": clock.offset_s,
                 "scale": clock.scale,
                 "drift_ms_per_hour": clock.drift_ms_per_hour,
-                "clap_video_time_s": CLAP_VIDEO_S,
-                "clap_imu_time_s": clock.imu_time(CLAP_VIDEO_S),
+                "clap_video_time_s": claps_s[0],
+                "clap_imu_time_s": clock.imu_time(claps_s[0]),
+                **(
+                    {}
+                    if len(claps_s) == 1 and claps_s[0] == CLAP_VIDEO_S
+                    else {
+                        "clap_video_times_s": list(claps_s),
+                        "clap_imu_times_s": [clock.imu_time(c) for c in claps_s],
+                    }
+                ),
             },
             indent=2,
         )
         + "\n",
     )
+
+
+def _write_realism(
+    out: Path,
+    hard: _HardWorld,
+    frames: HeadcamPlan,
+    layout: SceneLayout,
+    views: dict,
+    imu_report: dict,
+    clock: _SuitClock,
+    p: SynthPreset,
+) -> None:
+    """Step **gt** (a hard capture): ``gt/realism.json``, what the capture made hard."""
+    digits = lambda a: [round(float(x), 3) for x in a]  # noqa: E731
+    cov = hard.coverage
+    posters = [q["texture"] for q in layout.posters]
+    report = {
+        "realism": "hard",
+        "scene": {
+            "finishes": layout.finishes,
+            "finish_area_m2": _finish_areas(out),
+            "repeated_posters": sorted({t for t in posters if posters.count(t) > 1}),
+            "identical_seats": len(layout.seats),
+        },
+        "headcam": {
+            **frames.report(),
+            "frames": len(frames.room),
+            "video": p.video is not None,
+            "view_share": {name: digits(v) for name, v in views.items()},
+        },
+        "imu": imu_report,
+        "clock": {
+            "camera_fps": float(p.fps),
+            "suit_hz": IMU_RATE,
+            "crystal_drift_ppm": clock.drift_ms_per_hour / 3.6,
+            "drift_ms_per_hour": clock.drift_ms_per_hour,
+            "offset_s": clock.offset_s,
+            "scale": clock.scale,
+        },
+        "coverage": {
+            "video_s": [0.0, p.seconds],
+            "suit_s": [cov.suit_start_s, cov.suit_stop_s],
+            "claps_s": list(cov.claps_s),
+        },
+    }
+    write_atomic(out / "gt" / "realism.json", json.dumps(report, indent=1) + "\n")
+
+
+def _finish_areas(out: Path) -> dict:
+    """Square metres of each finish in ``gt/surfaces.npz``."""
+    import trimesh  # noqa: PLC0415  # trimesh: only for a hard capture's areas
+
+    with np.load(out / "gt" / "surfaces.npz") as s:
+        area = trimesh.triangles.area(s["vertices"][s["faces"]])
+        return {str(n): round(float(area[s["finish"] == k].sum()), 3) for k, n in enumerate(s["names"])}
 
 
 def _write_capture_files(
@@ -298,9 +470,10 @@ def _write_capture_files(
     """Step **gt** (the capture's own files): ``gt/seeds.json`` and ``capture.toml``
     (``headcam``: the video was written)."""
     write_atomic(out / "gt" / "seeds.json", json.dumps({"seed": seed, "preset": preset, **seeds}, indent=2) + "\n")
+    realism = " --realism hard" if "realism" in seeds else ""
     write_atomic(
         out / "capture.toml",
-        f"# hps synth --preset {preset} --seed {seed}\n[capture]\nfps = {fps!r}\n"
+        f"# hps synth --preset {preset} --seed {seed}{realism}\n[capture]\nfps = {fps!r}\n"
         f'subject = "synthetic-{seed}"\n\n[body]\nmodel = "{model_name}"\n\n'
         '[inputs]\nimu = "sensors/imu.mvnx"\n'
         + ('headcam = "sensors/headcam.mp4"\n' if headcam else "")
@@ -319,23 +492,27 @@ def synthesize(
     kinects: bool = False,
     log=print,
     renderer: Renderer | None = None,
+    realism: str = "clean",
 ) -> dict:
     """Write a synthetic capture into ``out``; returns the seconds each step took.
     ``render=False`` skips the Blender renders (database photos and head-camera video).
     ``kinects=True`` adds three synthetic RGB-D cameras as a last step (their colour is
     rendered, so it needs ``render``). ``renderer`` draws the views (default:
-    :func:`find_renderer`, only when ``render``)."""
+    :func:`find_renderer`, only when ``render``). ``realism``: ``clean`` or ``hard``
+    (:mod:`hps_core.synth.realism`)."""
 
     if kinects and not render:
         raise InputError("--kinects", "the Kinects' colour is rendered with Blender: it cannot go with --no-render")
     if preset not in PRESETS:
         raise InputError("--preset", f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    if realism not in REALISMS:
+        raise InputError("--realism", f"unknown realism {realism!r} (known: {', '.join(REALISMS)})")
     if render:
         renderer = renderer or find_renderer()
-    p = _preset(preset, scan_spacing, drift_ms_per_hour)
+    p = _preset(preset, scan_spacing, drift_ms_per_hour, realism)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    seeds = _step_seeds(seed, kinects)
+    seeds = _step_seeds(seed, kinects, realism)
     timings: dict[str, float] = {}
     steps = 8 if kinects else 7
 
@@ -347,7 +524,10 @@ def synthesize(
         timings[name] = time.perf_counter() - timings[name]
 
     step("scene")
-    layout, glb = _write_scene(out, seeds["scene"], preset, p.scan_spacing)
+    layout, glb = _write_scene(out, seeds["scene"], preset, p.scan_spacing, realism)
+    hard = None
+    if realism == "hard":
+        hard = _HardWorld.draw(seeds["realism"], p, len(layout.rooms), drift_ms_per_hour)
     done("scene")
 
     step("database")
@@ -365,18 +545,23 @@ def synthesize(
     done("database")
 
     step("motion")
-    model, motion, frame_times = _make_motion(layout, p, seeds["motion"])
+    model, whole, motion_times, motion, frame_times = _make_motion(
+        layout, p, seeds["motion"], None if hard is None else hard.coverage
+    )
     done("motion")
 
     step("imu")
-    clock = _write_imu(out, model, motion, frame_times, p, seeds)
+    imu_report: dict = {}
+    clock = _write_imu(out, model, whole, motion_times, p, seeds, hard, None if hard is None else imu_report)
     done("imu")
 
     camera = gopro_like(*(p.video or (640, 360)))
     cam_poses = headcam_poses(model, motion.pose, motion.trans)
+    claps = (CLAP_VIDEO_S,) if hard is None else hard.coverage.claps_s
+    frames = None if hard is None else HeadcamPlan.plan(hard.headcam, layout, camera, cam_poses, float(p.fps))
     step("headcam")
     if p.video is not None and render:
-        _write_headcam(out, glb, camera, cam_poses, p, renderer, seeds["audio"], log)
+        _write_headcam(out, glb, camera, cam_poses, p, renderer, seeds, log, claps, frames)
     done("headcam")
 
     step("calibration")
@@ -385,7 +570,11 @@ def synthesize(
 
     step("gt")
     fps = float(p.fps)
-    _write_ground_truth(out, model, motion, frame_times, fps, cam_poses, camera, clock)
+    _write_ground_truth(out, model, motion, frame_times, fps, cam_poses, camera, clock, claps)
+    if hard is not None:
+        with np.load(out / "gt" / "surfaces.npz") as surfaces:
+            views = view_finish_shares(dict(surfaces), camera, cam_poses)
+        _write_realism(out, hard, frames, layout, views, imu_report, clock, p)
     _write_capture_files(out, preset, seed, seeds, fps, model.name, p, headcam=bool(p.video and render))
     done("gt")
 

@@ -21,13 +21,21 @@ from hps_core.geometry.pose_error import pose_errors
 from hps_core.outputs import log_file, pose_from_json, pose_to_json
 from hps_core.render.renderer import Renderer, find_renderer
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
+from hps_core.synth.realism import HeadcamPlan, jpeg_quality
 
 
 def write_queries(
-    capture: Path, out: Path, keys: list[str], poses: np.ndarray, camera: Camera, renderer: Renderer | None = None
+    capture: Path,
+    out: Path,
+    keys: list[str],
+    poses: np.ndarray,
+    camera: Camera,
+    renderer: Renderer | None = None,
+    hard: tuple[HeadcamPlan, list[int]] | None = None,
 ) -> None:
     """Render (N, 4, 4) camera-to-world ``poses`` of ``camera`` into ``out`` with ``renderer``
-    (default: :func:`find_renderer`)."""
+    (default: :func:`find_renderer`). ``hard``: the plan of a hard capture's head camera and
+    each query's frame in it: every image is blurred, exposed and compressed as that frame."""
     renderer = renderer or find_renderer()
 
     pinhole = covering_pinhole(camera)
@@ -41,23 +49,41 @@ def write_queries(
         pinhole.f,
         log_path=log_file(capture, "synth_blender"),
     )
-    for key, view in zip(keys, views):
-        ok, png = cv2.imencode(".png", cv2.cvtColor(distort(view, maps), cv2.COLOR_RGB2BGR))
+    rng = np.random.default_rng([len(keys), 5])
+    for i, (key, view) in enumerate(zip(keys, views)):
+        if hard is None:
+            image = distort(view, maps)
+        else:
+            plan, frames = hard
+            image = plan.degrade(view, frames[i], maps, pinhole.K, rng)
+            quality = jpeg_quality(plan.effects.crf)
+            image = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_COLOR)
+        ok, png = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         write_atomic(out / "images" / f"{key}.png", png.tobytes())
     write_atomic(out / "query_poses.json", json.dumps({k: pose_to_json(m) for k, m in zip(keys, poses)}) + "\n")
     camera.save(out / "query_camera.json")
 
 
 def headcam_queries(capture: Path, out: Path, every: int, width: int) -> list[str]:
-    """Every ``every``-th frame of the capture's true head-camera path, at ``width`` x 9/16 width."""
+    """Every ``every``-th frame of the capture's true head-camera path, at ``width`` x 9/16
+    width; in a hard capture (``gt/realism.json``) with that frame's blur, exposure, noise
+    and compression."""
     gt = json.loads((Path(capture) / "gt" / "headcam_poses.json").read_text())
     keys = [k for k in gt if int(k) % every == 0]
+    hard = None
+    realism = Path(capture) / "gt" / "realism.json"
+    if realism.exists():
+        report = json.loads(realism.read_text())
+        every_pose = np.stack([pose_from_json(gt[str(k)]) for k in range(len(gt))])
+        plan = HeadcamPlan.from_report(report["headcam"], every_pose, float(report["clock"]["camera_fps"]))
+        hard = (plan, [int(k) for k in keys])
     write_queries(
         capture,
         Path(out),
         [f"{int(k):06d}" for k in keys],
         np.stack([pose_from_json(gt[k]) for k in keys]),
         gopro_like(width, width * 9 // 16 // 2 * 2),
+        hard=hard,
     )
     return keys
 

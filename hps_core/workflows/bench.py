@@ -15,8 +15,9 @@ takes minutes. What a capture lacks is made, what it has is reused:
    off), the median errors, and frames per second with the split per stage.
 4. **fit**: the fit needs a localization of every frame; the bench preset has no video, so it
    uses the true clock mapping and a simulated localization
-   (:mod:`hps_core.synth.localization`: 1 cm and 0.5° of noise, 10 % of frames missing in
-   runs, 3 % wrong). ``hps imu``, then both algorithms fitted from scratch and timed, the
+   (:mod:`hps_core.synth.localization`; clean: 1 cm and 0.5° of noise, 10 % of frames
+   missing in runs, 3 % wrong; hard, the default ``--realism``: centimetres of noise and a
+   drifting bias, blank-wall gaps, wrong bursts on false places and a texture-poor zone). ``hps imu``, then both algorithms fitted from scratch and timed, the
    time of one Adam step on a 100-frame window, and ``hps evaluate``: the accuracy of
    IMU-only, camera-only, HPS main and HPS modified.
 5. **RGB-D**: ``hps gt register``, ``cloud`` and ``chamfer``: each camera's registration
@@ -57,6 +58,7 @@ from hps_core.synth.generate import PRESETS, synthesize
 from hps_core.synth.kinect import write_kinects
 from hps_core.synth.localization import simulate_capture_localization
 from hps_core.synth.queries import frame_errors, headcam_queries, localization_errors
+from hps_core.synth.realism import REALISMS
 from hps_core.synth.scene.layout import SceneLayout
 
 METHODS = ("imu_only", "camera_only", "hps_main", "hps_modified")
@@ -86,6 +88,7 @@ class BenchOptions:
     out: Path
     root: Path
     preset: str = "bench"
+    realism: str = "hard"  # the world of hps_core.synth.realism: "clean" or "hard"
     seeds: list[int] = field(default_factory=lambda: [0, 1])
     steps: int | None = None  # Adam steps per window; None: the config's
     localize_every: int = 30
@@ -99,6 +102,8 @@ class BenchOptions:
 
         if self.preset not in PRESETS:
             raise InputError("--preset", f"unknown preset {self.preset!r} (known: {', '.join(PRESETS)})")
+        if self.realism not in REALISMS:
+            raise InputError("--realism", f"unknown realism {self.realism!r} (known: {', '.join(REALISMS)})")
         if not self.seeds or any(s < 0 for s in self.seeds) or len(set(self.seeds)) != len(self.seeds):
             raise InputError("--seeds", f"need distinct seeds >= 0, got {self.seeds}")
         if self.localize_every < 1:
@@ -121,6 +126,7 @@ class BenchOptions:
         return {
             "version": BENCH_VERSION,
             "preset": self.preset,
+            "realism": self.realism,
             "overrides": self.fit_overrides,
             "localize_every": self.localize_every,
             "localize_width": self.localize_width,
@@ -132,13 +138,18 @@ class BenchOptions:
 # --------------------------------------------------------------------------- one capture
 
 
+def capture_name(preset: str, realism: str, seed: int) -> str:
+    """The folder of a kept capture: ``bench_0`` (clean) or ``bench_hard_0``."""
+    return f"{preset}_{seed}" if realism == "clean" else f"{preset}_{realism}_{seed}"
+
+
 def prepare_capture(cap: Path, opts: BenchOptions, seed: int, log=print) -> None:
     """Make what the capture lacks: the synthetic capture, its database photos, its Kinects."""
 
     quiet = lambda *_: None  # noqa: E731
     if not (cap / "gt" / "seeds.json").exists():
-        log(f"  synthesizing {cap} ({opts.preset}, seed {seed}, no renders)")
-        synthesize(cap, preset=opts.preset, seed=seed, render=False, log=quiet)
+        log(f"  synthesizing {cap} ({opts.preset}, {opts.realism}, seed {seed}, no renders)")
+        synthesize(cap, preset=opts.preset, seed=seed, render=False, log=quiet, realism=opts.realism)
     if not (cap / "scene" / "database" / "poses.json").exists():
         log("  rendering the database photos")
         p = PRESETS[opts.preset]
@@ -314,7 +325,7 @@ def cloud_speed(clouds_path: Path) -> dict:
 def bench_seed(opts: BenchOptions, seed: int, log=print) -> dict:
     """One seed's figures: from ``<capture>/work/bench.json`` when kept with the same settings."""
 
-    cap = opts.root / f"{opts.preset}_{seed}"
+    cap = opts.root / capture_name(opts.preset, opts.realism, seed)
     kept = cap / "work" / BENCH_FILE
     if kept.exists() and not opts.rerun:
         try:
@@ -566,22 +577,28 @@ def write_report(out: Path, opts: BenchOptions, runs: list[dict]) -> Path:
     md = [
         "# HPS benchmark report",
         "",
-        f"`{opts.preset}` preset, seeds {seeds}; {env['date']}; {env['cpus']} CPUs ({env['machine']}), "
+        f"`{opts.preset}` preset, {opts.realism} world, seeds {seeds}; {env['date']}; {env['cpus']} CPUs ({env['machine']}), "
         f"Python {env['python']}, OMP_NUM_THREADS={env['omp_num_threads'] or 'unset'}"
         + (f", commit {env['commit']}" if env["commit"] else "")
         + ".",
         "",
         "Reproduce: `hps bench --out "
         + str(out)
-        + f" --preset {opts.preset} --seeds {' '.join(map(str, opts.seeds))}"
+        + f" --preset {opts.preset} --realism {opts.realism} --seeds {' '.join(map(str, opts.seeds))}"
         + (f" --steps {opts.steps}" if opts.steps else "")
         + "`.",
         "",
         "## Accuracy (mean over seeds)",
         "",
         f"Each method against the ground truth of {_cell(fit['frames'], 0)} frames per capture (`hps evaluate`); "
-        "the fits use a simulated localization (1 cm and 0.5° of noise, 10 % missing, 3 % wrong). "
-        "The RGB-D Chamfer distance is between the clouds of three virtual Kinects, segmented by background "
+        + (
+            "the fits use a simulated localization (1 cm and 0.5° of noise, 10 % missing, 3 % wrong). "
+            if opts.realism == "clean"
+            else "the fits use the hard world's simulated localization (2 to 6 cm and 0.5 to 2° of noise, a "
+            "drifting bias, blank-wall gaps, wrong bursts of 1 to 10 s on false places, a texture-poor zone; "
+            "`hps_core.synth.localization`). "
+        )
+        + "The RGB-D Chamfer distance is between the clouds of three virtual Kinects, segmented by background "
         "subtraction and DBSCAN, and each method's body surface.",
         "",
         table,

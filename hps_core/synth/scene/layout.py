@@ -216,9 +216,13 @@ class SceneLayout:
     grid: WalkableGrid | None = None
     textures: list[str] = field(default_factory=list)  # atlas tile names, row-major
     version: int = 1
+    realism: str = "clean"  # "hard": the finishes of hps_core.synth.scene.finishes
+    finishes: list[dict] = field(default_factory=list)  # {"room", "side", "finish"} of every wall side (hard)
 
     def to_dict(self) -> dict:
         d = {k: v for k, v in asdict(self).items() if k != "grid"}
+        if self.realism == "clean":  # a clean scene's file stays what it was
+            del d["realism"], d["finishes"]
         d["frame"] = "scene, Z up, metres"
         d["grid"] = None if self.grid is None else self.grid.to_dict()
         return d

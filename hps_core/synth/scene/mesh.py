@@ -31,6 +31,7 @@ class _MeshBuilder:
         self.T = T
         self.H, self.W = atlas_shape[:2]
         self.verts, self.uvs, self.faces = [], [], []
+        self.face_textures: list[str] = []  # the texture's base name of every face, in order
         self.count = 0
 
     def face(self, lo, hi, n, tex: str, repeat: float, transform=None) -> None:
@@ -85,6 +86,7 @@ class _MeshBuilder:
         uv = np.stack([px / self.W, 1 - py / self.H], -1)
         base = self.count + 4 * np.arange(len(cs))[:, None]
         self.faces.append(np.concatenate([base + [0, 1, 2], base + [0, 2, 3]]))
+        self.face_textures += [tex] * (2 * len(cs))
         self.verts.append(v.reshape(-1, 3))
         self.uvs.append(uv.reshape(-1, 2))
         self.count += 4 * len(cs)
@@ -139,9 +141,10 @@ def _rect_minus(r, h) -> list:
     return out
 
 
-def build_mesh(layout: SceneLayout, params: SceneParams, atlas: np.ndarray):
+def build_mesh(layout: SceneLayout, params: SceneParams, atlas: np.ndarray, face_textures: list | None = None):
     """One ``trimesh.Trimesh`` of the whole scene, textured from ``atlas`` (whose tiles are
-    ``layout.textures``)."""
+    ``layout.textures``). ``face_textures``, when given, receives the texture base name of
+    every face, in the mesh's order."""
     B = _MeshBuilder(layout.textures, params.texture_px, atlas.shape)
     rep = params.texture_repeat_m
     t = layout.wall_thickness
@@ -167,7 +170,7 @@ def build_mesh(layout: SceneLayout, params: SceneParams, atlas: np.ndarray):
             for a0, a1, z0, z1 in pieces:
                 lo = [plane, a0, z0] if k < 2 else [a0, plane, z0]
                 hi = [plane, a1, z1] if k < 2 else [a1, plane, z1]
-                B.face(lo, hi, n, room.textures["wall"], rep)
+                B.face(lo, hi, n, room.textures.get(f"wall{k}", room.textures["wall"]), rep)
     for door in layout.doorways:
         cx, cy, _ = door["centre"]
         hw, h = door["width"] / 2, door["height"]
@@ -195,6 +198,8 @@ def build_mesh(layout: SceneLayout, params: SceneParams, atlas: np.ndarray):
         lo = c - lateral * w / 2 - _EZ * h / 2
         hi = c + lateral * w / 2 + _EZ * h / 2
         B.face(lo, hi, n, p["texture"], max(w, h))
+    if face_textures is not None:
+        face_textures += B.face_textures
     return B.mesh(atlas)
 
 

@@ -12,6 +12,7 @@ import colorsys
 import cv2
 import numpy as np
 
+from hps_core.synth.scene.finishes import surface_finish
 from hps_core.synth.scene.layout import SceneLayout
 
 # Walls, floors, the ceiling and the furniture's wood and concrete come in variants,
@@ -73,7 +74,10 @@ def _texture(kind: str, rng, T: int, detail=None) -> np.ndarray:
     detail (noise, shapes), so variants of one surface share its look but no features."""
 
     d = rng if detail is None else detail
-    if kind == "wall":
+    if kind == "paint":  # a plain painted wall: faint, soft shading and no detail at all
+        base = _palette(rng, 1, sat=(0.05, 0.25), val=(0.8, 0.95))[0]
+        img = base + 3.0 * _fractal(d, T, (256, 128), (1.0, 0.5))[..., None]
+    elif kind == "wall":
         base = _palette(rng, 1, sat=(0.1, 0.35), val=(0.75, 0.95))[0]
         img = base + 28 * _fractal(d, T)[..., None] * rng.uniform(0.6, 1.0, 3)
         img = np.ascontiguousarray(np.clip(img, 0, 255).astype(np.float32))
@@ -180,7 +184,21 @@ def make_atlas(seed: int, names: list[str], T: int) -> np.ndarray:
 
 def texture_names(layout: SceneLayout) -> list[str]:
     """The atlas tiles of ``layout``, row-major: every variant of each room's wall and floor,
-    of the ceiling, the furniture's wood and the concrete, then one tile per poster."""
+    of the ceiling, the furniture's wood and the concrete, then one tile per poster. A hard
+    scene (:mod:`~hps_core.synth.scene.finishes`) has one tile, no variants, for its blank and
+    repeated surfaces."""
+    if layout.realism == "hard":
+        walls = list(dict.fromkeys(room.textures[f"wall{k}"] for room in layout.rooms for k in range(4)))
+        walls += [room.textures["wall"] for room in layout.rooms if room.textures["wall"] not in walls]
+        unique = [w for w in walls if surface_finish(w, layout) == "unique"]
+        return (
+            [f"{w}{VARIANT_MARK}{k}" for w in unique for k in range(TEXTURE_VARIANTS)]
+            + [w for w in walls if w not in unique]
+            + [f"floor_{r.id}" for r in layout.rooms]
+            + ["ceiling", "wood_0", "wood_1"]
+            + [f"concrete{VARIANT_MARK}{k}" for k in range(TEXTURE_VARIANTS)]
+            + list(dict.fromkeys(p["texture"] for p in layout.posters))
+        )
     return (
         [f"wall_{r.id}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]
         + [f"floor_{r.id}{VARIANT_MARK}{k}" for r in layout.rooms for k in range(TEXTURE_VARIANTS)]

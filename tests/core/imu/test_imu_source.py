@@ -164,3 +164,77 @@ def test_mvnx_foot_contacts_become_the_labels(tmp_path):
     assert str(z["contact_source"]) == "recording"
     # 120 fps frames of a 240 Hz recording take every other sample's flags.
     np.testing.assert_array_equal(z["contacts"][:, :4], pattern[: 2 * len(z["contacts"]) - 1 : 2])
+
+
+def _defect_export(m, tmp_path, frames=600, **defects):
+    """A clean synthetic export (no noise) with only the stream defects ``defects``."""
+    import dataclasses
+
+    from hps_core.io.mvnx import write_mvnx
+    from hps_core.synth.xsens_export import ImuErrors, export_xsens
+
+    t = np.arange(frames) / 60.0
+    pose = 0.25 * np.sin(2 * np.pi * 0.5 * t[:, None, None] + np.random.default_rng(0).uniform(0, 6, (1, 24, 3)))
+    pose[:, [J["left_hand"], J["right_hand"]]] = 0.0
+    trans = np.stack([1.0 + 0.8 * t, 2.0 + 0.1 * np.sin(t), 0.93 + 0.01 * np.sin(5 * t)], axis=1)
+    errors = dataclasses.replace(ImuErrors.none(), **defects)
+    report = {}
+    rec = export_xsens(m, pose, trans, 60.0, errors=errors, seed=4, suit_yaw_deg=0.0, report=report)
+    path = tmp_path / "defects.mvnx"
+    write_mvnx(path, rec, version="4")
+    return path, rec, report, pose, trans
+
+
+def test_mvnx_stream_defects_are_bridged(capsule_body, tmp_path):
+    """Dropped bursts stay gaps on the sample counter, 'time' jitter is ignored and frames
+    with a zero quaternion are dropped; the rest is the motion itself."""
+    from scipy.spatial.transform import Rotation
+
+    from hps_core.imu.source import load_mvnx
+
+    m = capsule_body
+    path, rec, report, pose, trans = _defect_export(
+        m, tmp_path, dropout_rate=0.03, dropout_burst_max=8, time_jitter_ms=1.0, zero_quaternion_rate=0.01
+    )
+    assert report["dropped_samples"] > 0 and report["zero_quaternions"] == 6
+    assert not np.allclose(rec.time_ms, rec.index * 1000 / 60.0, atol=1e-3)  # jittered
+    out = load_mvnx(path, m)
+    assert out.meta["missing_samples"] == report["dropped_samples"]
+    assert out.meta["bad_orientation_frames"] == report["zero_quaternions"]
+    zero = {t for t, _ in report["zero_quaternion_frames"]}
+    expected = [k for k in rec.index if k not in zero]
+    np.testing.assert_array_equal(out.times_s, np.array(expected) / 60.0)
+    k = np.array(expected)
+    err = np.degrees(
+        (
+            Rotation.from_rotvec(out.pose[:, 1:].reshape(-1, 3)).inv()
+            * Rotation.from_rotvec(pose[k, 1:].reshape(-1, 3))
+        ).magnitude()
+    )
+    assert err.max() < 1e-3
+    np.testing.assert_allclose(out.trans, trans[k] - [trans[0, 0], trans[0, 1], 0.0], atol=2e-5)
+
+
+def test_mvnx_with_too_many_bad_frames_or_a_bad_calibration_is_refused(capsule_body, tmp_path):
+    from hps_core.imu.source import load_mvnx
+    from hps_core.io.mvnx import write_mvnx
+
+    m = capsule_body
+    path, rec, _, _, _ = _defect_export(m, tmp_path, frames=100)
+    rec.channels["orientation"][::8, 3] = 0.0  # 13 of 100 frames
+    write_mvnx(path, rec, version="4")
+    with pytest.raises(
+        InputError, match=r"13 of 100 motion frames .* zero orientation quaternion .*frame index 0, segment T12"
+    ):
+        load_mvnx(path, m)
+    rec.channels["orientation"][::8, 3] = rec.channels["orientation"][1, 3]
+    rec.channels["orientation"][::12, 3] = 0.0  # 9 %: bridged
+    write_mvnx(path, rec, version="4")
+    assert load_mvnx(path, m).meta["bad_orientation_frames"] == 9
+    rec.calibration["tpose"].orientation[5] = 0.0
+    write_mvnx(path, rec, version="4")
+    with pytest.raises(
+        InputError, match="zero orientation quaternion in tpose calibration frame, segment Neck"
+    ) as info:
+        load_mvnx(path, m)
+    assert str(path) in str(info.value)
