@@ -1,12 +1,14 @@
 """Benchmark of `hps fit`: accuracy on synthetic captures against its targets, and speed.
 
-    python scripts/bench_fit.py [--preset bench] [--seeds 0 1 2] [--steps N] [--root DIR]
+    python scripts/bench_fit.py [--preset bench] [--realism hard] [--seeds 0 1 2] [--steps N] [--root DIR]
 
-For each seed: `hps synth --preset PRESET` without renders (the bench preset has no video),
-the true clock mapping as work/sync.json, `hps imu`, a simulated localization
-(hps_core.synth.localization: 1 cm / 0.5 degree noise per axis, 10 % of frames missing in runs, 3 %
-wrong by 0.3 to 4 m), then `hps fit` with both algorithms and `hps evaluate`. Captures are
-kept under --root and reused by later runs (the synthetic motion takes minutes).
+For each seed: `hps synth --preset PRESET --realism REALISM` without renders (the bench preset
+has no video), the true clock mapping as work/sync.json, `hps imu`, a simulated localization
+(hps_core.synth.localization; clean: 1 cm / 0.5 degree noise per axis, 10 % of frames missing in
+runs, 3 % wrong by 0.3 to 4 m; hard, the default: centimetres of noise on a drifting bias,
+blank-wall gaps, wrong bursts on false places and a texture-poor zone), then `hps fit` with
+both algorithms and `hps evaluate`. Captures are kept under --root and reused by later runs
+(the synthetic motion takes minutes).
 
 Prints, per method, the mean over seeds of every metric, the targets with
 PASS/FAIL, and the speed: the milliseconds of one Adam step on a 100-frame window
@@ -27,16 +29,17 @@ METHODS = ("imu_only", "camera_only", "hps_main", "hps_modified")
 KEYS = ("root_error_m", "mpjpe_mm", "head_pos_error_m", "head_rot_error_deg", "foot_skate_m", "penetration_m", "jitter")
 
 
-def prepare(root: Path, preset: str, seed: int, log) -> Path:
+def prepare(root: Path, preset: str, seed: int, log, realism: str = "hard") -> Path:
     from hps_core.capture import Capture
     from hps_core.stages import imu
     from hps_core.synth.generate import synthesize
     from hps_core.synth.localization import simulate_capture_localization
+    from hps_core.workflows.bench import capture_name
 
-    cap = root / f"{preset}_{seed}"
+    cap = root / capture_name(preset, realism, seed)
     if not (cap / "gt" / "seeds.json").exists():
-        log(f"synthesizing {cap} (no renders)")
-        synthesize(cap, preset=preset, seed=seed, render=False, log=lambda *_: None)
+        log(f"synthesizing {cap} ({realism}, no renders)")
+        synthesize(cap, preset=preset, seed=seed, render=False, log=lambda *_: None, realism=realism)
     if not (cap / "work" / "localization.json").exists():
         simulate_capture_localization(cap, seed=seed)
     imu.run_capture(Capture.open(cap), log=lambda *_: None)
@@ -46,6 +49,7 @@ def prepare(root: Path, preset: str, seed: int, log) -> Path:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="bench", choices=("tiny", "demo", "bench"))
+    parser.add_argument("--realism", choices=("clean", "hard"), default="hard")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, help="Adam steps per window (default: the config's)")
     parser.add_argument("--root", type=Path, default=Path("/tmp/hps_bench_fit"))
@@ -60,7 +64,7 @@ def main(argv=None) -> int:
     log = lambda *a: print(*a, flush=True)  # noqa: E731
     rows, fit_seconds = [], {"main": [], "modified": []}
     for seed in args.seeds:
-        cap = prepare(args.root, args.preset, seed, log)
+        cap = prepare(args.root, args.preset, seed, log, args.realism)
         clear_fits(cap)
         for algorithm in ("main", "modified"):
             t0 = time.perf_counter()
@@ -75,7 +79,7 @@ def main(argv=None) -> int:
         vals = [r[method][key] for r in rows if r[method][key] is not None]
         return sum(vals) / len(vals) if vals else float("nan")
 
-    print(f"\n{args.preset} preset, seeds {args.seeds}, mean over seeds")
+    print(f"\n{args.preset} preset, {args.realism} world, seeds {args.seeds}, mean over seeds")
     print(f"{'method':<14}" + "".join(f"{k:>20}" for k in KEYS))
     for method in METHODS:
         print(f"{method:<14}" + "".join(f"{mean(method, k):>20.4f}" for k in KEYS))

@@ -1,9 +1,10 @@
 """Localization accuracy and speed on a synthetic ``bench`` capture.
 
-    python scripts/bench_localize.py [--seed 0] [--out DIR] [--every 10] [--width 640]
+    python scripts/bench_localize.py [--seed 0] [--realism hard] [--out DIR] [--every 10] [--width 640]
 
-1. ``hps synth --preset bench`` (scene, scan and every database station; reused when
-   ``--out`` already holds it), then ``hps map`` in scan mode.
+1. ``hps synth --preset bench --realism REALISM`` (scene, scan and every database station;
+   reused when ``--out`` already holds it), then ``hps map`` in scan mode. In the hard world
+   (the default) the query frames have that frame's blur, exposure, noise and compression.
 2. **Accuracy**: every ``--every``-th frame of the true head-camera path, rendered at
    ``--width`` through the GoPro-like lens, localized; the share localized and the
    median position and rotation errors against the truth.
@@ -33,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--realism", choices=("clean", "hard"), default="hard")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--every", type=int, default=10)
     parser.add_argument("--width", type=int, default=640)
@@ -53,8 +55,8 @@ def main(argv=None) -> int:
     quiet = lambda *_: None  # noqa: E731
     if not (capture / "gt" / "headcam_poses.json").exists():
         t = time.perf_counter()
-        synthesize(capture, "bench", args.seed, log=quiet)
-        print(f"synth bench (seed {args.seed}): {time.perf_counter() - t:.0f} s")
+        synthesize(capture, "bench", args.seed, log=quiet, realism=args.realism)
+        print(f"synth bench (seed {args.seed}, {args.realism}): {time.perf_counter() - t:.0f} s")
     db_dir = capture / "scene" / "database"
     db = out / "database.h5"
     t = time.perf_counter()

@@ -143,7 +143,7 @@ def clap_sound(rate: int, seconds: float, clap_s, rng: np.random.Generator) -> n
     envelope = np.zeros(n)
     for at in np.atleast_1d(clap_s):
         t = np.arange(n) / rate - at
-        one = np.where(t < 0, 0.0, np.where(t < attack, t / attack, np.exp(-(t - attack) / tau)))
+        one = np.where(t < 0, 0.0, np.where(t < attack, t / attack, np.exp(-np.maximum(t - attack, 0.0) / tau)))
         one[t > 0.05] = 0.0
         envelope += one
     band = signal.butter(2, [600.0, min(8000.0, 0.45 * rate)], btype="bandpass", fs=rate, output="sos")

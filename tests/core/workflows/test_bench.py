@@ -124,6 +124,7 @@ def test_without_rgbd_the_report_has_no_chamfer(tmp_path):
     "args, message",
     [
         (["--preset", "huge"], "invalid choice"),
+        (["--realism", "gritty"], "invalid choice"),
         (["--seeds", "1", "1"], "distinct seeds"),
         (["--localize-every", "0"], "at least 1"),
         (["--kinect-seconds", "0"], "outside"),
@@ -162,6 +163,8 @@ def test_bench_on_a_tiny_capture_with_kinects(rgbd_capture, tmp_path):
         str(root),
         "--preset",
         "tiny",
+        "--realism",
+        "clean",  # the session's clean capture, copied in as tiny_1
         "--seeds",
         "1",
         "--steps",
