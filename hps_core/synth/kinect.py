@@ -20,6 +20,17 @@ exactly). ``colour_from_depth`` is like an Azure Kinect's factory calibration: t
 camera 32 mm beside the depth camera, the depth camera tilted 6 degrees down against it.
 Every camera draws its own small deviations from these values (deterministic per seed).
 
+**Window.** Unless the caller gives the start time, the recording is the centred window of
+the motion if three Kinects can be placed around it (below), else the first of the windows
+ever farther from it, alternately earlier and later (:func:`window_starts`), that leaves
+room for three: a subject by a wall or in a corner at mid-capture does not fail it. Where no
+window does, the same search runs again by each of ``PLACEMENT_FALLBACKS`` in turn (cameras
+1.5 to 3 m away, eight candidates a bin; then also only 45 degrees apart), for a small room
+whose subject keeps to a wall. Only when none of them finds room is it an input error (a
+start time given is tried by the first rules alone, as it was). ``rig.json`` and
+``gt/rgbd.json`` carry the chosen ``start_time_s``; ``gt/rgbd.json`` also the window's index,
+the rules used (``placement``) and their ``placement_tier``.
+
 **Placement.** The region's centre is the body's mean pelvis position over the recording;
 the cameras look at the point 1 m above the floor there (the lowest body vertex over the
 window). Candidates: 36 azimuth bins, four random (distance 2 to 3 m, height 1.5 to 2.2 m
@@ -120,6 +131,14 @@ PLACEMENT = {
     "min_body_visible": 0.9,
     "min_body_in_view": 0.97,
 }
+
+# What place_recording() changes of PLACEMENT, in turn, where no window of the motion has room
+# for three views by PLACEMENT itself (a small room whose subject keeps to a wall or a corner):
+# closer cameras, sampled twice as densely; then also only 45 degrees apart.
+PLACEMENT_FALLBACKS = (
+    {"distance_m": [1.5, 3.0], "candidates_per_bin": 8},
+    {"distance_m": [1.5, 3.0], "candidates_per_bin": 8, "min_separation_deg": 45.0},
+)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -325,6 +344,10 @@ def _room_of(layout, xy) -> dict:
 # --------------------------------------------------------------------------- placement
 
 
+class NoFreeViews(InputError):
+    """:func:`place_cameras` found no three views around the subject (for one recording window)."""
+
+
 def place_cameras(
     inputs: dict,
     scene: Caster,
@@ -333,12 +356,14 @@ def place_cameras(
     depth_cams: list[Camera],
     rng: np.random.Generator,
     log=print,
+    rules: dict | None = None,
 ) -> list[dict]:
-    """Three depth-camera poses around the body (see the module docstring), from the inputs
+    """Three depth-camera poses around the body (see the module docstring; ``rules``: the
+    placement's rules, None: ``PLACEMENT``), from the inputs
     of :func:`_load_inputs`, the (N, V, 3) posed body and (N, 3) pelvis positions over the
     recording: a list of {"depth_to_world", "azimuth_deg", "distance_m", "height_m",
     "min_eigenvalue", ...}, sorted by azimuth."""
-    P = PLACEMENT
+    P = PLACEMENT if rules is None else rules
     trans_mean = np.asarray(pelvis, np.float64).mean(axis=0)
     floor = float(body_frames[..., 2].min())
     room = _room_of(inputs["layout"], trans_mean[:2])
@@ -440,7 +465,7 @@ def place_cameras(
         f"in room {room.id} (rejected: {', '.join(f'{k} {v}' for k, v in rejected.items())})"
     )
     if choice is None:
-        raise InputError(
+        raise NoFreeViews(
             inputs["files"]["layout"],
             f"no three free views {P['min_separation_deg']:.0f} degrees apart around the subject at "
             f"({target[0]:.2f}, {target[1]:.2f}) in room {room.id}: try another start time",
@@ -570,9 +595,9 @@ def _recording_window(
     motion: dict, motion_file: Path, seconds: float, empty_frames: int, start_s: float | None
 ) -> tuple[int, float, np.ndarray]:
     """The recording's frame count, start time and (N,) video times: ``seconds`` at ``FPS`` from
-    video time ``start_s`` (None: centred in the motion, rounded to the millisecond). Raises
-    :class:`InputError` for an empty recording, no empty-scene frame, or a window outside the
-    motion."""
+    video time ``start_s`` (None: centred in the motion, rounded to the millisecond, the first
+    of :func:`window_starts`). Raises :class:`InputError` for an empty recording, no
+    empty-scene frame, or a window outside the motion."""
     n_frames = int(round(float(seconds) * FPS))
     if n_frames < 1:
         raise InputError("seconds", f"{seconds} s holds no frame at {FPS:g} fps")
@@ -591,33 +616,69 @@ def _recording_window(
     return n_frames, start_s, start_s + np.arange(n_frames) / FPS
 
 
-def _posed_body(root: Path, motion: dict, motion_file: Path, times: np.ndarray, model=None):
-    """The body model of the motion (None: loaded as the capture's configuration says; it
-    must be the motion's), the (N, 3) pelvis positions and the (N, V, 3) float64 posed
-    vertices at the video ``times``."""
+WINDOW_STEP_S = 0.5  # the least step between the start times window_starts() tries
+
+
+def window_starts(t0: float, t1: float, n_frames: int) -> list[float]:
+    """The start times (s) that :func:`place_recording` tries, in order, for a recording of
+    ``n_frames`` at ``FPS`` within the motion's ``t0`` to ``t1`` s: the centred one (rounded to
+    the millisecond, as :func:`_recording_window` has it), then ever farther from it,
+    alternately earlier and later, in steps of ``WINDOW_STEP_S`` or half the recording's
+    length, whichever is longer (each rounded to the millisecond and kept within the motion),
+    and last the motion's first and last possible start when no step landed there. Empty when
+    the recording is longer than the motion."""
+    span = (int(n_frames) - 1) / FPS
+    lo, hi = float(t0), float(t1) - span
+    if hi < lo - 1e-9:
+        return []
+    centre = round(0.5 * (t0 + t1 - span), 3)
+    lo_ms, hi_ms = np.ceil(lo * 1000 - 1e-6) / 1000 + 0.0, np.floor(hi * 1000 + 1e-6) / 1000 + 0.0
+    if hi_ms < lo_ms:  # no whole millisecond within: the motion's own bounds
+        lo_ms, hi_ms = lo, hi
+    step = max(WINDOW_STEP_S, 0.5 * span)
+    starts = [centre]
+    for k in range(1, int((hi - lo) / step) + 2):
+        for s in (centre - k * step, centre + k * step):
+            if lo - 1e-9 <= s <= hi + 1e-9:
+                starts.append(float(min(max(round(s, 3), lo_ms), hi_ms)))
+    for s in (lo_ms, hi_ms):
+        if min(abs(s - x) for x in starts) > 1e-6:
+            starts.append(float(s))
+    return starts
+
+
+def _body_model(root: Path, motion: dict, motion_file: Path, model=None):
+    """The body model of the motion (None: loaded as the capture's configuration says); it
+    must be the motion's."""
     if model is None:
         model = load_body_model(load_config(root / "capture.toml").body)
     if str(motion["body_model"]) != model.name:
         raise InputError(motion_file, f"the motion is of body model {str(motion['body_model'])!r}, not {model.name!r}")
+    return model
+
+
+def _posed_body(model, motion: dict, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (N, 3) pelvis positions and the (N, V, 3) float64 posed vertices of the body
+    ``model`` in the ``motion`` at the video ``times``."""
     res = resample_motion(
         motion["frame_times"], motion["pose"].astype(np.float64), motion["trans"].astype(np.float64), times
     )
     _, _, body = model.posed(res.pose, res.trans, np.arange(model.num_vertices))
-    return model, res.trans, body.astype(np.float64)
+    return res.trans, body.astype(np.float64)
 
 
 def _place_kinects(
-    inputs: dict, scene: Caster, body: np.ndarray, pelvis: np.ndarray, seed: int, log=print
+    inputs: dict, scene: Caster, body: np.ndarray, pelvis: np.ndarray, seed: int, log=print, rules: dict | None = None
 ) -> list[_Kinect]:
     """Place the cameras: draw the three Kinects' intrinsics (:func:`make_intrinsics`), place
-    them around the body (:func:`place_cameras`) and give each its own noise seed, all from
-    ``seed``; logs where each one stands."""
+    them around the body (:func:`place_cameras`, by ``rules``; None: ``PLACEMENT``) and give
+    each its own noise seed, all from ``seed``; logs where each one stands."""
     ss = np.random.SeedSequence([int(seed), 8008])
     intr_seed, place_seed, *cam_seeds = ss.spawn(2 + len(CAMERA_NAMES))
     intr_rng = np.random.default_rng(intr_seed)
     intrinsics = [make_intrinsics(intr_rng) for _ in CAMERA_NAMES]
     placed = place_cameras(
-        inputs, scene, body, pelvis, [d for d, _, _ in intrinsics], np.random.default_rng(place_seed), log
+        inputs, scene, body, pelvis, [d for d, _, _ in intrinsics], np.random.default_rng(place_seed), log, rules
     )
     for name, p in zip(CAMERA_NAMES, placed):
         log(
@@ -630,6 +691,72 @@ def _place_kinects(
         d2w = p["depth_to_world"]
         kinects.append(_Kinect(name, dcam, ccam, c_from_d, d2w, d2w @ np.linalg.inv(c_from_d), p, cseed))
     return kinects
+
+
+@dataclass(frozen=True)
+class Recording:
+    """When the Kinects record and where they stand (:func:`place_recording`)."""
+
+    start_s: float  # the video time of the first frame
+    times: np.ndarray  # (N,) video times of the frames
+    pelvis: np.ndarray  # (N, 3) the body's pelvis positions at those times
+    body: np.ndarray  # (N, V, 3) float64 posed body vertices at those times
+    kinects: list  # the three _Kinect, in CAMERA_NAMES order
+    window: int  # the start's place in window_starts() (0: the centred window, or the start given)
+    tier: int  # 0: placed by PLACEMENT; k: by the k-th of PLACEMENT_FALLBACKS
+    rules: dict  # the placement's rules: PLACEMENT, or PLACEMENT updated by the fallback
+
+
+def placement_rules(tier: int) -> dict:
+    """The placement's rules of ``tier``: ``PLACEMENT`` (0), or ``PLACEMENT`` updated by the
+    ``tier``-th of ``PLACEMENT_FALLBACKS``."""
+    return dict(PLACEMENT) if tier == 0 else {**PLACEMENT, **PLACEMENT_FALLBACKS[tier - 1]}
+
+
+def place_recording(
+    inputs: dict, scene: Caster, model, n_frames: int, seed: int, start_s: float | None = None, log=print
+) -> Recording:
+    """The recording's window and the three Kinects' placement (:func:`_place_kinects`),
+    deterministic per ``seed``, from the inputs of :func:`_load_inputs` (``motion``, ``layout``,
+    ``scene_vertices``, ``scene_faces``, ``files``), the ``scene``'s caster and the motion's
+    body ``model``: ``n_frames`` at ``FPS`` from video time ``start_s``, placed by
+    ``PLACEMENT``. None: the first start of :func:`window_starts` (the centred window first)
+    around which three Kinects can be placed by ``PLACEMENT``; where no window has room, the
+    same search by each of ``PLACEMENT_FALLBACKS`` in turn. So a subject by a wall or in a
+    corner of a small room at mid-capture does not fail the capture. Raises
+    :class:`NoFreeViews` (an :class:`InputError`) when the given window, or no window by any
+    of the rules, leaves room for three views."""
+    motion = inputs["motion"]
+    t0, t1 = float(motion["frame_times"][0]), float(motion["frame_times"][-1])
+    starts = [float(start_s)] if start_s is not None else window_starts(t0, t1, n_frames)
+    tiers = 1 if start_s is not None else 1 + len(PLACEMENT_FALLBACKS)
+    span = (int(n_frames) - 1) / FPS
+    for tier in range(tiers):
+        rules = placement_rules(tier)
+        if tier:
+            log(
+                f"kinects: no window of the motion has room for three views; trying again with fallback {tier} "
+                f"of the placement rules ({', '.join(f'{k} {v}' for k, v in PLACEMENT_FALLBACKS[tier - 1].items())})"
+            )
+        for k, s in enumerate(starts):
+            times = s + np.arange(int(n_frames)) / FPS
+            pelvis, body = _posed_body(model, motion, times)
+            try:
+                kinects = _place_kinects(inputs, scene, body, pelvis, seed, log, rules)
+            except NoFreeViews:
+                if start_s is not None:
+                    raise
+                log(f"kinects: no three free views for the recording {s:.3f} to {s + span:.3f} s")
+                continue
+            if k or tier:
+                log(f"kinects: the recording starts at {s:.3f} s, window {k + 1} of {len(starts)}")
+            return Recording(s, times, pelvis, body, kinects, k, tier, rules)
+    raise NoFreeViews(
+        inputs["files"]["layout"],
+        f"no three free views around the subject in any of the {len(starts)} recording windows of "
+        f"{n_frames / FPS:.2f} s over the motion's {t0:.3f} to {t1:.3f} s, by the placement rules or their "
+        f"{len(PLACEMENT_FALLBACKS)} fallbacks: the Kinects cannot be placed in this capture (try another seed)",
+    )
 
 
 def _rig_entry(kinect: _Kinect) -> dict:
@@ -779,17 +906,22 @@ def _write_rig(folder: Path, start_s: float, rig_cams: dict) -> None:
     write_atomic(folder / "rig.json", json.dumps(rig, indent=2) + "\n")
 
 
-def _write_ground_truth(path: Path, gt_cams: dict, times: np.ndarray, seed: int, counts: dict) -> None:
-    """``gt/rgbd.json``: the true poses, the frame times, the noise model, the placement rules,
-    the seed and each camera's body pixels per frame."""
+def _write_ground_truth(path: Path, gt_cams: dict, recording: Recording, seed: int, counts: dict) -> None:
+    """``gt/rgbd.json``: the true poses, the start time (and its place in
+    :func:`window_starts`), the frame times, the noise model, the placement's rules (and
+    their tier: 0 for ``PLACEMENT``, k for its k-th fallback), the seed and each camera's body
+    pixels per frame."""
     write_atomic(
         path,
         json.dumps(
             {
                 "cameras": gt_cams,
-                "frame_times_s": [float(v) for v in times],
+                "start_time_s": float(recording.start_s),
+                "window": int(recording.window),
+                "frame_times_s": [float(v) for v in recording.times],
                 "noise": NOISE,
-                "placement": PLACEMENT,
+                "placement": recording.rules,
+                "placement_tier": int(recording.tier),
                 "seed": int(seed),
                 "body_pixels": counts,
             },
@@ -811,10 +943,12 @@ def write_kinects(
 ) -> dict:
     """Write three synthetic Kinects' recordings (``sensors/rgbd``) and their ground truth
     (``gt/rgbd.json``, ``gt/rgbd/``) into the synthetic capture ``root``; deterministic per
-    ``seed``. ``seconds`` at 30 fps from video time ``start_s`` (None: centred in the capture),
-    plus ``empty_frames`` frames of the empty scene. ``model``: the body model of
-    ``gt/motion.npz`` (None: loaded as the capture's configuration says). Returns a summary
-    with the seconds each part took. ``renderer`` draws the empty scene's colour (default:
+    ``seed``. ``seconds`` at 30 fps from video time ``start_s`` (None: the first window of
+    :func:`window_starts`, the centred one first, around which three Kinects can be placed; see
+    :func:`place_recording`), plus ``empty_frames`` frames of the empty scene. ``model``: the
+    body model of ``gt/motion.npz`` (None: loaded as the capture's configuration says).
+    Returns a summary with the seconds each part took (and the window and placement tier
+    chosen). ``renderer`` draws the empty scene's colour (default:
     :func:`find_renderer`)."""
     renderer = renderer or find_renderer()
 
@@ -823,14 +957,15 @@ def write_kinects(
     t_start = time.perf_counter()
     inputs = _load_inputs(root)
     files = inputs["files"]
-    n_frames, start_s, times = _recording_window(inputs["motion"], files["motion"], seconds, empty_frames, start_s)
-    model, pelvis, body = _posed_body(root, inputs["motion"], files["motion"], times, model)
+    n_frames, first_s, _ = _recording_window(inputs["motion"], files["motion"], seconds, empty_frames, start_s)
+    model = _body_model(root, inputs["motion"], files["motion"], model)
     faces = np.asarray(model.faces, np.int64)
     scene = Caster(inputs["scene_vertices"], inputs["scene_faces"])
     timings["inputs"] = time.perf_counter() - t_start
 
     t = time.perf_counter()
-    kinects = _place_kinects(inputs, scene, body, pelvis, seed, log)
+    recording = place_recording(inputs, scene, model, n_frames, seed, None if start_s is None else first_s, log)
+    start_s, body, kinects = recording.start_s, recording.body, recording.kinects
     timings["placement"] = time.perf_counter() - t
 
     sensors, gt = root / "sensors", root / "gt"
@@ -868,7 +1003,7 @@ def write_kinects(
         _write_rig(tmp_s, start_s, rig_cams)
         _publish_dir(tmp_s, sensors / "rgbd")
         _publish_dir(tmp_g, gt / "rgbd")
-        _write_ground_truth(gt / "rgbd.json", gt_cams, times, seed, counts)
+        _write_ground_truth(gt / "rgbd.json", gt_cams, recording, seed, counts)
     finally:
         for d in (tmp_s, tmp_g):
             if d.exists():
@@ -886,6 +1021,8 @@ def write_kinects(
         "frames": n_frames,
         "empty_frames": int(empty_frames),
         "start_time_s": float(start_s),
+        "window": recording.window,
+        "placement_tier": recording.tier,
         "seconds_per_camera_frame": per,
         "timings": timings,
         "placement": {k.name: {n: v for n, v in k.placement.items() if n != "depth_to_world"} for k in kinects},

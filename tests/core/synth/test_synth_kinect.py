@@ -123,6 +123,8 @@ def _masks(root: Path, cam: str) -> np.ndarray:
 
 
 def test_files_follow_the_contract(rgbd_capture, truth):
+    from hps_core.synth.kinect import PLACEMENT
+
     root = rgbd_capture
     rig, gt = truth["rig"], truth["gt"]
     assert rig["format"] == "hps-rgbd/1" and rig["fps"] == 30.0 and rig["depth_unit_m"] == 0.001
@@ -134,6 +136,8 @@ def test_files_follow_the_contract(rgbd_capture, truth):
         t0, t1 = z["frame_times"][[0, -1]]
     assert t0 <= times[0] and times[-1] <= t1
     assert abs((times[0] + times[-1]) / 2 - (t0 + t1) / 2) < 0.01  # centred by default
+    assert gt["start_time_s"] == rig["start_time_s"] and gt["window"] == 0  # the centred window has room
+    assert gt["placement_tier"] == 0 and gt["placement"] == PLACEMENT
     for name in CAMS:
         c = rig["cameras"][name]
         d, col = c["depth_camera"], c["colour_camera"]
