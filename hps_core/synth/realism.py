@@ -18,7 +18,7 @@ errors :class:`hps_core.synth.xsens_export.ImuErrors.hard`, the simulated locali
   of the pinhole view turned along the exposure (the rotation's homography ``K R0^T R(t)
   K^-1``; the translation's parallax over a few milliseconds is left out);
 - **sensor noise**: shot noise and read noise, both amplified by the gain;
-- **compression**: H.264 at a higher CRF;
+- **compression**: H.264 at CRF 23 to 28 (the clean world: 20);
 - **clocks**: a 29.97 fps camera against the 60 Hz suit, with 10 to 50 ppm of crystal drift;
 - **coverage**: the suit starts up to 3 s before or after the video and stops up to 3 s
   before or after it; one clap in a third of the captures, two (start and end) otherwise.
@@ -87,7 +87,7 @@ def draw_headcam_effects(rng: np.random.Generator, rooms: int) -> HeadcamEffects
         shot_noise=float(rng.uniform(0.1, 0.3)),
         read_noise=float(rng.uniform(1.0, 2.0)),
         vignette=float(rng.uniform(0.2, 0.4)),
-        crf=int(rng.integers(27, 32)),
+        crf=int(rng.integers(23, 29)),
     )
 
 

@@ -9,10 +9,13 @@ variants). Real buildings are not like that. :func:`apply_hard_finishes` gives a
   finds anything there;
 - **repeated** walls: one texture tile shared by every room, repeating every
   ``texture_repeat_m`` with no variants, so the same patch stands on several walls;
-- **identical tiles** on every floor and the ceiling (one variant: a period of one tile);
+- **identical tiles** (or boards) on the floors of about half the rooms, at least one, and on the
+  ceiling (one variant: a period of one tile);
 - **repeated furniture**: every chair and every bench looks the same (one variant each);
-- **repeated posters**: posters of the other rooms copy one of the first room's, so two
-  rooms look alike (a symmetric room);
+- **repeated posters**: posters of the other rooms copy one of the first room's; and on the
+  repeated wall of every room hangs the same poster at the same place in the wall's texture
+  period, so that wall looks the same in every room (a symmetric room): a localizer that
+  sees it alone cannot tell the rooms apart;
 - the remaining sides keep the unique detail of a clean scene, and so do the stairs.
 
 The finishes are drawn from their own stream (``[seed, 4]``), so the layout itself (rooms,
@@ -24,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hps_core.synth.scene.layout import SceneLayout
+from hps_core.synth.scene.layout import SceneLayout, room_sides
 
 FINISHES = ("unique", "repeated", "blank")
 REPEATED_WALL = "wall_rep"
@@ -45,7 +48,7 @@ def apply_hard_finishes(layout: SceneLayout, seed: int) -> None:
     finishes = []
     for room in layout.rooms:
         order = rng.permutation(4)
-        n_blank = 1 if rng.uniform() < 0.7 else 2
+        n_blank = 1 if rng.uniform() < 0.75 else 2
         side_finish = {}
         for rank, side in enumerate(order):
             side_finish[int(side)] = "blank" if rank < n_blank else ("repeated" if rank == n_blank else "unique")
@@ -66,9 +69,63 @@ def apply_hard_finishes(layout: SceneLayout, seed: int) -> None:
         if p["room"] != layout.rooms[0].id and first_room and rng.random() < 0.7:
             p = dict(p, texture=first_room[int(rng.integers(len(first_room)))]["texture"], repeats=True)
         posters.append(p)
-    layout.posters = posters
+    layout.posters = posters + _twin_posters(layout)
+    # Identical tiles on the floors of about half the rooms (at least one); the others keep variants.
+    tiled = rng.uniform(size=len(layout.rooms)) < 0.5
+    tiled[int(rng.integers(len(layout.rooms)))] = True
+    for room, same in zip(layout.rooms, tiled):
+        if same:
+            room.textures["floor"] = f"tiles_{room.id}"
     layout.finishes = finishes
     layout.realism = "hard"
+
+
+TWIN_POSTER = "poster_twin"
+TWIN_SIZE = (0.8, 0.9)  # width, height in metres
+TWIN_PHASE = 0.75  # the poster's centre along the wall, modulo the texture's period
+
+
+def _twin_posters(layout: SceneLayout, period: float = 1.5, height: float = 1.55) -> list[dict]:
+    """The same poster on the repeated wall of every room, centred at the same point of the
+    wall texture's ``period`` (the repeated wall's tile is world-anchored), clear of doors."""
+    w, h = TWIN_SIZE
+    twins = []
+    for room in layout.rooms:
+        (x0, y0), (x1, y1) = room.box
+        sides = room_sides(room, layout.doorways, layout.wall_thickness)
+        for k in range(4):
+            if room.textures[f"wall{k}"] != REPEATED_WALL:
+                continue
+            n, lo_al, hi_al, doors = sides[k]
+            # The spans of the posters already on this wall count as doors: the twin keeps clear.
+            doors = doors + [
+                (
+                    q["centre"][1 if k < 2 else 0] - q["size"][0] / 2,
+                    q["centre"][1 if k < 2 else 0] + q["size"][0] / 2,
+                    0,
+                )
+                for q in layout.posters
+                if q["room"] == room.id and _side_of(q["normal"]) == k
+            ]
+            a = np.floor(lo_al / period) * period + TWIN_PHASE
+            while a <= hi_al - 0.2 - w / 2:
+                clear = all(a + w / 2 + 0.1 <= s0 or a - w / 2 - 0.1 >= s1 for s0, s1, _ in doors)
+                if a >= lo_al + 0.2 + w / 2 and clear:
+                    plane = [x0, x1, y0, y1][k]
+                    centre = [plane, float(a), height] if k < 2 else [float(a), plane, height]
+                    twins.append(
+                        {
+                            "room": room.id,
+                            "centre": centre,
+                            "normal": list(map(float, n[:2])),
+                            "size": [w, h],
+                            "texture": TWIN_POSTER,
+                            "repeats": True,
+                        }
+                    )
+                    break
+                a += period
+    return twins
 
 
 def surface_finish(texture: str, layout: SceneLayout) -> str:
@@ -80,7 +137,7 @@ def surface_finish(texture: str, layout: SceneLayout) -> str:
     if texture.startswith("poster_"):
         copies = sum(p["texture"] == texture for p in layout.posters)
         return "repeated" if copies > 1 else "unique"
-    if texture in (REPEATED_WALL, "ceiling", "wood_0", "wood_1") or texture.startswith("floor_"):
+    if texture in (REPEATED_WALL, "ceiling", "wood_0", "wood_1") or texture.startswith("tiles_"):
         return "repeated"
     return "unique"
 

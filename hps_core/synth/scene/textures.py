@@ -171,7 +171,7 @@ def make_atlas(seed: int, names: list[str], T: int) -> np.ndarray:
         base, _, variant = name.partition(VARIANT_MARK)
         first.setdefault(base, i)
         kind = base.rsplit("_", 1)[0]
-        if base.startswith("floor_"):
+        if base.startswith(("floor_", "tiles_")):
             kind = "floor_wood" if int(base.split("_")[1]) % 2 else "floor_tiles"
         # Each tile its own stream, so adding tiles keeps the others; the variants of one
         # surface share its style stream and differ in their detail streams.
@@ -194,7 +194,15 @@ def texture_names(layout: SceneLayout) -> list[str]:
         return (
             [f"{w}{VARIANT_MARK}{k}" for w in unique for k in range(TEXTURE_VARIANTS)]
             + [w for w in walls if w not in unique]
-            + [f"floor_{r.id}" for r in layout.rooms]
+            + [
+                name
+                for r in layout.rooms
+                for name in (
+                    [r.textures["floor"]]
+                    if r.textures["floor"].startswith("tiles_")
+                    else [f"{r.textures['floor']}{VARIANT_MARK}{k}" for k in range(TEXTURE_VARIANTS)]
+                )
+            ]
             + ["ceiling", "wood_0", "wood_1"]
             + [f"concrete{VARIANT_MARK}{k}" for k in range(TEXTURE_VARIANTS)]
             + list(dict.fromkeys(p["texture"] for p in layout.posters))
