@@ -17,6 +17,9 @@ errors :class:`hps_core.synth.xsens_export.ImuErrors.hard`, the simulated locali
 - **motion blur**: the head's rotation during each frame's exposure, rendered as the mean
   of the pinhole view turned along the exposure (the rotation's homography ``K R0^T R(t)
   K^-1``; the translation's parallax over a few milliseconds is left out);
+- **rolling shutter**: each row exposed at its own time, 10 to 25 ms from the first row to
+  the last (an action camera's readout), so a turning head skews the frame; the true pose
+  is the middle row's;
 - **sensor noise**: shot noise and read noise, both amplified by the gain;
 - **compression**: H.264 at CRF 23 to 28 (the clean world: 20);
 - **clocks**: a 29.97 fps camera against the 60 Hz suit, with 10 to 50 ppm of crystal drift;
@@ -56,6 +59,7 @@ class HeadcamEffects:
     read_noise: float  # DN, at gain 1
     vignette: float  # brightness lost at the image corners
     crf: int  # the H.264 quality of the video
+    readout_ms: float = 0.0  # the rolling shutter's time from the first row to the last
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -88,6 +92,7 @@ def draw_headcam_effects(rng: np.random.Generator, rooms: int) -> HeadcamEffects
         read_noise=float(rng.uniform(1.0, 2.0)),
         vignette=float(rng.uniform(0.2, 0.4)),
         crf=int(rng.integers(23, 29)),
+        readout_ms=float(rng.uniform(10.0, 25.0)),
     )
 
 
@@ -145,7 +150,11 @@ def exposure_schedule(light: np.ndarray, fps: float, fx: HeadcamEffects) -> dict
 
 
 class MotionBlur:
-    """The head's rotation during each frame's exposure, on the pinhole render."""
+    """The head's rotation during each frame's exposure, and the rolling shutter's, on the
+    pinhole render. The view at time ``t`` seen from the frame's pixel grid is the render
+    turned by the rotation's homography ``K R0^T R(t) K^-1``; a rolling shutter exposes row
+    ``y`` at ``(y / (H - 1) - 1/2) * readout`` from the frame's time (the true pose is the
+    middle row's)."""
 
     def __init__(self, cam_to_world: np.ndarray, fps: float, K: np.ndarray):
         times = np.arange(len(cam_to_world)) / fps
@@ -153,33 +162,51 @@ class MotionBlur:
         self.slerp = Slerp(times, self.rotations) if len(times) > 1 else None
         self.times = times
         self.K, self.K_inv = K, np.linalg.inv(K)
+        self._rays: dict[tuple[int, int], np.ndarray] = {}
 
-    def _rotations(self, k: int, exposure_s: float, n: int) -> Rotation:
-        t = self.times[k] + exposure_s * (np.linspace(-0.5, 0.5, n) if n > 1 else np.zeros(1))
+    def _at(self, t: np.ndarray) -> Rotation:
         if self.slerp is None:
-            return self.rotations[[k] * len(t)]
+            return self.rotations[[0] * len(t)]
         return self.slerp(np.clip(t, self.times[0], self.times[-1]))
 
+    def _rotations(self, k: int, exposure_s: float, n: int) -> Rotation:
+        return self._at(self.times[k] + exposure_s * (np.linspace(-0.5, 0.5, n) if n > 1 else np.zeros(1)))
+
     def length_px(self, k: int, exposure_s: float, focal: float) -> float:
-        """How far the image centre moves during the exposure, in pixels at ``focal``."""
-        ends = self._rotations(k, exposure_s, 2)
-        axes = ends.as_matrix()[:, :, 2]
+        """How far the image centre moves during ``exposure_s`` (or the readout), in pixels at ``focal``."""
+        axes = self._rotations(k, exposure_s, 2).as_matrix()[:, :, 2]
         return float(focal * np.arccos(np.clip(axes[0] @ axes[1], -1.0, 1.0)))
 
-    def apply(self, image: np.ndarray, k: int, exposure_s: float) -> np.ndarray:
-        """The pinhole ``image`` of frame ``k`` blurred by the rotation during ``exposure_s``."""
+    def apply(self, image: np.ndarray, k: int, exposure_s: float, readout_s: float = 0.0) -> np.ndarray:
+        """The pinhole ``image`` of frame ``k`` blurred by the rotation during ``exposure_s``,
+        each row at its own time of a ``readout_s`` rolling shutter."""
         length = self.length_px(k, exposure_s, float(self.K[0, 0]))
         n = int(np.clip(np.ceil(length / 1.5), 1, 15))
-        if n == 1:
+        if n == 1 and readout_s <= 0:
             return image
         r0 = self.rotations[k].as_matrix()
-        acc = np.zeros(image.shape, np.float32)
         h, w = image.shape[:2]
-        for r in self._rotations(k, exposure_s, n).as_matrix():
-            # The view at time t, seen from the pixel grid of the view at the frame's time.
-            m = self.K @ r0.T @ r @ self.K_inv
-            acc += cv2.warpPerspective(
-                image, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE
+        if readout_s <= 0:
+            acc = np.zeros(image.shape, np.float32)
+            for r in self._rotations(k, exposure_s, n).as_matrix():
+                m = self.K @ r0.T @ r @ self.K_inv
+                acc += cv2.warpPerspective(
+                    image, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE
+                )
+            return (acc / n).round().astype(np.uint8)
+        rays = self._rays.get((h, w))
+        if rays is None:
+            y, x = np.mgrid[0:h, 0:w].astype(np.float32)
+            rays = np.stack([x, y, np.ones_like(x)], -1) @ self.K_inv.T.astype(np.float32)
+            self._rays[(h, w)] = rays
+        row_t = (np.arange(h) / max(h - 1, 1) - 0.5) * readout_s
+        acc = np.zeros(image.shape, np.float32)
+        for u in exposure_s * (np.linspace(-0.5, 0.5, n) if n > 1 else np.zeros(1)):
+            rows = self._at(self.times[k] + u + row_t).as_matrix()  # (H, 3, 3)
+            m = (self.K @ r0.T @ rows).astype(np.float32)  # (H, 3, 3): each row's homography
+            p = np.einsum("hij,hwj->hwi", m, rays)
+            acc += cv2.remap(
+                image, p[..., 0] / p[..., 2], p[..., 1] / p[..., 2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
             )
         return (acc / n).round().astype(np.uint8)
 
@@ -243,13 +270,18 @@ class HeadcamPlan:
         effects = dataclasses.replace(
             effects, colour_cast=tuple(map(tuple, effects.colour_cast)), room_light=tuple(effects.room_light)
         )
-        schedule = {k: np.asarray(headcam[k], float) for k in ("exposure_ms", "gain", "brightness", "light")}
+        schedule = {
+            k: np.asarray(headcam[k], float)
+            for k in ("exposure_ms", "gain", "brightness", "light", "rolling_shutter_px")
+            if k in headcam
+        }
         return cls(effects, np.asarray(headcam["room"]), schedule, np.asarray(headcam["blur_px"]), cam_to_world, fps)
 
     def degrade(self, view: np.ndarray, k: int, maps, pinhole_K: np.ndarray, rng, blur=None) -> np.ndarray:
         """Frame ``k``'s pinhole render ``view``, blurred, distorted through ``maps`` and exposed."""
         blur = blur or MotionBlur(self.cam_to_world, self.fps, pinhole_K)
-        image = distort(blur.apply(view, k, self.schedule["exposure_ms"][k] / 1000.0), maps)
+        exposure, readout = self.schedule["exposure_ms"][k] / 1000.0, self.effects.readout_ms / 1000.0
+        image = distort(blur.apply(view, k, exposure, readout), maps)
         vignette = vignette_field(image.shape[1], image.shape[0], self.effects.vignette)
         cast = self.effects.colour_cast[int(self.room[k])]
         return expose(
@@ -274,6 +306,7 @@ class HeadcamPlan:
             "gain": digits(self.schedule["gain"]),
             "brightness": digits(self.schedule["brightness"]),
             "blur_px": digits(self.blur_px, 2),
+            "rolling_shutter_px": digits(self.schedule["rolling_shutter_px"], 2),
         }
 
 

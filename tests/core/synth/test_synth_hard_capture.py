@@ -37,7 +37,7 @@ def test_every_section_is_written(hard):
     r = _realism(hard)
     assert set(r) == {"realism", "scene", "headcam", "imu", "clock", "coverage"} and r["realism"] == "hard"
     n = len(_poses(hard))
-    for key in ("exposure_ms", "gain", "brightness", "blur_px", "room", "light"):
+    for key in ("exposure_ms", "gain", "brightness", "blur_px", "rolling_shutter_px", "room", "light"):
         assert len(r["headcam"][key]) == n, key
     assert set(r["headcam"]["view_share"]) == {"unique", "repeated", "blank"}
     seeds = json.loads((hard / "gt" / "seeds.json").read_text())
@@ -59,6 +59,13 @@ def test_the_blur_is_the_heads_turn_during_each_exposure(hard):
     expected = camera.focal * np.arccos(np.clip(np.sum(a * b, axis=1), -1, 1))
     assert np.asarray(r["headcam"]["blur_px"])[inner] == pytest.approx(expected, abs=0.02)
     assert np.percentile(expected, 90) > 1.0  # the walk's head turns blur the video
+    # The rolling shutter's skew: the same turn over the readout, from the first row to the last.
+    readout = r["headcam"]["readout_ms"] / 1000.0
+    assert 0.010 <= readout <= 0.025
+    a = slerp(times[inner] - readout / 2).as_matrix()[:, :, 2]
+    b = slerp(times[inner] + readout / 2).as_matrix()[:, :, 2]
+    skew = camera.focal * np.arccos(np.clip(np.sum(a * b, axis=1), -1, 1))
+    assert np.asarray(r["headcam"]["rolling_shutter_px"])[inner] == pytest.approx(skew, abs=0.02)
 
 
 def test_exposure_and_gain_are_a_real_cameras(hard):
@@ -69,7 +76,7 @@ def test_exposure_and_gain_are_a_real_cameras(hard):
     assert (exposure > 0).all() and (exposure <= cap_ms + 0.01).all() and (gain >= 1 - 1e-6).all()
     assert (gain[exposure < cap_ms - 0.05] < 1.001).all()  # gain only once the exposure is at its longest
     assert np.median(brightness) == pytest.approx(1.0, abs=0.1) and brightness.std() > 0.01  # it hunts, and settles
-    assert 27 <= h["crf"] <= 31 and 0.2 <= h["vignette"] <= 0.4
+    assert 23 <= h["crf"] <= 28 and 0.2 <= h["vignette"] <= 0.4
 
 
 def test_blank_and_repeated_surfaces_are_in_view(hard):
@@ -133,3 +140,56 @@ def test_the_same_seed_gives_the_same_capture(hard, tmp_path):
     synthesize(again, "tiny", SEED, render=False, realism="hard", log=lambda *_: None)
     for part in ("gt/realism.json", "gt/scene.json", "gt/sync.json", "gt/headcam_poses.json", "sensors/imu.mvnx"):
         assert (again / part).read_bytes() == (hard / part).read_bytes(), part
+
+
+@pytest.fixture(scope="module")
+def hard_video(tmp_path_factory, anny_body):
+    """A rendered hard capture (tiny, seed 5: two claps, the suit starting after the video)."""
+    out = tmp_path_factory.mktemp("hard_video") / "capture"
+    synthesize(out, "tiny", 5, realism="hard", log=lambda *_: None)
+    return out
+
+
+@pytest.mark.slow
+def test_the_hard_video_has_its_claps_and_frames(hard_video):
+    from hps_core.media.audio import read_audio
+    from hps_core.media.video import read_frames
+    from hps_core.media.video_summary import summarize_video
+    from hps_core.sync.clap import detect_audio_claps
+
+    r = _realism(hard_video)
+    assert (
+        len(r["coverage"]["claps_s"]) == 2 and r["coverage"]["suit_s"][0] > 0
+    )  # the seed's draw, as the docstring says
+    summary = summarize_video(hard_video / "sensors" / "headcam.mp4")
+    assert summary["frames"] == r["headcam"]["frames"] and summary["fps"] == pytest.approx(29.97, abs=0.01)
+    samples, rate = read_audio(hard_video / "sensors" / "headcam.mp4")
+    claps = [c.time_s for c in detect_audio_claps(samples, rate)]
+    assert claps == pytest.approx(r["coverage"]["claps_s"], abs=0.003)
+    # The frames carry the exposure: the darkest planned frames are darker than the brightest.
+    brightness = np.asarray(r["headcam"]["brightness"])
+    frames = read_frames(hard_video / "sensors" / "headcam.mp4", 0, summary["frames"])
+    means = np.array([f.mean() for f in frames if f is not None])
+    low, high = brightness < np.percentile(brightness, 20), brightness > np.percentile(brightness, 80)
+    assert means[low].mean() < means[high].mean()
+
+
+@pytest.mark.slow
+def test_hps_sync_and_imu_on_the_hard_capture(hard_video):
+    from helpers import run_hps
+
+    assert run_hps("sync", str(hard_video)).returncode == 0
+    found = json.loads((hard_video / "work" / "sync.json").read_text())
+    true = json.loads((hard_video / "gt" / "sync.json").read_text())
+    assert found["offset_s"] == pytest.approx(true["offset_s"], abs=0.005)
+    assert found["scale"] == pytest.approx(true["scale"], abs=2e-4)  # two claps 8 s apart
+    result = run_hps("imu", str(hard_video))
+    assert result.returncode == 0, result.stderr
+    imu = np.load(hard_video / "work" / "imu.npz")
+    start, stop = _realism(hard_video)["coverage"]["suit_s"]
+    times = imu["frame_times"]
+    # The frames before the suit starts are not covered; the rest are.
+    assert (
+        not imu["valid"][times < start - 0.05].any()
+        and imu["valid"][(times > start + 0.05) & (times < stop - 0.05)].all()
+    )

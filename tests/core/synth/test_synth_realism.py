@@ -97,6 +97,7 @@ def _effects(**kw) -> HeadcamEffects:
         read_noise=1.5,
         vignette=0.3,
         crf=28,
+        readout_ms=0.0,
     )
     return HeadcamEffects(**{**base, **kw})
 
@@ -131,6 +132,12 @@ def test_motion_blur_is_the_rotation_during_the_exposure():
     lit = np.flatnonzero(row > 10)
     assert 4 + 6.3 - 2 <= len(lit) <= 4 + 6.3 + 2  # smeared sideways by the blur's length
     assert row.sum() == pytest.approx(4 * 255, rel=0.05)  # and no light lost
+    # A rolling shutter: the bottom rows are exposed later, after the head turned further, so the bar slants.
+    readout = 0.02
+    skewed = blur.apply(image, 10, 1e-6, readout)[..., 0].astype(float)
+    centre = [np.sum(skewed[y] * np.arange(320)) / skewed[y].sum() for y in (0, 239)]
+    assert abs(centre[1] - centre[0]) == pytest.approx(f * omega * readout, rel=0.1)  # 6.3 px from top to bottom
+    assert np.sum(skewed[120] * np.arange(320)) / skewed[120].sum() == pytest.approx(159.5, abs=0.3)  # the middle row
     still = MotionBlur(np.tile(np.eye(4), (n, 1, 1)), fps, K)
     assert still.length_px(10, exposure, f) == 0.0 and np.array_equal(still.apply(image, 10, exposure), image)
 
@@ -168,7 +175,7 @@ def test_coverage_clocks_and_claps_over_many_seeds():
         starts.append(cov.suit_start_s)
         stops.append(cov.suit_stop_s - seconds)
         fx = draw_headcam_effects(rng, 3)
-        assert all(0.35 <= x <= 1 for x in fx.room_light) and 27 <= fx.crf <= 31
+        assert all(0.35 <= x <= 1 for x in fx.room_light) and 23 <= fx.crf <= 28
     assert 10 <= singles <= 30  # about a third of the captures have one clap
     assert min(starts) < -1 and max(starts) > 1 and min(stops) < -1 and max(stops) > 1  # either stream first, and last
 
