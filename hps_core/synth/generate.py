@@ -58,7 +58,7 @@ from hps_core.render.renderer import Renderer, find_renderer
 from hps_core.synth.checkerboard import random_board_poses, render_checkerboard
 from hps_core.synth.database import write_database
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps, write_video
-from hps_core.synth.kinect import write_kinects
+from hps_core.synth.kinect import Caster, write_kinects
 from hps_core.synth.motion import GtMotion, make_motion
 from hps_core.synth.realism import (
     REALISMS,
@@ -68,7 +68,6 @@ from hps_core.synth.realism import (
     draw_coverage,
     draw_crystal_drift_ms_per_hour,
     draw_headcam_effects,
-    view_finish_shares,
 )
 from hps_core.synth.scene import SceneLayout, write_scene
 from hps_core.synth.xsens_export import ImuErrors, export_xsens
@@ -407,6 +406,28 @@ def _write_ground_truth(
         )
         + "\n",
     )
+
+
+def view_finish_shares(surfaces: dict, camera, cam_to_world: np.ndarray, grid: tuple[int, int] = (16, 9)) -> dict:
+    """The share of each frame's view that falls on blank and on repeated surfaces: rays
+    through a ``grid`` of pixels of ``camera`` from each (T, 4, 4) pose, cast against the
+    scene's faces (``gt/surfaces.npz``: ``vertices``, ``faces``, ``finish``, ``names``)."""
+    caster = Caster(surfaces["vertices"], surfaces["faces"])
+    names = [str(n) for n in surfaces["names"]]
+    u = (np.arange(grid[0]) + 0.5) * camera.width / grid[0] - 0.5
+    v = (np.arange(grid[1]) + 0.5) * camera.height / grid[1] - 0.5
+    pixels = np.stack(np.meshgrid(u, v), -1).reshape(-1, 2)
+    rays = camera.pixel_rays(pixels)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    shares = {name: np.zeros(len(cam_to_world)) for name in names}
+    for k, pose in enumerate(cam_to_world):
+        _, tri = caster.cast(pose[:3, 3], rays @ pose[:3, :3].T)
+        hit = tri >= 0
+        if hit.any():
+            counts = np.bincount(surfaces["finish"][tri[hit]], minlength=len(names))
+            for i, name in enumerate(names):
+                shares[name][k] = counts[i] / hit.sum()
+    return shares
 
 
 def _write_realism(

@@ -313,27 +313,3 @@ class HeadcamPlan:
 def jpeg_quality(crf: int) -> int:
     """A JPEG quality that loses about what H.264 at ``crf`` does, for still query frames."""
     return int(np.clip(130 - 2.5 * crf, 40, 95))
-
-
-def view_finish_shares(surfaces: dict, camera, cam_to_world: np.ndarray, grid: tuple[int, int] = (16, 9)) -> dict:
-    """The share of each frame's view that falls on blank and on repeated surfaces: rays
-    through a ``grid`` of pixels of ``camera`` from each (T, 4, 4) pose, cast against the
-    scene's faces (``gt/surfaces.npz``: ``vertices``, ``faces``, ``finish``, ``names``)."""
-    from hps_core.synth.kinect import Caster  # trimesh and embree: only for a hard capture  # noqa: PLC0415
-
-    caster = Caster(surfaces["vertices"], surfaces["faces"])
-    names = [str(n) for n in surfaces["names"]]
-    u = (np.arange(grid[0]) + 0.5) * camera.width / grid[0] - 0.5
-    v = (np.arange(grid[1]) + 0.5) * camera.height / grid[1] - 0.5
-    pixels = np.stack(np.meshgrid(u, v), -1).reshape(-1, 2)
-    rays = camera.pixel_rays(pixels)
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    shares = {name: np.zeros(len(cam_to_world)) for name in names}
-    for k, pose in enumerate(cam_to_world):
-        _, tri = caster.cast(pose[:3, 3], rays @ pose[:3, :3].T)
-        hit = tri >= 0
-        if hit.any():
-            counts = np.bincount(surfaces["finish"][tri[hit]], minlength=len(names))
-            for i, name in enumerate(names):
-                shares[name][k] = counts[i] / hit.sum()
-    return shares
