@@ -220,10 +220,12 @@ def _step_seeds(seed: int, kinects: bool, realism: str = "clean") -> dict[str, i
     return seeds
 
 
-def _write_scene(out: Path, seed: int, preset: str, spacing: float, realism: str) -> tuple[SceneLayout, Path]:
-    """Step **scene**: the procedural scene; returns its layout and ``scene/mesh.glb``."""
-    write_scene(out, seed, preset, spacing=spacing, realism=realism)
-    return SceneLayout.from_json((out / "gt" / "scene.json").read_text()), out / "scene" / "mesh.glb"
+def _write_scene(out: Path, seed: int, preset: str, spacing: float, realism: str) -> tuple[SceneLayout, Path, dict]:
+    """Step **scene**: the procedural scene; returns its layout, ``scene/mesh.glb`` and the
+    square metres of each finish (a hard scene)."""
+    summary = write_scene(out, seed, preset, spacing=spacing, realism=realism)
+    layout = SceneLayout.from_json((out / "gt" / "scene.json").read_text())
+    return layout, out / "scene" / "mesh.glb", summary["finish_area_m2"]
 
 
 def _cut_motion(motion: GtMotion, start: int, count: int) -> GtMotion:
@@ -293,7 +295,7 @@ def _write_imu(
         clap_times=[clock.imu_time(c) for c in claps],
         errors=ImuErrors() if hard is None else hard.imu_errors,
         seed=seeds["imu"],
-        **({} if report is None else {"report": report}),
+        report=report,
     )
     mvnx = out / "sensors" / "imu.mvnx"
     mvnx.parent.mkdir(parents=True, exist_ok=True)
@@ -409,7 +411,7 @@ def _write_ground_truth(
 
 
 def view_finish_shares(surfaces: dict, camera, cam_to_world: np.ndarray, grid: tuple[int, int] = (16, 9)) -> dict:
-    """The share of each frame's view that falls on blank and on repeated surfaces: rays
+    """The share of each frame's view that falls on each finish (unique, repeated, blank): rays
     through a ``grid`` of pixels of ``camera`` from each (T, 4, 4) pose, cast against the
     scene's faces (``gt/surfaces.npz``: ``vertices``, ``faces``, ``finish``, ``names``)."""
     caster = Caster(surfaces["vertices"], surfaces["faces"])
@@ -439,6 +441,7 @@ def _write_realism(
     imu_report: dict,
     clock: _SuitClock,
     p: SynthPreset,
+    finish_area: dict,
 ) -> None:
     """Step **gt** (a hard capture): ``gt/realism.json``, what the capture made hard."""
     digits = lambda a: [round(float(x), 3) for x in a]  # noqa: E731
@@ -448,7 +451,7 @@ def _write_realism(
         "realism": "hard",
         "scene": {
             "finishes": layout.finishes,
-            "finish_area_m2": _finish_areas(out),
+            "finish_area_m2": finish_area,
             "repeated_posters": sorted({t for t in posters if posters.count(t) > 1}),
             "identical_seats": len(layout.seats),
         },
@@ -474,15 +477,6 @@ def _write_realism(
         },
     }
     write_atomic(out / "gt" / "realism.json", json.dumps(report, indent=1) + "\n")
-
-
-def _finish_areas(out: Path) -> dict:
-    """Square metres of each finish in ``gt/surfaces.npz``."""
-    import trimesh  # noqa: PLC0415  # trimesh: only for a hard capture's areas
-
-    with np.load(out / "gt" / "surfaces.npz") as s:
-        area = trimesh.triangles.area(s["vertices"][s["faces"]])
-        return {str(n): round(float(area[s["finish"] == k].sum()), 3) for k, n in enumerate(s["names"])}
 
 
 def _write_capture_files(
@@ -545,7 +539,7 @@ def synthesize(
         timings[name] = time.perf_counter() - timings[name]
 
     step("scene")
-    layout, glb = _write_scene(out, seeds["scene"], preset, p.scan_spacing, realism)
+    layout, glb, finish_area = _write_scene(out, seeds["scene"], preset, p.scan_spacing, realism)
     hard = None
     if realism == "hard":
         hard = _HardWorld.draw(seeds["realism"], p, len(layout.rooms), drift_ms_per_hour)
@@ -595,7 +589,7 @@ def synthesize(
     if hard is not None:
         with np.load(out / "gt" / "surfaces.npz") as surfaces:
             views = view_finish_shares(dict(surfaces), camera, cam_poses)
-        _write_realism(out, hard, frames, layout, views, imu_report, clock, p)
+        _write_realism(out, hard, frames, layout, views, imu_report, clock, p, finish_area)
     _write_capture_files(out, preset, seed, seeds, fps, model.name, p, headcam=bool(p.video and render))
     done("gt")
 

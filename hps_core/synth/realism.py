@@ -261,6 +261,8 @@ class HeadcamPlan:
         schedule = exposure_schedule(light, fps, effects)
         blur = MotionBlur(cam_to_world, fps, np.eye(3))  # the blur's length needs the rotations only
         lengths = np.array([blur.length_px(k, e / 1000.0, camera.focal) for k, e in enumerate(schedule["exposure_ms"])])
+        readout = effects.readout_ms / 1000.0
+        schedule["rolling_shutter_px"] = np.array([blur.length_px(k, readout, camera.focal) for k in range(len(room))])
         return cls(effects, room, schedule, lengths, cam_to_world, fps)
 
     @classmethod
