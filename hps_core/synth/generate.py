@@ -221,11 +221,11 @@ def _step_seeds(seed: int, kinects: bool, realism: str = "clean") -> dict[str, i
 
 
 def _write_scene(out: Path, seed: int, preset: str, spacing: float, realism: str) -> tuple[SceneLayout, Path, dict]:
-    """Step **scene**: the procedural scene; returns its layout, ``scene/mesh.glb`` and the
-    square metres of each finish (a hard scene)."""
+    """Step **scene**: the procedural scene; returns its layout, ``scene/mesh.glb`` and
+    :func:`write_scene`'s summary (a hard scene's finishes and scan errors)."""
     summary = write_scene(out, seed, preset, spacing=spacing, realism=realism)
     layout = SceneLayout.from_json((out / "gt" / "scene.json").read_text())
-    return layout, out / "scene" / "mesh.glb", summary["finish_area_m2"]
+    return layout, out / "scene" / "mesh.glb", summary
 
 
 def _cut_motion(motion: GtMotion, start: int, count: int) -> GtMotion:
@@ -441,7 +441,7 @@ def _write_realism(
     imu_report: dict,
     clock: _SuitClock,
     p: SynthPreset,
-    finish_area: dict,
+    scene_summary: dict,
 ) -> None:
     """Step **gt** (a hard capture): ``gt/realism.json``, what the capture made hard."""
     digits = lambda a: [round(float(x), 3) for x in a]  # noqa: E731
@@ -451,7 +451,8 @@ def _write_realism(
         "realism": "hard",
         "scene": {
             "finishes": layout.finishes,
-            "finish_area_m2": finish_area,
+            "finish_area_m2": scene_summary["finish_area_m2"],
+            "scan_error": scene_summary["scan_error"],
             "repeated_posters": sorted({t for t in posters if posters.count(t) > 1}),
             "identical_seats": len(layout.seats),
         },
@@ -539,7 +540,7 @@ def synthesize(
         timings[name] = time.perf_counter() - timings[name]
 
     step("scene")
-    layout, glb, finish_area = _write_scene(out, seeds["scene"], preset, p.scan_spacing, realism)
+    layout, glb, scene_summary = _write_scene(out, seeds["scene"], preset, p.scan_spacing, realism)
     hard = None
     if realism == "hard":
         hard = _HardWorld.draw(seeds["realism"], p, len(layout.rooms), drift_ms_per_hour)
@@ -589,7 +590,7 @@ def synthesize(
     if hard is not None:
         with np.load(out / "gt" / "surfaces.npz") as surfaces:
             views = view_finish_shares(dict(surfaces), camera, cam_poses)
-        _write_realism(out, hard, frames, layout, views, imu_report, clock, p, finish_area)
+        _write_realism(out, hard, frames, layout, views, imu_report, clock, p, scene_summary)
     _write_capture_files(out, preset, seed, seeds, fps, model.name, p, headcam=bool(p.video and render))
     done("gt")
 

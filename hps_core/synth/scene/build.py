@@ -14,7 +14,7 @@ from hps_core.synth.scene.finishes import FINISHES, apply_hard_finishes, face_fi
 from hps_core.synth.scene.mesh import build_mesh
 from hps_core.synth.scene.params import check_spacing, preset_params
 from hps_core.synth.scene.placement import make_layout
-from hps_core.synth.scene.scan import ply_bytes, sample_scan
+from hps_core.synth.scene.scan import ply_bytes, sample_scan, scan_errors
 from hps_core.synth.scene.textures import make_atlas, texture_names
 
 
@@ -37,13 +37,17 @@ def write_scene(root: Path, seed: int, preset: str = "tiny", spacing: float = 0.
     """Write ``scene/mesh.glb``, ``scene/scan.ply`` and ``gt/scene.json`` under ``root``
     (each atomically) and return a small summary. A hard scene also writes
     ``gt/surfaces.npz``: its triangles in the scene frame (``vertices``, ``faces``) and the
-    ``finish`` of each face (an index into ``names``: unique, repeated, blank)."""
+    ``finish`` of each face (an index into ``names``: unique, repeated, blank), and its scan
+    carries a scanner's errors (:func:`~hps_core.synth.scene.scan.scan_errors`)."""
     preset_params(preset)
     check_spacing(spacing)
     root = Path(root)
     face_textures: list[str] = []
     mesh, layout = generate_scene(seed, preset, realism, face_textures)
     points, colours, normals = sample_scan(mesh, spacing, seed)
+    scan_error = {}
+    if realism == "hard":  # the scan is off the true surfaces as a real scanner's is
+        points, scan_error = scan_errors(points, normals, seed)
     export_glb(mesh, root / "scene" / "mesh.glb")  # Y up, as glTF requires
     with atomic_path(root / "scene" / "scan.ply") as tmp:
         tmp.write_bytes(ply_bytes(points, colours, normals))
@@ -68,5 +72,6 @@ def write_scene(root: Path, seed: int, preset: str = "tiny", spacing: float = 0.
         "points": int(len(points)),
         "realism": realism,
         "finish_area_m2": finish_area,
+        "scan_error": scan_error,
         "files": {"mesh": "scene/mesh.glb", "scan": "scene/scan.ply", "layout": "gt/scene.json"},
     }

@@ -115,3 +115,37 @@ def ply_bytes(points: np.ndarray, colours: np.ndarray, normals: np.ndarray) -> b
     props = "".join(f"property {'float' if dtype[n].kind == 'f' else 'uchar'} {n}\n" for n in dtype.names)
     header = f"ply\nformat binary_little_endian 1.0\ncomment hps synth scan\nelement vertex {len(points)}\n{props}end_header\n"
     return header.encode("ascii") + rec.tobytes()
+
+
+def scan_errors(
+    points: np.ndarray,
+    normals: np.ndarray,
+    seed: int,
+    registration_rms_m: tuple[float, float, float] = (0.012, 0.012, 0.004),
+    wavelength_m: tuple[float, float] = (4.0, 12.0),
+    ranging_sigma_m: float = 0.003,
+    modes: int = 6,
+) -> tuple[np.ndarray, dict]:
+    """A real scanner's errors on the (N, 3) ``points`` (``--realism hard``): the stations'
+    registration drift, a smooth displacement field (a sum of ``modes`` plane waves per axis
+    of ``wavelength_m``, scaled to ``registration_rms_m`` per axis, less in height, where the
+    stations are levelled), and ranging noise of ``ranging_sigma_m`` along the ``normals``.
+    Returns the points (float32) and what was made (the field's RMS and largest offset)."""
+    rng = np.random.default_rng([int(seed), 6])
+    p = np.asarray(points, np.float64)
+    field = np.zeros_like(p)
+    for axis in range(3):
+        for _ in range(modes):
+            direction = rng.normal(size=3) * [1.0, 1.0, 0.3]
+            k = 2 * np.pi / rng.uniform(*wavelength_m) * direction / np.linalg.norm(direction)
+            field[:, axis] += rng.normal() * np.sin(p @ k + rng.uniform(0, 2 * np.pi))
+        field[:, axis] *= registration_rms_m[axis] / max(float(np.sqrt(np.mean(field[:, axis] ** 2))), 1e-12)
+    noise = rng.normal(0.0, ranging_sigma_m, len(p))[:, None] * np.asarray(normals, np.float64)
+    moved = np.linalg.norm(field, axis=1)
+    report = {
+        "registration_rms_m": [round(float(np.sqrt(np.mean(field[:, a] ** 2))), 4) for a in range(3)],
+        "registration_max_m": round(float(moved.max()), 4),
+        "wavelength_m": list(wavelength_m),
+        "ranging_sigma_m": ranging_sigma_m,
+    }
+    return (p + field + noise).astype(np.float32), report

@@ -85,6 +85,7 @@ def test_blank_and_repeated_surfaces_are_in_view(hard):
     assert layout.realism == "hard" and r["scene"]["finishes"] == layout.finishes
     assert {f["finish"] for f in layout.finishes} == {"unique", "repeated", "blank"}
     assert all(r["scene"]["finish_area_m2"][k] > 5 for k in ("unique", "repeated", "blank"))
+    assert r["scene"]["scan_error"]["registration_rms_m"] == pytest.approx([0.012, 0.012, 0.004], abs=1e-4)
     share = {k: np.asarray(v) for k, v in r["headcam"]["view_share"].items()}
     assert np.allclose(share["unique"] + share["repeated"] + share["blank"], 1.0, atol=0.01)
     # The frame that sees the most blank wall looks at one of the walls listed as blank.

@@ -246,3 +246,27 @@ def test_the_hard_simulated_localization_fails_as_localizers_do():
     assert zone["over_25cm"] == pytest.approx(0.5, abs=0.12) and zone["over_1m"] == pytest.approx(0.2, abs=0.08)
     # Deterministic per seed.
     assert simulate_localization(truth, 5, errors, fps, blank)[0] == loc
+
+
+def test_the_hard_scan_is_off_the_surfaces_as_a_real_scanners_is():
+    from hps_core.synth.scene.scan import scan_errors
+
+    # A floor and a wall of a 10 m room, 5 cm apart.
+    g = np.arange(0.0, 10.0, 0.05)
+    x, y = np.meshgrid(g, g)
+    floor = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
+    wall = np.stack([x.ravel(), np.zeros(x.size), y.ravel() * 0.3], 1)
+    points = np.concatenate([floor, wall])
+    normals = np.concatenate([np.tile([0.0, 0, 1], (len(floor), 1)), np.tile([0.0, 1, 0], (len(wall), 1))])
+    moved, report = scan_errors(points, normals, 3, ranging_sigma_m=0.0)
+    offset = moved - points
+    assert np.sqrt((offset**2).mean(axis=0)) == pytest.approx([0.012, 0.012, 0.004], rel=1e-3)
+    assert report["registration_max_m"] < 0.08
+    # Smooth: points 5 cm apart move together (the registration drift is metres long).
+    step = offset[1 : len(floor)] - offset[: len(floor) - 1]
+    assert np.abs(step[np.diff(floor[:, 0]) > 0]).max() < 0.002
+    # Ranging noise along the normals only.
+    noisy, _ = scan_errors(points, normals, 3, registration_rms_m=(0.0, 0.0, 0.0))
+    assert (noisy - points)[: len(floor), 2].std() == pytest.approx(0.003, rel=0.05)
+    assert np.abs((noisy - points)[: len(floor), :2]).max() < 1e-6
+    assert np.array_equal(scan_errors(points, normals, 3)[0], scan_errors(points, normals, 3)[0])
