@@ -164,6 +164,8 @@ def load_method(
     A result may stop short of the ground truth when its ``frame_times`` are the ground
     truth's first ones (within 1% of a frame): the IMU recording of a capture without
     video ends a little before the ground truth's last frame, so ``hps imu`` makes fewer
+    frames. It may also run past it when its first ``frame_times`` are the ground truth's
+    (the suit of such a capture recorded on after it): it is cut to the ground truth's
     frames. Any other count is an error."""
     z = load_npz(
         path,
@@ -179,19 +181,23 @@ def load_method(
     frames, total = len(z[trans_key]), len(gt_times)
     if frames != total:
         times = z.get("frame_times")
+        common = min(frames, total)
         prefix = (
             times is not None
-            and 0 < frames < total
+            and common > 0
             and times.shape == (frames,)
-            and np.allclose(times, gt_times[:frames], rtol=0.0, atol=0.01 / fps)
+            and np.allclose(times[:common], gt_times[:common], rtol=0.0, atol=0.01 / fps)
         )
         if not prefix:
-            why = "" if times is None else " and its frame_times are not the ground truth's first ones"
+            why = "" if times is None else " and its first frame_times are not the ground truth's"
             raise InputError(path, f"{frames} frames, but the ground truth has {total}{why}")
+    pose = check_shape(path, pose_key, z[pose_key], (frames, NUM_JOINTS, 3))
+    trans = check_shape(path, trans_key, z[trans_key], (frames, 3))
+    keep = min(frames, total)
     return MethodMotion(
         path=path,
-        pose=check_shape(path, pose_key, z[pose_key], (frames, NUM_JOINTS, 3)),
-        trans=check_shape(path, trans_key, z[trans_key], (frames, 3)),
+        pose=pose[:keep],
+        trans=trans[:keep],
         offset_rotation=check_shape(path, "camera_offset_rotation", z["camera_offset_rotation"], (3, 3)),
         offset_translation=check_shape(path, "camera_offset_translation", z["camera_offset_translation"], (3,)),
     )

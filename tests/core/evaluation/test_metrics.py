@@ -388,3 +388,25 @@ def test_evaluate_results_that_stop_short_on_the_ground_truths_clock(tmp_path, b
     with pytest.raises(InputError) as err:
         evaluate.run_capture(Capture.open(root), log=lambda *a: None)
     assert err.value.source.endswith("work/fit/modified/result.npz") and "frame_times" in err.value.problem
+
+
+def test_evaluate_results_that_run_past_the_ground_truth(tmp_path, body):
+    """A capture without video whose suit recorded on after the ground truth's last frame
+    (a hard synthetic capture): the results are cut to the ground truth's frames."""
+    from hps_core.capture import Capture
+    from hps_core.stages import evaluate
+
+    root = _make_capture(tmp_path / "capture", body)
+    extra = 5
+    for rel in ("init.npz", "fit/modified/result.npz"):
+        path = root / "work" / rel
+        with np.load(path) as z:
+            arrays = {
+                k: (np.concatenate([z[k], z[k][-extra:]]) if z[k].ndim and len(z[k]) == FRAMES else z[k])
+                for k in z.files
+            }
+        np.savez(path, frame_times=np.arange(FRAMES + extra) / FPS, **arrays)
+    evaluate.run_capture(Capture.open(root), log=lambda *a: None)
+    report = json.loads((root / "work" / "metrics.json").read_text())
+    assert report["frames"] == FRAMES
+    assert report["methods"]["hps_modified"]["root_error_m"] == pytest.approx(np.linalg.norm(OFFSET), abs=2e-4)
