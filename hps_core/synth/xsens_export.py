@@ -16,7 +16,7 @@ Errors (:class:`ImuErrors`), all seeded:
 - heading drift: the whole recording turns slowly about the vertical, as a
   magnetometer-free suit's heading does (degrees per minute, a random sign);
 - translation drift: a random walk, plus a scale error of a few percent of the
-  distance walked (the step-length error of inertial dead reckoning);
+  displacement from the start (the step-length error of inertial dead reckoning);
 - contact-flag errors: a fraction of the foot-contact flags flipped, in short runs;
 - claps: at each clap time, a sharp opposite spike of both hands' accelerations.
 
@@ -38,7 +38,11 @@ their random numbers from a second generator, ``default_rng([seed, 1])``:
   segment's acceleration, ``wobble_deg`` at the strongest excitations;
 - stream defects: dropped samples in bursts (whole frames missing: ``index`` has gaps and
   ``time`` jumps), jitter on the ``time`` attribute (ms; the sample counter stays exact),
-  and now and then a segment's orientation written as the zero quaternion.
+  and now and then a segment's orientation written as the zero quaternion;
+- path drift: dead reckoning's error that grows with the distance walked, whichever way
+  (each step adds ``path_drift`` of its length along a slowly turning direction; its own
+  generator, ``default_rng([seed, 2])``). A scale error alone stays within a few percent
+  of the room's size however far the subject walks; real suits drift on.
 
 Every channel a full MVN export carries is written, derived from the same motion:
 ``velocity`` and ``acceleration`` (first and second differences of ``position``),
@@ -125,7 +129,7 @@ class ImuErrors:
     orientation_noise_deg: float = 0.5
     heading_drift_deg_per_min: float = 1.0
     translation_walk_m: float = 0.004  # random-walk step deviation per sqrt(second)
-    scale_error: float = 0.03  # fraction of the horizontal distance travelled
+    scale_error: float = 0.03  # fraction of the horizontal displacement from the start
     contact_flip_rate: float = 0.01  # fraction of flags flipped
     acceleration_noise: float = 0.2  # m/s^2
     # What a real suit adds over minutes; all off by default (see the module docstring).
@@ -138,6 +142,7 @@ class ImuErrors:
     dropout_burst_max: int = 10  # bursts of 1..this many samples
     time_jitter_ms: float = 0.0  # standard deviation of the 'time' attribute's error
     zero_quaternion_rate: float = 0.0  # fraction of frames with one zero orientation quaternion
+    path_drift: float = 0.0  # fraction of each metre walked, along a slowly turning direction
 
     @classmethod
     def none(cls) -> ImuErrors:
@@ -147,14 +152,16 @@ class ImuErrors:
     def hard(cls, rng: np.random.Generator) -> ImuErrors:
         """A suit at real Xsens magnitudes, each drawn from ``rng``: heading drift 0.2-1 deg/min,
         magnetic disturbances of 5-20 deg settling in 10-30 s, translation drift 1-5 % of the
-        distance walked (scale error 1-4 % plus the random walk), height drift 0.05-0.2 m/min,
+        distance walked (a path drift of 1-4 % plus the random walk and the heading's share),
+        height drift 0.05-0.2 m/min,
         wobble 1-3 deg, 0.2-1 % of the samples dropped in bursts, 1 ms time jitter and the
         odd zero quaternion."""
         return cls(
             orientation_noise_deg=0.5,
             heading_drift_deg_per_min=float(rng.uniform(0.2, 1.0)),
             translation_walk_m=0.004,
-            scale_error=float(rng.uniform(0.01, 0.04)),
+            scale_error=0.0,
+            path_drift=float(rng.uniform(0.01, 0.04)),
             contact_flip_rate=0.01,
             acceleration_noise=0.2,
             magnetic_disturbances_per_min=float(rng.uniform(0.2, 0.5)),
@@ -324,6 +331,7 @@ def export_xsens(
     horizontal = trans.copy()
     horizontal[:, 2] = trans[0, 2]
     drift += errors.scale_error * (horizontal - horizontal[0])
+    drift[:, :2] += _path_drift(horizontal[:, :2], rate, errors.path_drift, np.random.default_rng([seed, 2]))
     joints = _joints(model, pose, trans + drift)
     positions = (heading @ to_suit @ (segment_positions(joints) - origin).transpose(0, 2, 1)).transpose(0, 2, 1)
 
@@ -699,6 +707,21 @@ def _measure(
         "zero_quaternion_frames": [[t, SEGMENTS[i]] for t, i in zeros],
         "time_jitter_std_ms": float(np.std(time_ms - kept_times)) if len(index) else 0.0,
     }
+
+
+def _path_drift(path_xy: np.ndarray, rate: float, fraction: float, rng: np.random.Generator) -> np.ndarray:
+    """(T, 2) dead-reckoning drift that grows with the distance walked: each step adds
+    ``fraction`` of its length along a direction that turns slowly (a random walk of 30
+    degrees per square-root minute from a random start), so walking back and forth does not
+    undo it, unlike a scale error. Zeros when ``fraction`` is 0 (no draws are made)."""
+    n = len(path_xy)
+    if fraction <= 0 or n < 2:
+        return np.zeros((n, 2))
+    step = np.linalg.norm(np.diff(path_xy, axis=0), axis=1)
+    turn = rng.normal(0.0, np.radians(30.0) * np.sqrt(1.0 / (60.0 * rate)), n - 1)
+    angle = rng.uniform(-np.pi, np.pi) + np.cumsum(turn)
+    increments = fraction * step[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return np.concatenate([np.zeros((1, 2)), np.cumsum(increments, axis=0)])
 
 
 def _npose(model: BodyModel) -> np.ndarray:

@@ -194,3 +194,24 @@ def test_hps_sync_and_imu_on_the_hard_capture(hard_video):
         not imu["valid"][times < start - 0.05].any()
         and imu["valid"][(times > start + 0.05) & (times < stop - 0.05)].all()
     )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["demo", "bench"])
+def test_every_preset_makes_a_hard_capture_with_a_real_shaped_suit(preset, tmp_path, anny_body):
+    """The bigger presets (30 s and 3 min, without renders: about 2 and 4 minutes): the
+    MVNX has a real export's structure, and the suit's drift stays at Xsens magnitudes over
+    the longer walk (a drift that grew with the room, not the walk, would fall below 1 %)."""
+    from helpers.mvnx_structure import assert_structure_of_a_real_export
+
+    out = tmp_path / preset
+    synthesize(out, preset, 0, render=False, realism="hard", log=lambda *_: None)
+    validate_mvnx(out / "sensors" / "imu.mvnx")
+    assert_structure_of_a_real_export(out / "sensors" / "imu.mvnx")
+    r = _realism(out)
+    assert r["realism"] == "hard" and len(r["headcam"]["blur_px"]) == len(_poses(out))
+    imu = r["imu"]
+    assert imu["distance_walked_m"] > 10 and 1.0 <= imu["translation_drift_pct"] <= 6.0
+    assert 0.05 <= abs(imu["height_drift_m_per_min"]) <= 0.25
+    shares = {k: np.mean(v) for k, v in r["headcam"]["view_share"].items()}  # per frame
+    assert shares["blank"] > 0.02 and shares["repeated"] > 0.02

@@ -6,14 +6,13 @@ import json
 
 import numpy as np
 import pytest
-from helpers import real_file
-from lxml import etree
+from helpers.mvnx_structure import assert_structure_of_a_real_export
 from scipy.spatial.transform import Rotation
 
 from hps_core.body.skeleton import JOINT_INDEX as J
 from hps_core.geometry.rotations import wxyz_to_matrix
 from hps_core.imu.source import load_mvnx
-from hps_core.io.mvnx import CHANNEL_ORDER, read_mvnx, write_mvnx
+from hps_core.io.mvnx import read_mvnx, write_mvnx
 from hps_core.io.mvnx_schema import validate_mvnx
 from hps_core.sync.clap import detect_imu_claps
 from hps_core.synth.xsens_export import (
@@ -274,60 +273,12 @@ def test_joint_angles_have_mvn_axes(capsule_body):
     assert np.abs(np.delete(change, knee, axis=1)).max() < 1e-3
 
 
-def _structure(path):
-    root = etree.parse(str(path)).getroot()
-    q = "{http://www.xsens.com/mvn/mvnx}"
-    local = lambda e: etree.QName(e).localname  # noqa: E731
-    subject = root.find(q + "subject")
-    frames = subject.find(q + "frames").findall(q + "frame")
-    normal = [f for f in frames if f.get("type") == "normal"]
-    return {
-        "top": [local(e) for e in root],
-        "subject": [local(e) for e in subject],
-        "segments": [s.get("label") for s in subject.find(q + "segments")],
-        "points": {s.get("label"): {p.get("label") for p in s.iter(q + "point")} for s in subject.find(q + "segments")},
-        "sensors": [s.get("label") for s in subject.find(q + "sensors")],
-        "joints": [
-            (j.get("label"), j.findtext(q + "connector1"), j.findtext(q + "connector2"))
-            for j in subject.find(q + "joints")
-        ],
-        "frame_types": [f.get("type") for f in frames],
-        "frame_attributes": [set(f.attrib) for f in frames],
-        "channels": [local(e) for e in normal[0]],
-        "widths": {local(e): len(e.text.split()) for e in normal[0]},
-    }
-
-
 @pytest.mark.parametrize("kind", ["clean", "hard"])
 def test_synthetic_mvnx_has_the_structure_of_a_real_export(capsule_body, tmp_path, kind):
-    real = _structure(real_file("xsens_mvnx_full_body/Meri-020.mvnx"))
     pose, trans, contacts = motion(120)
     errors = ImuErrors() if kind == "clean" else ImuErrors.hard(np.random.default_rng(0))
     rec = export_xsens(capsule_body, pose, trans, 60.0, foot_contacts=contacts, errors=errors, seed=2)
     path = tmp_path / "imu.mvnx"
     write_mvnx(path, rec, version="4")
     validate_mvnx(path)
-    synth = _structure(path)
-
-    def in_order(part, whole):
-        it = iter(whole)
-        return all(x in it for x in part)
-
-    assert synth["top"] == [t for t in real["top"] if t != "securityCode"] == ["mvn", "comment", "subject"]
-    assert in_order(real["subject"], synth["subject"])  # v4 adds ergonomicJointAngles, footContactDefinition
-    assert synth["segments"] == real["segments"] and len(synth["segments"]) == 23
-    assert synth["sensors"] == real["sensors"] and len(synth["sensors"]) == 17
-    assert synth["joints"] == real["joints"] and len(synth["joints"]) == 22
-    for seg, labels in synth["points"].items():
-        assert labels and labels <= real["points"][seg]
-    # Calibration frames first (the real ones, in their order), then normal frames.
-    assert synth["frame_types"][:2] == real["frame_types"][:2] == ["npose", "tpose"]
-    assert set(synth["frame_types"][2:]) == {"normal"}
-    assert all(a == real["frame_attributes"][-1] for a in synth["frame_attributes"])
-    # Every channel of the real export, in its order, with its widths; v4's own ones besides.
-    assert in_order(real["channels"], synth["channels"])
-    assert set(synth["channels"]) - set(real["channels"]) == {"footContacts", "sensorFreeAcceleration"}
-    for name, width in real["widths"].items():
-        assert synth["widths"][name] == width, name
-    assert synth["widths"]["footContacts"] == 4 and synth["widths"]["sensorFreeAcceleration"] == 17 * 3
-    assert synth["channels"] == [n for n in CHANNEL_ORDER if n in synth["channels"]]
+    assert_structure_of_a_real_export(path)
