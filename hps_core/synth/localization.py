@@ -51,7 +51,7 @@ class LocalizationErrors:
     outlier_rotation_deg: tuple[float, float] = (5.0, 90.0)
     # What a hard capture adds (off in the clean world):
     height_factor: float = 1.0  # the height's noise against the other axes'
-    bias_m: float = 0.0  # per-axis standard deviation of the slowly varying bias
+    bias_m: float = 0.0  # per-axis RMS of the slowly varying bias
     bias_period_s: float = 30.0  # its time scale
     blank_runs: int = 0  # long missing runs in front of blank walls
     blank_run_s: tuple[float, float] = (10.0, 30.0)
@@ -167,6 +167,11 @@ def _yaw(deg: float) -> np.ndarray:
     return Rotation.from_euler("z", deg, degrees=True).as_matrix()
 
 
+def _rms(x: np.ndarray) -> np.ndarray:
+    """The root mean square of ``x`` over its first axis."""
+    return np.sqrt(np.mean(np.square(x), axis=0))
+
+
 def _harden(out, truth, missing, wrong, errors: LocalizationErrors, fps: float, blank_share, rng) -> dict:
     """Apply a hard ``errors``' additions to ``out`` and ``missing`` in place (see the module
     docstring); returns what was done, measured against ``truth``."""
@@ -177,8 +182,11 @@ def _harden(out, truth, missing, wrong, errors: LocalizationErrors, fps: float, 
     extra = errors.position_sigma_m * np.sqrt(max(errors.height_factor**2 - 1.0, 0.0))
     out[:, 2, 3] += rng.normal(0.0, extra, n)
     # A slowly varying bias.
+    # Scaled to an RMS (not a standard deviation) of bias_m per axis: in a capture shorter
+    # than the period the smoothed noise is nearly constant, and scaling its tiny spread
+    # would blow that constant up to metres.
     bias = gaussian_filter1d(rng.normal(size=(n, 3)), sigma=errors.bias_period_s * fps / 4, axis=0, mode="reflect")
-    bias *= errors.bias_m / np.maximum(bias.std(axis=0), 1e-12)
+    bias *= errors.bias_m / np.maximum(_rms(bias), 1e-12)
     out[:, :3, 3] += bias
     # Long runs in front of blank walls, where the view is the blankest for longest.
     score = np.zeros(n) if blank_share is None else np.asarray(blank_share, float)
@@ -253,7 +261,7 @@ def _harden(out, truth, missing, wrong, errors: LocalizationErrors, fps: float, 
             "over_25cm": share(localized, 0.25),
             "over_1m": share(localized, 1.0),
         },
-        "bias_m": [round(float(x), 4) for x in bias.std(axis=0)],
+        "bias_m": [round(float(x), 4) for x in _rms(bias)],
         "blank_runs": blank_runs,
         "false_places": [{"offset_m": [round(float(x), 3) for x in o], "yaw_deg": round(y, 2)} for o, y in places],
         "bursts": bursts,

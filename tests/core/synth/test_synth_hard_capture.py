@@ -135,6 +135,29 @@ def test_the_suits_errors_are_in_the_asked_ranges(hard):
     assert imu["time_jitter_std_ms"] == pytest.approx(e["time_jitter_ms"], rel=0.4)
 
 
+def test_the_simulated_localizer_is_centimetres_off_where_it_is_right(hard):
+    """What `hps bench` fits on: the hard capture's simulated localization. Where it is
+    neither missing nor on a false place it is a few centimetres off (a 10 s capture once
+    got a bias of metres)."""
+    from hps_core.synth.localization import simulate_capture_localization
+
+    report = simulate_capture_localization(hard, seed=SEED)
+    loc = json.loads((hard / "work" / "localization.json").read_text())
+    truth = _poses(hard)
+    wrong = np.zeros(len(truth), bool)
+    for burst in report["bursts"]:
+        wrong[slice(*burst["frames"])] = True
+    err = np.array(
+        [
+            np.linalg.norm(pose_from_json(loc[str(k)])[:3, 3] - truth[k, :3, 3])
+            for k in np.flatnonzero(~wrong)
+            if loc[str(k)]
+        ]
+    )
+    assert len(err) > 0.3 * len(truth) and np.median(err) < 0.15
+    assert report["position_error_m"]["median"] < 0.15
+
+
 @pytest.mark.slow
 def test_the_same_seed_gives_the_same_capture(hard, tmp_path):
     again = tmp_path / "again"

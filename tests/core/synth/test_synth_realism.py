@@ -248,6 +248,28 @@ def test_the_hard_simulated_localization_fails_as_localizers_do():
     assert simulate_localization(truth, 5, errors, fps, blank)[0] == loc
 
 
+@pytest.mark.parametrize("seconds", [5.0, 10.0, 30.0])
+def test_a_short_hard_capture_keeps_its_bias_at_centimetres(seconds):
+    """The bias's period (30 s) is longer than the capture: it stays a few centimetres (a
+    near-constant offset), as in a long one (it once came out metres: the smoothed noise's
+    tiny spread was scaled up, its offset with it)."""
+    fps = 29.97
+    n = int(seconds * fps)
+    truth = _path(n, fps)
+    errors = LocalizationErrors.hard(np.random.default_rng(3), fps, seconds)
+    loc, report = simulate_localization(truth, 3, errors, fps, np.zeros(n))
+    good = np.ones(n, bool)
+    for burst in report["bursts"]:
+        good[slice(*burst["frames"])] = False
+    err = [
+        np.linalg.norm(pose_from_json(loc[str(k)])[:3, 3] - truth[k, :3, 3])
+        for k in range(n)
+        if good[k] and loc[str(k)] is not None
+    ]
+    assert len(err) > n / 3 and np.median(err) < 4 * errors.bias_m + 3 * errors.position_sigma_m
+    assert np.allclose(report["bias_m"], errors.bias_m, atol=1e-4)
+
+
 def test_the_hard_scan_is_off_the_surfaces_as_a_real_scanners_is():
     from hps_core.synth.scene.scan import scan_errors
 
