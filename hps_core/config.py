@@ -90,6 +90,9 @@ class SyncSection:
     min_separation_s: float = 1.0  # claps closer than this are one clap
     imu_frame: int = -1  # the IMU frame of the clap, to override detection (-1: detect)
     video_time: float = -1.0  # the video time of the clap in seconds, to override detection (-1: detect)
+    # The IMU clock's expected drift against the video (ms an hour): the whole drift when one
+    # clap pair is found, the prior's centre when several are (the HPS paper measured 87).
+    drift_ms_per_hour: float = 87.0
 
 
 @dataclass

@@ -3,6 +3,7 @@ from claps, written to ``work/sync.json``::
 
     {"mapping": "imu_time = offset_s + scale * video_time",
      "offset_s": ..., "scale": ..., "drift_ms_per_hour": ...,
+     "drift_assumed": true | false,   # one clap pair: sync.drift_ms_per_hour was used
      "video_claps_s": [...], "imu_claps_s": [...],      # every clap found in each stream
      "pairs": [[video_s, imu_s], ...], "residuals_ms": [...],
      "video": "...", "imu": "...", "manual": {"video_time": null | s, "imu_frame": null | n}}
@@ -62,12 +63,25 @@ def run_sync(video_path: Path, imu_path: Path, out_path: Path, config: Config, l
         imu_claps = detect_imu_claps(times_s, hands, min_separation_s=sync.min_separation_s)
         log(f"{len(imu_claps)} clap(s) in the hand accelerations of {imu_path}")
 
-    fit = fit_clock(video_claps, imu_claps, video_source=f"{video_path} (audio)", imu_source=f"{imu_path} (hands)")
+    fit = fit_clock(
+        video_claps,
+        imu_claps,
+        drift_ms_per_hour=sync.drift_ms_per_hour,
+        video_source=f"{video_path} (audio)",
+        imu_source=f"{imu_path} (hands)",
+    )
+    drift_assumed = len(fit.pairs) == 1
+    if drift_assumed:
+        log(
+            f"one clap pair: the drift cannot be measured, so the expected {sync.drift_ms_per_hour:g} ms/h "
+            "(sync.drift_ms_per_hour) is used; clap again near the end for a measured one"
+        )
     result = {
         "mapping": "imu_time = offset_s + scale * video_time",
         "offset_s": fit.offset_s,
         "scale": fit.scale,
         "drift_ms_per_hour": fit.drift_ms_per_hour,
+        "drift_assumed": drift_assumed,
         "video_claps_s": [c.time_s for c in video_claps],
         "video_clap_strength_db": _strengths(video_claps),
         "imu_claps_s": [c.time_s for c in imu_claps],

@@ -390,10 +390,12 @@ MATCH_TOL_S = 0.1
 # Before the drift is known, the tolerance widens with the distance from the anchoring
 # clap by this much (200 ppm, 0.72 s an hour: several times the worst consumer clocks).
 MATCH_MAX_DRIFT = 2e-4
-# The line through the pairs has a prior on the drift: 50 ppm (180 ms an hour), against
-# a timing noise per pair of 5 ms. Claps over an hour pin the drift far better than the
-# prior, so it changes nothing there; a few claps a few seconds apart do not, and the
-# prior keeps their timing noise from posing as a drift of seconds per hour.
+# The line through the pairs has a prior on the drift: 50 ppm (180 ms an hour) about the
+# expected drift (``sync.drift_ms_per_hour``, the paper's 87 ms an hour by default),
+# against a timing noise per pair of 5 ms. Claps over an hour pin the drift far better than
+# the prior, so it changes nothing there; a few claps a few seconds apart do not, and the
+# prior keeps their timing noise from posing as a drift of seconds per hour. One clap
+# pair cannot measure a drift at all: the line takes the expected one.
 DRIFT_PRIOR_SIGMA = 50e-6
 PAIR_TIMING_SIGMA_S = 0.005
 # Alignments are anchored on at most this many of the strongest claps of each stream
@@ -425,15 +427,15 @@ class ClockFit:
         return (np.asarray(imu_time, dtype=np.float64) - self.offset_s) / self.scale
 
 
-def _fit_line(v: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+def _fit_line(v: np.ndarray, u: np.ndarray, expected_drift: float = 0.0) -> tuple[float, float]:
     """(offset, scale) of u = offset + scale v (v, u (P,)): least squares with the drift
-    prior, i.e. the minimum of sum(r^2) / PAIR_TIMING_SIGMA_S^2 + drift^2 /
-    DRIFT_PRIOR_SIGMA^2. One pair gives scale 1."""
+    prior, i.e. the minimum of sum(r^2) / PAIR_TIMING_SIGMA_S^2 + (drift - expected_drift)^2
+    / DRIFT_PRIOR_SIGMA^2 (drift = scale - 1). One pair gives scale 1 + expected_drift."""
     v_mean, u_mean = float(v.mean()), float(u.mean())
     w = v - v_mean
     data = float(w @ w) / PAIR_TIMING_SIGMA_S**2
     prior = 1.0 / DRIFT_PRIOR_SIGMA**2
-    drift = (float(w @ (u - u_mean - w)) / PAIR_TIMING_SIGMA_S**2) / (data + prior)
+    drift = (float(w @ (u - u_mean - w)) / PAIR_TIMING_SIGMA_S**2 + prior * expected_drift) / (data + prior)
     scale = 1.0 + drift
     return u_mean - scale * v_mean, scale
 
@@ -489,6 +491,7 @@ def fit_clock(
     imu_claps: list[Clap],
     max_offset_s: float | None = None,
     *,
+    drift_ms_per_hour: float = 0.0,
     video_source: str = "video audio",
     imu_source: str = "IMU hands",
 ) -> ClockFit:
@@ -501,8 +504,9 @@ def fit_clock(
     MATCH_TOL_S (wider far from the anchor until the drift is fitted) and refitting the
     line. The alignment that matches the most claps wins; spurious or missing claps in
     either stream only cost their own pair. One
-    matched pair gives ``scale = 1``; more give the least-squares line (with a weak
-    drift prior, see DRIFT_PRIOR_SIGMA). ``max_offset_s`` bounds ``|imu - video|`` at the
+    matched pair gives ``scale = 1 + drift_ms_per_hour / 3.6e6`` (the expected drift: one
+    pair cannot measure it); more give the least-squares line (with a weak prior about
+    ``drift_ms_per_hour``, see DRIFT_PRIOR_SIGMA). ``max_offset_s`` bounds ``|imu - video|`` at the
     anchor, to settle a recording with one clap in one stream and several in the other.
 
     Raises SyncError when a stream has no clap (its source is ``video_source`` or
@@ -567,7 +571,7 @@ def fit_clock(
 
     pairs, _, _ = min(best, key=lambda sol: _rms(v, u, sol))
     ii, jj = np.array(pairs).T
-    offset, scale = _fit_line(v[ii], u[jj])
+    offset, scale = _fit_line(v[ii], u[jj], drift_ms_per_hour / 3.6e6)
     residuals = u[jj] - (offset + scale * v[ii])
     return ClockFit(
         offset_s=float(offset),

@@ -82,7 +82,7 @@ def test_sync_then_imu_on_a_capture(capture):
     sync = json.loads((root / "work" / "sync.json").read_text())
     assert abs(sync["offset_s"] - OFFSET) < 1 / 30  # the target: one video frame
     assert abs(sync["offset_s"] - OFFSET) < 0.01  # in fact
-    assert len(sync["pairs"]) == 2 and abs(sync["scale"] - 1) < 1e-3
+    assert len(sync["pairs"]) == 2 and abs(sync["scale"] - 1) < 1e-3 and sync["drift_assumed"] is False
 
     result = run_hps("imu", str(root))
     assert result.returncode == 0, result.stderr
@@ -126,8 +126,15 @@ def test_manual_clap_overrides_detection(capture, tmp_path):
     )
     assert result.returncode == 0, result.stderr
     sync = json.loads(out.read_text())
-    assert sync["offset_s"] == pytest.approx(frame / IMU_RATE - (IMU_CLAPS[0] - OFFSET), abs=1e-9)
-    assert sync["manual"] == {"video_time": pytest.approx(IMU_CLAPS[0] - OFFSET), "imu_frame": frame}
+    video_time = IMU_CLAPS[0] - OFFSET
+    assert sync["offset_s"] == pytest.approx(frame / IMU_RATE - sync["scale"] * video_time, abs=1e-9)
+    assert sync["manual"] == {"video_time": pytest.approx(video_time), "imu_frame": frame}
+    # One clap pair: the expected drift (the paper's 87 ms/h), and the log says so.
+    assert sync["drift_assumed"] is True and sync["scale"] == pytest.approx(1 + 87.0 / 3.6e6, abs=1e-12)
+    assert "one clap pair" in result.stdout and "87 ms/h" in result.stdout
+    again = run_hps(*result.args[3:], "--set", "sync.drift_ms_per_hour=-20")
+    assert again.returncode == 0, again.stderr
+    assert json.loads(out.read_text())["drift_ms_per_hour"] == pytest.approx(-20.0)
 
 
 def test_stage_input_errors(tmp_path, capture):

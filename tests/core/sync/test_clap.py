@@ -176,6 +176,19 @@ def test_one_clap_each_gives_the_offset_and_no_drift():
     assert fit.video_time(fit.imu_time(3.0)) == pytest.approx(3.0)
 
 
+def test_one_clap_takes_the_expected_drift():
+    """A capture with one clap cannot measure the drift: with the expected 87 ms/h it ends
+    an hour within the drift's spread, not 87 ms off."""
+    true = 87.0
+    video_clap, offset = 2.0, 12.0
+    imu_clap = offset + video_clap * (1 + true / 3.6e6)
+    fit = fit_clock([Clap(video_clap, 30.0)], [Clap(imu_clap, 30.0)], drift_ms_per_hour=87.0)
+    assert fit.drift_ms_per_hour == pytest.approx(87.0) and fit.scale == pytest.approx(1 + 87.0 / 3.6e6)
+    hour = 3600.0
+    assert abs(fit.imu_time(hour) - (offset + hour * (1 + true / 3.6e6))) < 1e-4
+    assert abs(fit_clock([Clap(video_clap, 30.0)], [Clap(imu_clap, 30.0)]).imu_time(hour) - fit.imu_time(hour)) > 0.08
+
+
 def test_claps_close_together_do_not_invent_a_drift():
     # Three claps in 10 s with 2 ms of timing noise: a free line would read a drift of
     # hundreds of ms an hour into the noise; the drift prior keeps it near zero.
