@@ -171,6 +171,10 @@ class FitSection:
     lr_pose: float = 0.01  # Adam step size of the joint axis-angles (rad)
     lr_trans: float = 0.01  # Adam step size of the translation (m)
     seed: int = 0  # the random face samples and depths of the interpenetration term
+    # torch threads of the optimization (0: torch's default, every core). A window's tensors
+    # are small, so more threads mostly wait on each other, and far worse when another
+    # process holds a core (scripts/bench_fit_threads.py).
+    threads: int = 1
     # Algorithm 1 (supplementary): a frame pair whose camera and IMU speeds differ by more
     # than eta is inconsistent; the filter iterates until the camera's top speed is below eps.
     filter_eta: float = 2.0  # m/s: about 4 sigma of the speed noise of 1 cm localization noise at 30 fps

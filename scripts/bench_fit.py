@@ -95,7 +95,7 @@ def main(argv=None) -> int:
         ("foot skate <= 0.01 m per contact frame", mod("foot_skate_m"), mod("foot_skate_m") <= 0.01),
         ("penetration <= 0.01 m", mod("penetration_m"), mod("penetration_m") <= 0.01),
     ]
-    ms = step_time(prepare(args.root, args.preset, args.seeds[0], log), overrides)
+    ms = step_time(prepare(args.root, args.preset, args.seeds[0], log, args.realism), overrides)
     checks.append(("one Adam step, 100 frames <= 25 ms", ms, ms <= 25.0))
     print("\ntargets")
     for name, value, ok in checks:

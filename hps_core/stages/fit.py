@@ -31,6 +31,7 @@ thickness under that face (measured once in the rest pose), so that a point on a
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import filecmp
 import hashlib
@@ -300,13 +301,32 @@ def _seed(conf: FitSection, window: int) -> int:
     return int(np.random.SeedSequence([conf.seed, window]).generate_state(1)[0])
 
 
+@contextlib.contextmanager
+def torch_threads(threads: int):
+    """torch's intra-op threads set to ``threads`` (0: left as they are) for the block, then
+    restored. A window's tensors are small: on a 2-core machine with another process busy,
+    torch's default (every core) made a step 2.5 times slower than one thread."""
+    before = torch.get_num_threads()
+    if threads > 0:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def optimize_window(p: Problem, start: int, stop: int, window_index: int, prev: dict | None, progress=None) -> dict:
-    """Adam over frames [start, stop). Frame ``start`` is also the previous window's last
+    """Adam over frames [start, stop), on ``fit.threads`` torch threads. Frame ``start`` is also the previous window's last
     frame: ``prev`` holds that window's result there (``last_trans`` (3,), ``last_root``
     (3, 3)), which this window's first frame is tied to, and at the frame before it
     (``trans``, ``root``, ``contact_vertices`` (N, 3)), which the smoothness and sliding terms
     of frame ``start`` pair with. Returns the window's pose, trans and per-frame term values
     (numpy)."""
+    with torch_threads(p.conf.threads):
+        return _optimize_window(p, start, stop, window_index, prev, progress)
+
+
+def _optimize_window(p: Problem, start: int, stop: int, window_index: int, prev: dict | None, progress) -> dict:
     conf = p.conf
     sl = slice(start, stop)
     dtype = p.init_pose.dtype
@@ -584,7 +604,8 @@ def run_fit(
             {
                 "format": CHECKPOINT_FORMAT,
                 "algorithm": algorithm,
-                "fit": dataclasses.asdict(conf),
+                # Not the thread count: it changes the speed, not the result worth keeping.
+                "fit": {k: v for k, v in dataclasses.asdict(conf).items() if k != "threads"},
                 "body": dataclasses.asdict(config.body),
                 "imu": _file_digest(Path(imu_path)),
                 "localization": _file_digest(Path(localization_path)),
@@ -668,6 +689,7 @@ def run_fit(
         "fps": inputs.fps,
         "seconds": round(time.perf_counter() - t0, 2),
         "seconds_per_step": round(elapsed / max(1, fitted * conf.steps), 5) if fitted else None,
+        "threads": conf.threads or torch.get_num_threads(),
         "frames_localized": int(np.isfinite(inputs.loc_pos[:, 0]).sum()),
         "frames_valid": int(valid.sum()),
         "frames_rejected": int(filt["removed"].sum()),

@@ -34,6 +34,7 @@ def test_run_fits_both_algorithms_and_evaluates(fitted):
     assert json.loads(str(result["config"]))["steps"] == 40
     summary = json.loads((cap / "work" / "result.json").read_text())
     assert summary["frames"] == n and summary["windows"] == 4 and summary["algorithm"] == "modified"
+    assert summary["threads"] == 1  # fit.threads' default: one torch thread, whatever the machine
     main = np.load(cap / "work" / "fit" / "main" / "result.npz")
     assert not main["term_interpenetration"].any()  # the main algorithm has no such term
     filt = np.load(cap / "work" / "filter.npz")
@@ -144,3 +145,18 @@ def test_run_without_video_or_localization_and_demo_into_a_foreign_folder_exit_2
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
     result = run_hps("demo", "--out", str(tiny_capture), "--seed", "0")
     assert result.returncode == 2 and "tiny capture with seed 1" in result.stderr
+
+
+def test_the_fit_sets_its_threads_and_gives_them_back():
+    import torch
+
+    from hps_core.stages.fit import torch_threads
+
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    with torch_threads(0):  # 0: torch's own choice, untouched
+        assert torch.get_num_threads() == before
+    with pytest.raises(RuntimeError), torch_threads(1):
+        raise RuntimeError("a failed window")
+    assert torch.get_num_threads() == before
