@@ -305,7 +305,7 @@ def _seed(conf: FitSection, window: int) -> int:
 def torch_threads(threads: int):
     """torch's intra-op threads set to ``threads`` (0: left as they are) for the block, then
     restored. A window's tensors are small: on a 2-core machine with another process busy,
-    torch's default (every core) made a step 2.5 times slower than one thread."""
+    torch's default (every core) made a step about 3 times slower than one thread."""
     before = torch.get_num_threads()
     if threads > 0:
         torch.set_num_threads(threads)
@@ -316,12 +316,12 @@ def torch_threads(threads: int):
 
 
 def optimize_window(p: Problem, start: int, stop: int, window_index: int, prev: dict | None, progress=None) -> dict:
-    """Adam over frames [start, stop), on ``fit.threads`` torch threads. Frame ``start`` is also the previous window's last
-    frame: ``prev`` holds that window's result there (``last_trans`` (3,), ``last_root``
-    (3, 3)), which this window's first frame is tied to, and at the frame before it
-    (``trans``, ``root``, ``contact_vertices`` (N, 3)), which the smoothness and sliding terms
-    of frame ``start`` pair with. Returns the window's pose, trans and per-frame term values
-    (numpy)."""
+    """Adam over frames [start, stop), on ``fit.threads`` torch threads. Frame ``start`` is
+    also the previous window's last frame: ``prev`` holds that window's result there
+    (``last_trans`` (3,), ``last_root`` (3, 3)), which this window's first frame is tied to,
+    and at the frame before it (``trans``, ``root``, ``contact_vertices`` (N, 3)), which the
+    smoothness and sliding terms of frame ``start`` pair with. Returns the window's pose,
+    trans and per-frame term values (numpy)."""
     with torch_threads(p.conf.threads):
         return _optimize_window(p, start, stop, window_index, prev, progress)
 
