@@ -321,11 +321,11 @@ def _write_headcam(
     seeds: dict,
     log,
     claps_s,
-    hard: HeadcamPlan | None = None,
+    plan: HeadcamPlan | None = None,
 ) -> None:
     """Step **headcam**: render the forehead camera's views of the mesh with ``renderer``,
     distort them through the lens and encode them with the claps in the audio
-    (``sensors/headcam.mp4``); a hard capture's frames are blurred and exposed as ``hard`` plans."""
+    (``sensors/headcam.mp4``); a hard capture's frames are blurred and exposed as ``plan`` says."""
     pinhole = covering_pinhole(camera, oversample=p.render_oversample)
     maps = distortion_maps(camera, pinhole)
     views = renderer.pinhole_views(
@@ -334,11 +334,11 @@ def _write_headcam(
     seconds = len(cam_poses) / float(p.fps)
     audio = clap_sound(AUDIO_RATE, seconds, claps_s, np.random.default_rng(seeds["audio"]))
     with Progress("synth headcam", total=len(cam_poses), unit="frame", log=log) as bar:
-        if hard is None:
+        if plan is None:
             write_video(out / "sensors" / "headcam.mp4", _distorted_frames(views, maps, bar), p.fps, audio, AUDIO_RATE)
         else:
-            frames = hard.frames(views, maps, pinhole, seeds["realism"], bar)
-            write_video(out / "sensors" / "headcam.mp4", frames, p.fps, audio, AUDIO_RATE, crf=hard.effects.crf)
+            frames = plan.frames(views, maps, pinhole, seeds["realism"], bar)
+            write_video(out / "sensors" / "headcam.mp4", frames, p.fps, audio, AUDIO_RATE, crf=plan.effects.crf)
 
 
 def _write_calibration(out: Path, camera, photos: int, seed: int) -> None:
@@ -435,7 +435,7 @@ def view_finish_shares(surfaces: dict, camera, cam_to_world: np.ndarray, grid: t
 def _write_realism(
     out: Path,
     hard: _HardWorld,
-    frames: HeadcamPlan,
+    plan: HeadcamPlan,
     layout: SceneLayout,
     views: dict,
     imu_report: dict,
@@ -457,8 +457,8 @@ def _write_realism(
             "identical_seats": len(layout.seats),
         },
         "headcam": {
-            **frames.report(),
-            "frames": len(frames.room),
+            **plan.report(),
+            "frames": len(plan.room),
             "video": p.video is not None,
             "view_share": {name: digits(v) for name, v in views.items()},
         },
@@ -574,10 +574,10 @@ def synthesize(
     camera = gopro_like(*(p.video or (640, 360)))
     cam_poses = headcam_poses(model, motion.pose, motion.trans)
     claps = (CLAP_VIDEO_S,) if hard is None else hard.coverage.claps_s
-    frames = None if hard is None else HeadcamPlan.plan(hard.headcam, layout, camera, cam_poses, float(p.fps))
+    plan = None if hard is None else HeadcamPlan.plan(hard.headcam, layout, camera, cam_poses, float(p.fps))
     step("headcam")
     if p.video is not None and render:
-        _write_headcam(out, glb, camera, cam_poses, p, renderer, seeds, log, claps, frames)
+        _write_headcam(out, glb, camera, cam_poses, p, renderer, seeds, log, claps, plan)
     done("headcam")
 
     step("calibration")
@@ -590,7 +590,7 @@ def synthesize(
     if hard is not None:
         with np.load(out / "gt" / "surfaces.npz") as surfaces:
             views = view_finish_shares(dict(surfaces), camera, cam_poses)
-        _write_realism(out, hard, frames, layout, views, imu_report, clock, p, scene_summary)
+        _write_realism(out, hard, plan, layout, views, imu_report, clock, p, scene_summary)
     _write_capture_files(out, preset, seed, seeds, fps, model.name, p, headcam=bool(p.video and render))
     done("gt")
 

@@ -37,6 +37,7 @@ from scipy.spatial.transform import Rotation
 
 from hps_core.atomic import write_atomic
 from hps_core.outputs import pose_from_json, pose_to_json
+from hps_core.synth.runs import true_runs
 
 
 @dataclass(frozen=True)
@@ -157,12 +158,6 @@ def simulate_localization(
     return loc, report
 
 
-def _as_runs(mask: np.ndarray) -> list[list[int]]:
-    """[[first, last + 1], ...] of the runs of True in ``mask``."""
-    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return [[int(a), int(b)] for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))]
-
-
 def _yaw(deg: float) -> np.ndarray:
     return Rotation.from_euler("z", deg, degrees=True).as_matrix()
 
@@ -229,10 +224,10 @@ def _harden(out, truth, missing, wrong, errors: LocalizationErrors, fps: float, 
         burst[frames] = True
         bursts.append({"frames": [start, start + length], "place": place})
     # The texture-poor zone, in short runs of one kind each.
-    zone = np.zeros(n, bool) if blank_share is None else (np.asarray(blank_share) >= errors.zone_min_blank)
-    zone &= ~missing & ~burst & ~wrong
+    in_zone = np.zeros(n, bool) if blank_share is None else (np.asarray(blank_share) >= errors.zone_min_blank)
+    zone = in_zone & ~missing & ~burst & ~wrong
     zone_kind = np.zeros(n, np.int8)  # 0 fine, 1 off by 0.25-1 m, 2 off by more than 1 m
-    for a, b in _as_runs(zone):
+    for a, b in true_runs(zone):
         for s0 in range(a, b, 5):
             u = rng.uniform()
             kind = 2 if u < errors.zone_rates[1] else (1 if u < errors.zone_rates[0] else 0)
@@ -267,9 +262,9 @@ def _harden(out, truth, missing, wrong, errors: LocalizationErrors, fps: float, 
         "bursts": bursts,
         "burst_frames": int(burst.sum()),
         "outlier_frames": int(wrong.sum()),
-        "missing_runs": _as_runs(missing),
+        "missing_runs": [list(r) for r in true_runs(missing)],
         "zone": {
-            "frames": int((np.zeros(n, bool) if blank_share is None else np.asarray(blank_share) >= 0.5).sum()),
+            "frames": int(in_zone.sum()),
             "localized": int(zone_loc.sum()),
             "over_25cm": share(zone_loc, 0.25),
             "over_1m": share(zone_loc, 1.0),

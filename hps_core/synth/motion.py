@@ -46,6 +46,7 @@ from hps_core.errors import InputError
 from hps_core.imu.contacts import detect_foot_contacts, posed_vertices
 from hps_core.imu.resample import resample_motion, slerp
 from hps_core.synth.demo_scene import seated_pose
+from hps_core.synth.runs import true_runs
 from hps_core.synth.walk_clip import load_walk
 
 FOOT_SETS = VERTEX_SET_NAMES[:4]
@@ -521,7 +522,7 @@ class _Builder:
         slope = np.abs(np.gradient(floor_smooth, s))
         climb = np.clip(np.interp(sq, s, slope) / 0.35, 0.0, 1.0)
         for side in (0, 1):
-            for a, e in _runs(~(gc[:, 2 * side] | gc[:, 2 * side + 1])):
+            for a, e in true_runs(~(gc[:, 2 * side] | gc[:, 2 * side + 1])):
                 lift = climb[a:e] * np.sin(np.pi * (np.arange(e - a) + 0.5) / (e - a)) ** 2
                 name = ("left", "right")[side]
                 pose_w[a:e, J[f"{name}_hip"], 0] -= 0.55 * lift
@@ -614,11 +615,6 @@ class _Builder:
 # --------------------------------------------------------------------------- contact locking
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
-
-
 def _stair_snap(layout, xy_centre: np.ndarray, half_length: float) -> float:
     """Shift (m, along the stair) that moves a foot centred at ``xy_centre`` off any riser
     edge onto one tread; 0 off the stairs. Returns a 2-vector as the shift."""
@@ -666,10 +662,10 @@ def _anchors(model, layout, grid: _Grid, pose, trans, labels, seat_top: np.ndarr
     anchor = np.zeros((len(pose), 5, 3))
     for side in (0, 1):
         # One stance of a foot (heel or toe down) moves both its sets onto the same tread.
-        for a, e in _runs(labels[:, 2 * side] | labels[:, 2 * side + 1]):
+        for a, e in true_runs(labels[:, 2 * side] | labels[:, 2 * side + 1]):
             centre = foot_c[a:e, side, :2].mean(axis=0)
             shift = _stair_snap(layout, centre, foot_half[side])
-            spans = [(k, a + ra, a + re) for k in (2 * side, 2 * side + 1) for ra, re in _runs(labels[a:e, k])]
+            spans = [(k, a + ra, a + re) for k in (2 * side, 2 * side + 1) for ra, re in true_runs(labels[a:e, k])]
             xys = [cent[ra:re, k, :2].mean(axis=0) + shift for k, ra, re in spans]
             z = max(float(grid.floor(xy)) for xy in xys)
             for (k, ra, re), xy in zip(spans, xys):

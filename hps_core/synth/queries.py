@@ -21,7 +21,7 @@ from hps_core.geometry.pose_error import pose_errors
 from hps_core.outputs import log_file, pose_from_json, pose_to_json
 from hps_core.render.renderer import Renderer, find_renderer
 from hps_core.synth.headcam import covering_pinhole, distort, distortion_maps
-from hps_core.synth.realism import HeadcamPlan, jpeg_quality
+from hps_core.synth.realism import HeadcamPlan, MotionBlur, jpeg_quality
 
 
 def write_queries(
@@ -50,13 +50,15 @@ def write_queries(
         log_path=log_file(capture, "synth_blender"),
     )
     rng = np.random.default_rng([len(keys), 5])
+    if hard is not None:
+        plan, frames = hard
+        blur = MotionBlur(plan.cam_to_world, plan.fps, pinhole.K)
+        quality = jpeg_quality(plan.effects.crf)
     for i, (key, view) in enumerate(zip(keys, views)):
         if hard is None:
             image = distort(view, maps)
         else:
-            plan, frames = hard
-            image = plan.degrade(view, frames[i], maps, pinhole.K, rng)
-            quality = jpeg_quality(plan.effects.crf)
+            image = plan.degrade(view, frames[i], maps, pinhole.K, rng, blur)
             image = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_COLOR)
         ok, png = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         write_atomic(out / "images" / f"{key}.png", png.tobytes())

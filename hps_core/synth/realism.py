@@ -33,6 +33,7 @@ to ``gt/realism.json``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import asdict, dataclass
 
 import cv2
@@ -211,11 +212,15 @@ class MotionBlur:
         return (acc / n).round().astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=4)
 def vignette_field(width: int, height: int, strength: float) -> np.ndarray:
-    """(H, W) brightness falloff: 1 at the centre, ``1 - strength`` at the corners (cos^4-like)."""
+    """(H, W) brightness falloff: 1 at the centre, ``1 - strength`` at the corners (cos^4-like).
+    The same for every frame of a capture, so it is made once (and is read-only)."""
     y, x = np.mgrid[0:height, 0:width].astype(np.float32)
     r2 = ((x - (width - 1) / 2) ** 2 + (y - (height - 1) / 2) ** 2) / (((width - 1) / 2) ** 2 + ((height - 1) / 2) ** 2)
-    return (1.0 - strength * r2).astype(np.float32)
+    field = (1.0 - strength * r2).astype(np.float32)
+    field.flags.writeable = False
+    return field
 
 
 def expose(

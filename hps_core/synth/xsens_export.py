@@ -41,7 +41,7 @@ their random numbers from a second generator, ``default_rng([seed, 1])``:
   and now and then a segment's orientation written as the zero quaternion;
 - path drift: dead reckoning's error that grows with the distance walked, whichever way
   (each step adds ``path_drift`` of its length along a slowly turning direction; its own
-  generator, ``default_rng([seed, 2])``). A scale error alone stays within a few percent
+  generator, ``default_rng([seed, 4])``). A scale error alone stays within a few percent
   of the room's size however far the subject walks; real suits drift on.
 
 Every channel a full MVN export carries is written, derived from the same motion:
@@ -73,6 +73,7 @@ from hps_core.body.tpose import limb_pose, tpose_directions, tpose_pose
 from hps_core.geometry.rotations import matrix_to_wxyz
 from hps_core.imu.retarget import XSENS_SEGMENTS, global_joint_rotations
 from hps_core.io.mvnx import STANDARD_JOINTS, MvnxPose, MvnxRecording
+from hps_core.synth.runs import true_runs
 
 SEGMENTS = (
     "Pelvis",
@@ -331,7 +332,8 @@ def export_xsens(
     horizontal = trans.copy()
     horizontal[:, 2] = trans[0, 2]
     drift += errors.scale_error * (horizontal - horizontal[0])
-    drift[:, :2] += _path_drift(horizontal[:, :2], rate, errors.path_drift, np.random.default_rng([seed, 2]))
+    # Its own generator: [seed, 2] and [seed, 3] are the sensors' mounting and the magnetic north.
+    drift[:, :2] += _path_drift(horizontal[:, :2], rate, errors.path_drift, np.random.default_rng([seed, 4]))
     joints = _joints(model, pose, trans + drift)
     positions = (heading @ to_suit @ (segment_positions(joints) - origin).transpose(0, 2, 1)).transpose(0, 2, 1)
 
@@ -632,13 +634,6 @@ def _zero_quaternions(keep: np.ndarray, errors: ImuErrors, rng: np.random.Genera
     return [(int(t), int(rng.integers(0, len(SEGMENTS)))) for t in frames]
 
 
-def _runs(mask: np.ndarray) -> list[list[int]]:
-    """[[first sample, length]] of the True runs of ``mask``."""
-    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return [[int(a), int(b - a)] for a, b in zip(starts, stops, strict=True)]
-
-
 def _slope(x: np.ndarray, y: np.ndarray, through_origin: bool = False) -> float:
     if len(x) < 2:
         return 0.0
@@ -702,7 +697,7 @@ def _measure(
         "wobble_amplitude_deg": 0.0 if wobble is None else float(np.abs(wobble).max()),
         "wobble_rms_deg": 0.0 if wobble is None else float(np.sqrt(np.mean(wobble**2))),
         "dropped_samples": int((~keep).sum()),
-        "dropped_bursts": _runs(~keep),
+        "dropped_bursts": [[a, b - a] for a, b in true_runs(~keep)],  # [first sample, length]
         "zero_quaternions": len(zeros),
         "zero_quaternion_frames": [[t, SEGMENTS[i]] for t, i in zeros],
         "time_jitter_std_ms": float(np.std(time_ms - kept_times)) if len(index) else 0.0,

@@ -17,9 +17,10 @@ takes minutes. What a capture lacks is made, what it has is reused:
    uses the true clock mapping and a simulated localization
    (:mod:`hps_core.synth.localization`; clean: 1 cm and 0.5° of noise, 10 % of frames
    missing in runs, 3 % wrong; hard, the default ``--realism``: centimetres of noise and a
-   drifting bias, blank-wall gaps, wrong bursts on false places and a texture-poor zone). ``hps imu``, then both algorithms fitted from scratch and timed, the
-   time of one Adam step on a 100-frame window, and ``hps evaluate``: the accuracy of
-   IMU-only, camera-only, HPS main and HPS modified.
+   drifting bias, blank-wall gaps, wrong bursts on false places and a texture-poor zone).
+   ``hps imu``, then both algorithms fitted from scratch and timed, the time of one Adam
+   step on a 100-frame window, and ``hps evaluate``: the accuracy of IMU-only, camera-only,
+   HPS main and HPS modified.
 5. **RGB-D**: ``hps gt register``, ``cloud`` and ``chamfer``: each camera's registration
    error against the true pose, the cloud extraction's speed, and the Chamfer distance
    between the ground-truth clouds and every method's body.
