@@ -175,13 +175,14 @@ class FitSection:
     # are small, so more threads mostly wait on each other, and far worse when another
     # process holds a core (scripts/bench_fit_threads.py).
     threads: int = 1
-    # Algorithm 1 (supplementary): a frame pair whose camera and IMU speeds differ by more
-    # than eta is inconsistent; the filter iterates until the camera's top speed is below eps.
-    filter_eta: float = 2.0  # m/s: about 4 sigma of the speed noise of 1 cm localization noise at 30 fps
+    # Algorithm 1 (supplementary), on the filled track: a frame pair where the camera is
+    # faster than eta times the IMU, or than eps, each plus 5 sigma of the speed noise that the
+    # localization noise measured from the data gives, loses its kept frame, until none is.
+    filter_eta: float = 1.5  # ratio
     filter_eps: float = 4.0  # m/s
-    # The longest run of wrong localizations the filter rejects in one piece. 1 s missed the
-    # demo's 2 s of frames snapped onto the wrong wall at the top of its stairs.
-    filter_max_run_s: float = 2.0
+    # A run of localizations that steps away from the IMU's track and back is rejected when
+    # shorter than this: wrong snaps onto a repeated structure last seconds.
+    filter_max_run_s: float = 10.0
     mount_segment_s: float = 5.0  # the camera mount is fitted with a free IMU alignment per segment this long
     # Energy weights.
     w_self: float = 1.0

@@ -62,7 +62,7 @@ def main(argv=None) -> int:
 
     overrides = list(args.overrides) + ([f"fit.steps={args.steps}"] if args.steps else [])
     log = lambda *a: print(*a, flush=True)  # noqa: E731
-    rows, fit_seconds = [], {"main": [], "modified": []}
+    rows, reports, fit_seconds = [], [], {"main": [], "modified": []}
     for seed in args.seeds:
         cap = prepare(args.root, args.preset, seed, log, args.realism)
         clear_fits(cap)
@@ -71,7 +71,9 @@ def main(argv=None) -> int:
             fit.run_capture(Capture.open(cap, overrides), algorithm=algorithm, log=lambda *_: None)
             fit_seconds[algorithm].append(time.perf_counter() - t0)
         metrics = evaluate.run_capture(Capture.open(cap, overrides), log=lambda *_: None)
-        m = json.loads(Path(metrics).read_text())["methods"]
+        report = json.loads(Path(metrics).read_text())
+        reports.append(report)
+        m = report["methods"]
         rows.append(m)
         log(f"seed {seed}: " + ", ".join(f"{k} root {m[k]['root_error_m']:.3f} m" for k in METHODS))
 
@@ -95,6 +97,16 @@ def main(argv=None) -> int:
         ("foot skate <= 0.01 m per contact frame", mod("foot_skate_m"), mod("foot_skate_m") <= 0.01),
         ("penetration <= 0.01 m", mod("penetration_m"), mod("penetration_m") <= 0.01),
     ]
+    filters = [r["filter"] for r in reports if r.get("filter")]
+    if filters:
+        caught = [f["wrong_removed_share"] for f in filters if f["wrong_removed_share"] is not None]
+        rejected = [f["good_rejected_share"] for f in filters if f["good_rejected_share"] is not None]
+        if caught:
+            c = sum(caught) / len(caught)
+            checks.append(("filter removes >= 95 % of the wrong frames", c, c >= 0.95))
+        if rejected:
+            g = sum(rejected) / len(rejected)
+            checks.append(("filter rejects <= 5 % of the good frames", g, g <= 0.05))
     ms = step_time(prepare(args.root, args.preset, args.seeds[0], log, args.realism), overrides)
     checks.append(("one Adam step, 100 frames <= 25 ms", ms, ms <= 25.0))
     print("\ntargets")

@@ -1,11 +1,33 @@
 """Algorithm 1 of the HPS supplementary: reject wrong camera localizations by comparing
-the camera's speed with the IMU's, and fill the holes with the IMU's own motion.
+the camera's motion with the IMU's, and fill the holes with the IMU's own motion.
 
-The IMU's world has an unknown heading and origin, so the two trajectories are compared
-through speeds, which no rotation or translation changes. The IMU's relative motion over
-a fraction of a second is accurate to centimetres (its drift is a few percent of the
-distance, plus about 1 deg/min of heading), while a wrong localization jumps by decimetres
-to metres: a jump shows up as a pair of consecutive frames whose speeds disagree.
+The IMU's world has an unknown heading and origin, and its heading drifts, so the two
+trajectories are compared through their motion: the IMU's steps, turned by the local yaw
+between the two, are integrated into a track whose *residual* against the localizations,
+``r = cam - turned IMU``, is the sum of the localization's noise (white, centimetres), slow
+terms (the localizer's bias, the suit's drift of a few per cent of the distance walked) and
+the localizer's mistakes, which are abrupt: a lone wrong frame, or a run of seconds snapped
+onto a repeated structure, whose residual steps away and back.
+
+The filter works in two stages:
+
+1. **Runs** (beyond the paper, which finds only jumps between consecutive frames). The noise
+   is measured from the data (the spread of the residual's frame-to-frame steps). A frame
+   whose residual leaves its neighbours' median is a lone outlier. The residual's means
+   over half a second on either side of each frame pair show its steps; the steps cut the
+   localized frames into segments, and the segments kept are the longest chain whose
+   consecutive links agree, within the noise and the drift that the IMU may gather across
+   the link (a gap, or the frames skipped). A link that disagrees costs ``max_run_s`` of
+   frames, so a run shorter than that which steps away and back goes, while a real
+   disagreement between long stretches (a suit that jumped) keeps both and is reported. The
+   whole stage runs twice, the second time with the yaw read from the first's kept frames
+   only, since a wrong run's own turn would bend the yaw around it.
+2. **Algorithm 1 as the supplementary states it.** The holes are filled from the IMU, the
+   speeds are computed on the filled track, and a pair of frames where the camera is faster
+   than ``eta`` times the IMU (plus the speed noise of the measured localization noise) or
+   faster than ``eps`` (plus the same noise) loses its kept frame; this repeats, refilling
+   each round, until the camera's top speed is within bounds. What stage 1 leaves the
+   paper's test to find is rare; what neither can resolve is reported, never dropped.
 
 Filling uses a yaw only (about +Z): both worlds have Z along gravity, and a full
 rotation would tilt the IMU's vertical.
@@ -13,21 +35,26 @@ rotation would tilt the IMU's vertical.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from hps_core.errors import InputError
 from hps_core.fusion.alignment import best_yaw, rot_z
 
-# Defaults, for head motion at 30 fps with ~2 cm (3-D RMS) of localization noise per frame.
-# The noise of one speed difference is about sqrt(2) * 1.15 cm * 30 fps = 0.5 m/s per axis, so
-# eta = 2 m/s sits 4 standard deviations out: a good frame is almost never rejected, while a
-# 0.5 m jump is 15 m/s at 30 fps. The head moves at up to ~2 m/s when walking briskly; eps =
-# 4 m/s leaves room for that plus the noise and rejects anything faster, even if the IMU agreed.
-ETA_M_S = 2.0
-EPS_M_S = 4.0
-GAP_BASE_S = 0.25  # the longest time base of a speed difference (see _pair_error)
+ETA = 1.5  # Algorithm 1's ratio: the camera may be this much faster than the IMU, plus the noise
+EPS_M_S = 4.0  # the camera's top speed, plus the speed noise of the measured localization noise
+SIGMAS = 5.0  # thresholds in standard deviations of the measured noise (3-D: P(chi_3 > 5) ~ 1e-5)
+NOISE_FLOOR_M = 0.003  # the least localization noise assumed per axis
+MEDIAN_HALF = 7  # a lone outlier leaves the median of the 2 * 7 + 1 localized frames around it
+STEP_WINDOW_S = 0.5  # the residual's means that show a step
+YAW_WINDOW_S = 5.0  # the local yaw between the IMU and the camera
+YAW_BASE_S = 0.5  # ... read from displacements over this long, well above the noise
+SLOPE_WINDOW_S = 4.0  # the residual's slow trend
+LOOKBACK_S = 20.0  # links between segments further apart than this are not checked
+# What the IMU's track may drift across a link, on top of the noise: the suit's translation
+# drift (1-4 % of the distance walked) and the yaw's error, and the localizer's bias changing.
+DRIFT_M, DRIFT_SHARE, DRIFT_M_S = 0.03, 0.06, 0.01
 
 
 @dataclass
@@ -39,193 +66,286 @@ class FilterResult:
             kept, the IMU's motion integrated from a kept neighbour elsewhere.
         invalid: (T,) bool, True where the frame was not localized or was rejected.
         removed: (T,) bool, True where a localization was rejected (a subset of ``invalid``).
-        iterations: rounds of rejection until every pair agreed.
+        iterations: rounds of Algorithm 1's speed test (stage 2) until every pair agreed.
+        stats: what was measured and done: ``sigma_m`` (per-axis noise), ``outliers`` (lone
+            frames), ``runs`` (rejected segments, ``[first, last + 1]`` frames), ``speed_rejected``
+            (stage 2), ``unresolved`` (kept links that disagree, and pairs stage 2 could not
+            fix: ``{"frame", "kind", "size_m"|"speed_m_s"}``), ``capped`` (stage 2 hit its cap).
     """
 
     t_f: np.ndarray
     invalid: np.ndarray
     removed: np.ndarray
     iterations: int
+    stats: dict = field(default_factory=dict)
 
 
-def _pair_error(
-    cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, lo: np.ndarray, hi: np.ndarray, fps: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """|speed_cam - speed_imu| and speed_cam (m/s) between kept frames ``lo`` and ``hi``
-    (indices into the kept-frame arrays, any shape; lo == hi gives zeros).
-
-    Across a gap the difference of the two displacements is divided by at most
-    GAP_BASE_S instead of the whole gap: a wrong localization after a gap of seconds is as
-    wrong as one after a frame, and averaged over the gap it would pass. The IMU's drift
-    over a few seconds (a few percent of the distance walked) stays well below eta so."""
-    gap = np.maximum(frames[hi] - frames[lo], 1)
-    dt = gap / fps
-    d_cam, d_imu = cam[hi] - cam[lo], imu[hi] - imu[lo]
-    dist_cam = np.linalg.norm(d_cam, axis=-1)
-    # Consecutive frames: the speeds, as in the paper. Across a gap the displacements
-    # themselves (``imu`` comes turned by the recording's yaw), since over seconds a wrong
-    # place can lie at the right distance.
-    diff = np.where(gap > 1, np.linalg.norm(d_cam - d_imu, axis=-1), np.abs(dist_cam - np.linalg.norm(d_imu, axis=-1)))
-    base = np.minimum(dt, max(GAP_BASE_S, 1.0 / fps))
-    return diff / base, dist_cam / dt
-
-
-def _turned_imu(
-    cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float, eta: float, window_s: float = 2.0
-) -> np.ndarray:
-    """(T, 3) the IMU track with each step turned by the local yaw between the IMU and the
-    camera, for comparing displacements across gaps (see :func:`_pair_error`). The yaw of
-    step k is that of the sum, over the consecutive localized frames within ``window_s``
-    whose speeds agree, of the camera steps against the IMU steps (2-D, as complex numbers),
-    so that a drifting IMU heading is followed; where no such frames are near, the yaw of
-    the whole recording."""
+def _yaw_sums(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float) -> np.ndarray:
+    """(T - 1,) complex: for each IMU step, the sum over the displacements between frames of
+    ``frames`` about YAW_BASE_S apart within YAW_WINDOW_S of it of the camera's against the
+    IMU's (2-D, as complex numbers, so that long displacements weigh most); its angle is the
+    local yaw from the IMU to the camera, 0 where no such displacement is near."""
     n = len(cam)
-    step_imu = np.diff(imu, axis=0)
-    adjacent = frames[:-1][np.diff(frames) == 1]
-    d_cam = cam[adjacent + 1] - cam[adjacent]
-    d_imu = step_imu[adjacent]
-    agree = np.abs(np.linalg.norm(d_cam, axis=1) - np.linalg.norm(d_imu, axis=1)) * fps < eta
-    z = np.zeros(max(n - 1, 0), complex)
-    z[adjacent[agree]] = np.conj(d_imu[agree, 0] + 1j * d_imu[agree, 1]) * (d_cam[agree, 0] + 1j * d_cam[agree, 1])
-    total = z.sum()
-    w = max(1, int(round(window_s * fps)))
+    z = np.zeros(n, complex)
+    base = max(1, int(round(YAW_BASE_S * fps)))
+    if len(frames) >= 2:
+        # Each frame with the first frame of ``frames`` at least ``base`` frames later (within 2 base).
+        j = np.searchsorted(frames, frames + base)
+        ok = j < len(frames)
+        a, b = frames[ok], frames[j[ok]]
+        ok = b - a <= 2 * base
+        a, b = a[ok], b[ok]
+        d_cam, d_imu = cam[b] - cam[a], imu[b] - imu[a]
+        np.add.at(z, (a + b) // 2, np.conj(d_imu[:, 0] + 1j * d_imu[:, 1]) * (d_cam[:, 0] + 1j * d_cam[:, 1]))
+    w = max(1, int(round(YAW_WINDOW_S * fps / 2)))
     c = np.concatenate([[0], np.cumsum(z)])
     k = np.arange(n - 1)
-    local = c[np.minimum(k + w + 1, n - 1)] - c[np.maximum(k - w, 0)]
-    local = np.where(np.abs(local) > 0, local, total)
-    turned = np.einsum("nij,nj->ni", rot_z(np.angle(local)), step_imu)
+    return c[np.minimum(k + w + 1, n)] - c[np.maximum(k - w, 0)]
+
+
+def _turned_imu(cam: np.ndarray, imu: np.ndarray, trusted: np.ndarray, fps: float) -> np.ndarray:
+    """(T, 3) the IMU track with each step turned by the local yaw between the IMU and the
+    camera (:func:`_yaw_sums`) read from the ``trusted`` frames; where none is near, the yaw
+    interpolated between the nearest steps that have one (the heading drifts slowly; the
+    localizations there may be a wrong run, whose own turn would bend the track)."""
+    if len(cam) < 2:
+        return imu.copy()
+    local = _yaw_sums(cam, imu, trusted, fps)
+    has = np.abs(local) > 0
+    k = np.arange(len(local))
+    yaw = np.interp(k, k[has], np.unwrap(np.angle(local[has]))) if has.any() else np.zeros(len(local))
+    turned = np.einsum("nij,nj->ni", rot_z(yaw), np.diff(imu, axis=0))
     return np.concatenate([imu[:1], imu[:1] + np.cumsum(turned, axis=0)])
 
 
-def _agrees(bad: np.ndarray, pair: np.ndarray) -> np.ndarray:
-    """Whether each pair index (any shape) is a consistent pair, or no pair at all."""
-    return (pair < 0) | (pair > len(bad) - 1) | ~bad[np.clip(pair, 0, len(bad) - 1)]
+def _noise(r: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """(3,) per-axis localization noise: the robust spread (MAD) of the residual's steps
+    between consecutive localized frames, over sqrt(2); at least NOISE_FLOOR_M."""
+    adjacent = np.diff(frames) == 1
+    if adjacent.sum() < 10:
+        adjacent = np.ones(len(frames) - 1, bool)
+    d = np.diff(r, axis=0)[adjacent]
+    if len(d) == 0:
+        return np.full(3, NOISE_FLOOR_M)
+    mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
+    return np.maximum(1.4826 * mad / np.sqrt(2.0), NOISE_FLOOR_M)
 
 
-def _reject_round(
-    cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float, eta: float, eps: float, max_run: int
-) -> np.ndarray | None:
-    """One round of Algorithm 1 over the n kept frames: (n,) bool of frames to reject, or
-    None when every consecutive pair agrees.
+def _window_means(r: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(n, 3) means of ``r`` (n, 3) over its ``half`` rows before each row (exclusive) and
+    from it on (inclusive), and (n,) their row counts (truncated at the ends; the first row's
+    left mean is 0). Means, not medians: their difference peaks where a step is, where the
+    medians' is flat for half a window around it."""
+    n = len(r)
+    c = np.concatenate([np.zeros((1, 3)), np.cumsum(r, axis=0)])
+    idx = np.arange(n)
+    lo, hi = np.maximum(idx - half, 0), np.minimum(idx + half, n)
+    n_left, n_right = idx - lo, hi - idx
+    left = (c[idx] - c[lo]) / np.maximum(n_left, 1)[:, None]
+    right = (c[hi] - c[idx]) / n_right[:, None]
+    return left, right, n_left, n_right
 
-    Each inconsistent pair (p, q) is explained by a run of frames next to it whose removal
-    leaves a consistent pair (a "bridge") in its place: the last k frames up to p, or the first
-    k from q, k <= max_run. A run costs its length k when its bridge agrees, the pair at its
-    far edge disagrees too, and both frames of the bridge look right (their pairs outside the
-    bridge agree, or they have none). A lone wrong frame, whose two pairs both disagree, is
-    the k = 1 case; a burst of wrong frames goes whole, since only the bridge past its end
-    agrees. Weaker explanations pay a penalty on top of k:
 
-    - the run reaches the first or last kept frame, so no bridge can confirm it (at the
-      sequence ends one pair suffices): + max_run / 4;
-    - its far edge is a consistent pair, so the run cuts into frames that agree with their
-      neighbour: + max_run / 4. This still finds a wrong frame next to a gap, whose pair across
-      the gap is too long (too lax in m/s) to notice it, from its other pair; and a pair that
-      only noise pushed over eta loses one frame;
-    - a frame of its bridge does not look right: + 1.5 (less than 2, so that in "wrong, good,
-      wrong" each wrong frame goes alone rather than the three together). The threshold is in
-      m/s, so a long bridge is lax, and without this a long run could end on the next wrong
-      frame and pass for a burst;
-    - nothing within reach agrees: the frame of the pair whose removal leaves the smaller
-      disagreement goes (a fallback, + 10 max_run, so that every round makes progress).
+def _slope(r: np.ndarray, f: np.ndarray, fps: float, base: int) -> np.ndarray:
+    """(m, 3) the local slope (m/s) of the residual ``r`` (m, 3) at frames ``f``: the median,
+    over the SLOPE_WINDOW_S around each frame, of its differences ``base`` rows apart (those
+    that span no long gap) over their time. A median: a step of a wrong run sits in few of them."""
+    m = len(r)
+    if m <= base:
+        return np.zeros((m, 3))
+    dt = (f[base:] - f[:-base]) / fps
+    d = (r[base:] - r[:-base]) / dt[:, None]
+    d[dt > 3 * base / fps] = np.nan
+    half = max(base, int(round(SLOPE_WINDOW_S * fps / 2)))
+    d = np.concatenate([np.full((base // 2, 3), np.nan), d, np.full((base - base // 2, 3), np.nan)])  # row t: centred
+    padded = np.concatenate([np.full((half, 3), np.nan), d, np.full((half, 3), np.nan)])
+    view = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0)[:m]
+    with np.errstate(all="ignore"):
+        import warnings  # noqa: PLC0415
 
-    Ties go to the bridge with the smaller error (< 0.5 added). Each pair takes its cheapest
-    run, and the round applies it unless a cheaper run of another pair already removes one of
-    the pair's frames: this is how the pairs inside a burst, which no short run explains, are
-    left to the burst's own run.
-    """
-    n = len(frames)
-    if n < 2:
-        return None
-    idx = np.arange(n - 1)
-    err, speed = _pair_error(cam, imu, frames, idx, idx + 1, fps)
-    bad = (err > eta) | (speed > eps)
-    if not bad.any():
-        return None
-    i = np.flatnonzero(bad)[:, None]  # (B, 1): pair i joins kept frames i and i + 1
-    k = np.arange(1, max_run + 1)[None, :]  # (1, K)
-    shape = (len(i), max_run)
-    # Left runs remove i-k+1 .. i and bridge i-k -> i+1; right runs remove i+1 .. i+k and bridge
-    # i -> i+k+1. "far" is the pair between the run and the bridge's far frame, "near" and
-    # "beyond" the pairs of the bridge's frames outside the bridge.
-    sides = (
-        dict(
-            lo=i - k,
-            hi=np.broadcast_to(i + 1, shape),
-            first=i - k + 1,
-            last=np.broadcast_to(i, shape),
-            exists=i - k + 1 >= 0,
-            far=i - k,
-            near=i + 1,
-            beyond=i - k - 1,
-        ),
-        dict(
-            lo=np.broadcast_to(i, shape),
-            hi=i + k + 1,
-            first=np.broadcast_to(i + 1, shape),
-            last=i + k,
-            exists=i + k <= n - 1,
-            far=i + k,
-            near=i - 1,
-            beyond=i + k + 1,
-        ),
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out = np.nanmedian(view, axis=2)
+    return np.nan_to_num(out)
+
+
+def _allowance(path: np.ndarray, fps: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(m) what the turned IMU track may drift between frames ``lo`` and ``hi`` (any shape):
+    DRIFT_M plus DRIFT_SHARE of the IMU's horizontal path between them plus DRIFT_M_S per second."""
+    return DRIFT_M + DRIFT_SHARE * (path[hi] - path[lo]) + DRIFT_M_S * (hi - lo) / fps
+
+
+def _excess(delta: np.ndarray, allow: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """The norm, in noise units ``scale`` (..., 3), of a residual difference ``delta`` (..., 3)
+    shrunk by ``allow`` (...) metres."""
+    size = np.linalg.norm(delta, axis=-1)
+    shrunk = delta * (np.maximum(size - allow, 0.0) / np.maximum(size, 1e-12))[..., None]
+    return np.linalg.norm(shrunk / scale, axis=-1)
+
+
+def _runs_stage(
+    cam: np.ndarray, imu: np.ndarray, localized: np.ndarray, trusted: np.ndarray, fps: float, max_run_s: float
+) -> tuple[np.ndarray, dict]:
+    """Stage 1 (see the module docstring) with the yaw read from the ``trusted`` frames:
+    (T,) bool of the frames kept, and what was found."""
+    n = len(cam)
+    frames = np.flatnonzero(localized)
+    turned = _turned_imu(cam, imu, np.flatnonzero(trusted), fps)
+    r = cam[frames] - turned[frames]
+    sigma = _noise(r, frames)
+    path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(imu[:, :2], axis=0), axis=1))])
+    # Lone outliers: off the median of the frames around them.
+    half = MEDIAN_HALF
+    padded = np.concatenate([np.full((half, 3), np.nan), r, np.full((half, 3), np.nan)])
+    around = np.nanmedian(np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0), axis=2)
+    lone = np.linalg.norm((r - around) / (sigma * np.sqrt(1.0 + 1.571 / (2 * half + 1))), axis=1) > SIGMAS
+    good = ~lone
+    f, rg = frames[good], r[good]
+    m = len(f)
+    if m == 0:
+        return np.zeros(n, bool), {"sigma_m": sigma, "outliers": int(lone.sum()), "runs": [], "unresolved": []}
+    # Steps of the residual: means on either side of each pair of consecutive frames.
+    w = max(2, int(round(STEP_WINDOW_S * fps)))
+    left, right, n_left, n_right = _window_means(rg, w)
+    scale = sigma * np.sqrt(1.0 / np.maximum(n_left, 1) + 1.0 / np.maximum(n_right, 1))[:, None]
+    # The residual's slow trend (the drift, and what the yaw misses times the speed) is taken out:
+    # its local slope times the time between the windows' middles. The drift allowed on top is
+    # that between the middles too, since a window may reach across a gap.
+    slope = _slope(rg, f, fps, w)
+    idx = np.arange(m)
+    mid_left, mid_right = f[np.maximum(idx - (n_left + 1) // 2, 0)], f[np.minimum(idx + n_right // 2, m - 1)]
+    c = np.concatenate([[0.0], np.cumsum(f / fps)])
+    t_left = (c[idx] - c[np.maximum(idx - w, 0)]) / np.maximum(n_left, 1)
+    t_right = (c[np.minimum(idx + w, m)] - c[idx]) / n_right
+    delta = right - left - slope * (t_right - t_left)[:, None]
+    z = np.zeros(m)
+    z[1:] = _excess(delta[1:], _allowance(path, fps, mid_left, mid_right)[1:], scale[1:])
+    # A step shows at its place and, weaker, up to a window around it: keep the local maxima.
+    zp = np.concatenate([np.zeros(w), z, np.zeros(w)])
+    local_max = z >= np.max(np.lib.stride_tricks.sliding_window_view(zp, 2 * w + 1), axis=1)
+    cuts = np.flatnonzero((z > SIGMAS) & local_max)
+    starts = np.concatenate([[0], cuts])
+    ends = np.concatenate([cuts, [m]])
+    s = len(starts)
+    # Each segment's residual at its two ends: medians of up to w frames.
+    head = np.array([np.median(rg[a : min(b, a + w)], axis=0) for a, b in zip(starts, ends)])
+    tail = np.array([np.median(rg[max(a, b - w) : b], axis=0) for a, b in zip(starts, ends)])
+    count = ends - starts
+    n_head, n_tail = np.minimum(count, w), np.minimum(count, w)
+    # Each segment's own trend at its ends, from its own frames only (a wrong run next to it turns).
+    reach = int(round(SLOPE_WINDOW_S * fps))
+    slope_head = np.array(
+        [_slope(rg[a : min(b, a + reach)], f[a : min(b, a + reach)], fps, w).mean(0) for a, b in zip(starts, ends)]
     )
-    costs, firsts, lasts = [], [], []
-    for side in sides:
-        exists = side["exists"]
-        end = exists & ((side["lo"] < 0) | (side["hi"] > n - 1))
-        real = exists & ~end
-        e, s = _pair_error(cam, imu, frames, np.clip(side["lo"], 0, n - 1), np.clip(side["hi"], 0, n - 1), fps)
-        consistent = real & (e <= eta) & (s <= eps)
-        cutting = consistent & _agrees(bad, side["far"])
-        untrusted = ~(_agrees(bad, side["near"]) & (end | _agrees(bad, side["beyond"])))
-        cost = (
-            k + np.where(end, 0.5, 0.5 * np.minimum(e / eta, 1.0)) + 0.25 * max_run * (end | cutting) + 1.5 * untrusted
-        )
-        fallback = real & ~consistent & (k == 1)
-        cost = np.where(consistent | end, cost, np.where(fallback, 10.0 * max_run + np.minimum(e / eta, 1e3), np.inf))
-        costs.append(cost)
-        firsts.append(np.broadcast_to(side["first"], shape))
-        lasts.append(np.broadcast_to(side["last"], shape))
-    cost = np.concatenate(costs, axis=1)
-    # Every pair has a finite candidate: its frame p is either the first kept frame (an end
-    # run) or has a neighbour to bridge from (a consistent or a fallback run).
-    rows, best = np.arange(len(i)), np.argmin(cost, axis=1)
-    cost = cost[rows, best]
-    first = np.concatenate(firsts, axis=1)[rows, best]
-    last = np.concatenate(lasts, axis=1)[rows, best]
-    # A pair that a cheaper run already explains (the run removes one of its frames) keeps
-    # its own run back: inside a burst, no short run explains a pair, and the long one it
-    # would take instead could reach into good frames. A run reaches at most max_run frames
-    # from its pair, so only the nearest 2 max_run + 2 inconsistent pairs on each side can
-    # cover a pair.
-    reach = min(len(i) - 1, 2 * max_run + 2)
-    other = rows[:, None] + np.arange(-reach, reach + 1)[None, :]
-    inside = (other >= 0) & (other < len(i))
-    other = np.clip(other, 0, len(i) - 1)
-    pair = i  # (B, 1)
-    covered = inside & (first[other] <= pair + 1) & (last[other] >= pair) & (cost[other] < cost[:, None])
-    apply = ~covered.any(axis=1)
-    first, last = first[apply], last[apply]
-    marks = np.zeros(n + 1, dtype=np.int64)
-    np.add.at(marks, first, 1)
-    np.add.at(marks, last + 1, -1)
-    return np.cumsum(marks)[:n] > 0
+    slope_tail = np.array(
+        [_slope(rg[max(a, b - reach) : b], f[max(a, b - reach) : b], fps, w).mean(0) for a, b in zip(starts, ends)]
+    )
+    penalty = max_run_s * fps
+    # The longest chain of segments, a disagreeing link costing `penalty` frames.
+    best = np.zeros(s)
+    prev = np.full(s, -1)
+    paid = np.zeros(s, bool)
+    for k in range(s):
+        best[k] = count[k]
+        lo = np.arange(k)
+        near = f[ends[lo] - 1] >= f[starts[k]] - LOOKBACK_S * fps
+        if k == 0:
+            continue
+        sc = sigma * 1.2533 * np.sqrt(1.0 / n_tail[lo] + 1.0 / n_head[k])[:, None]
+        span = (f[starts[k]] - f[ends[lo] - 1])[:, None] / fps
+        trend = 0.5 * (slope_tail[lo] + slope_head[k]) * span
+        ex = _excess(head[k] - tail[lo] - trend, _allowance(path, fps, f[ends[lo] - 1], np.full(k, f[starts[k]])), sc)
+        disagree = near & (ex > SIGMAS)
+        value = best[lo] - penalty * disagree
+        j = int(np.argmax(value))
+        if value[j] > 0:
+            best[k], prev[k], paid[k] = count[k] + value[j], j, disagree[j]
+    chain = []
+    k = int(np.argmax(best))
+    while k >= 0:
+        chain.append(k)
+        k = prev[k]
+    on = np.zeros(s, bool)
+    on[chain] = True
+    keep_good = np.repeat(on, count)
+    kept = np.zeros(n, bool)
+    kept[f[keep_good]] = True
+    runs = [[int(f[a]), int(f[b - 1]) + 1] for a, b, o in zip(starts, ends, on) if not o]
+    unresolved = [
+        {
+            "frame": int(f[starts[k]]),
+            "kind": "disagreeing link kept",
+            "size_m": round(float(np.linalg.norm(head[k] - tail[prev[k]])), 3),
+        }
+        for k in chain
+        if paid[k]
+    ]
+    return kept, {"sigma_m": sigma, "outliers": int(lone.sum()), "runs": runs, "unresolved": unresolved}
+
+
+def _fill(
+    cam_pos: np.ndarray, imu_pos: np.ndarray, kept: np.ndarray, min_baseline_m: float, close_gaps: bool
+) -> np.ndarray:
+    """(T, 3) the kept localizations, every hole bridged by the IMU (see :func:`filter_localization`)."""
+    n_frames = len(cam_pos)
+    frames = np.flatnonzero(kept)
+    t_f = np.where(kept[:, None], cam_pos, np.nan)
+    invalid = ~kept
+    if not invalid.any():
+        return t_f
+    disp_cam, disp_imu = np.diff(cam_pos[frames], axis=0), np.diff(imu_pos[frames], axis=0)
+    global_yaw = best_yaw(disp_imu, disp_cam)
+    starts = np.flatnonzero(invalid & ~np.r_[False, invalid[:-1]])
+    ends = np.flatnonzero(invalid & ~np.r_[invalid[1:], False])
+    before, after = starts - 1, ends + 1
+    inner = (before >= 0) & (after < n_frames)
+    lo, hi = np.where(inner, before, 0), np.where(inner, after, 0)  # both kept where inner
+    d_cam, d_imu = (cam_pos[hi] - cam_pos[lo])[:, :2], (imu_pos[hi] - imu_pos[lo])[:, :2]
+    local_yaw = np.arctan2(d_cam[:, 1], d_cam[:, 0]) - np.arctan2(d_imu[:, 1], d_imu[:, 0])
+    long_enough = np.minimum(np.linalg.norm(d_cam, axis=1), np.linalg.norm(d_imu, axis=1)) >= min_baseline_m
+    yaw = np.where(inner & long_enough, local_yaw, global_yaw)
+    anchor = np.where(before >= 0, before, after)  # one kept neighbour at the sequence ends
+    block = np.cumsum(invalid & ~np.r_[False, invalid[:-1]]) - 1  # hole index of each frame
+    holes = np.flatnonzero(invalid)
+    hb = block[holes]
+    step = imu_pos[holes] - imu_pos[anchor[hb]]
+    t_f[holes] = cam_pos[anchor[hb]] + np.einsum("nij,nj->ni", rot_z(yaw[hb]), step)
+    if close_gaps:
+        # What the turned IMU track misses the far neighbour by, spread linearly over the hole.
+        miss = cam_pos[hi] - (cam_pos[lo] + np.einsum("nij,nj->ni", rot_z(yaw), imu_pos[hi] - imu_pos[lo]))
+        share = (holes - lo[hb]) / np.maximum(hi[hb] - lo[hb], 1)
+        t_f[holes] += np.where(inner[hb, None], share[:, None] * miss[hb], 0.0)
+    return t_f
+
+
+def _pair_limit(
+    limit: np.ndarray, kept: np.ndarray, v_imu: np.ndarray, eta: float, speed_noise: float, close_gaps: bool
+) -> np.ndarray:
+    """(T - 1,) stage 2's speed limit of each pair of the filled track. A pair with a filled
+    frame moves as the IMU does, so the IMU's own speed (times eta) is allowed there too.
+    Without ``close_gaps`` the pair where a hole's bridge meets the next kept frame carries
+    what the IMU drifted over the hole; it is not tested (inf), or the paper's test would eat
+    into the good frames after every hole, one per round."""
+    filled = ~kept
+    out = np.where(filled[:-1] | filled[1:], np.maximum(limit, eta * v_imu + speed_noise), limit)
+    if not close_gaps:
+        out = np.where(filled[:-1] & kept[1:], np.inf, out)
+    return out
 
 
 def filter_localization(
     cam_pos: np.ndarray,
     imu_pos: np.ndarray,
     fps: float,
-    eta: float = ETA_M_S,
+    eta: float = ETA,
     eps: float = EPS_M_S,
-    max_outlier_run_s: float = 1.0,
+    max_run_s: float = 10.0,
     min_baseline_m: float = 0.2,
     max_iterations: int = 100,
     close_gaps: bool = True,
 ) -> FilterResult:
     """Algorithm 1: the camera trajectory with wrong localizations removed and every hole
-    filled from the IMU.
+    filled from the IMU (see the module docstring for the two stages).
 
     Args:
         cam_pos: (T, 3) localized head-camera positions in the scene, NaN where a frame was
@@ -233,80 +353,95 @@ def filter_localization(
         imu_pos: (T, 3) the head-camera positions the IMU predicts, in the IMU's own world
             (finite at every frame).
         fps: frame rate.
-        eta: largest |speed_cam - speed_imu| (m/s) of a consistent pair of consecutive kept frames.
-        eps: largest camera speed (m/s) of a consistent pair.
-        max_outlier_run_s: the longest run of wrong localizations looked for in one piece.
+        eta: Algorithm 1's ratio: on the filled track the camera may be at most this much
+            faster than the IMU, plus SIGMAS times the speed noise of the measured noise.
+        eps: the camera's top speed (m/s) on the filled track, plus the same noise.
+        max_run_s: a run of localizations that steps away from its neighbours and back is
+            rejected when shorter than this (the cost of keeping a disagreeing link).
         min_baseline_m: a hole whose neighbours are closer than this horizontally (in either
             trajectory) takes the global yaw instead: the direction of a short displacement
             is mostly localization noise.
-        max_iterations: a bound on the rounds of rejection.
+        max_iterations: a bound on Algorithm 1's rounds (stage 2); reaching it is reported.
+        close_gaps: spread what the IMU drifted over a hole linearly over it (beyond the paper).
     Returns:
-        FilterResult (t_f (T, 3), invalid (T,), removed (T,), iterations).
+        FilterResult.
 
-    Rejection: pairs of consecutive kept frames whose speeds disagree by more than eta, or
-    whose camera speed exceeds eps, are inconsistent; the frames responsible are removed (see
-    :func:`_reject_round`) and the speeds recomputed over the remaining consecutive frames,
-    until every pair is consistent. Filling: a hole a..b between kept frames a-1 and b+1
-    follows the IMU from a-1, t_f[j] = t_f[a-1] + R (imu_pos[j] - imu_pos[a-1]), with R the
-    yaw that turns the horizontal direction of imu_pos[b+1] - imu_pos[a-1] onto that of
-    cam_pos[b+1] - cam_pos[a-1]. A hole at either end of the sequence has one kept neighbour;
-    it follows the IMU from there with the yaw fitted to all kept frames (2-D Procrustes of
-    the consecutive displacements; none with a single kept frame, which keeps the IMU's own
-    heading). The paper integrates a hole from its start only, which leaves what the IMU
-    drifted over the hole as a step at b+1; with ``close_gaps`` (the default, beyond the
-    paper) that miss is spread linearly over the hole, so that the bridge meets both
-    neighbours. Over a gap of seconds the miss is decimetres, and the fit has no camera
-    there to correct it.
+    Filling: a hole a..b between kept frames a-1 and b+1 follows the IMU from a-1,
+    t_f[j] = t_f[a-1] + R (imu_pos[j] - imu_pos[a-1]), with R the yaw that turns the
+    horizontal direction of imu_pos[b+1] - imu_pos[a-1] onto that of cam_pos[b+1] -
+    cam_pos[a-1]. A hole at either end of the sequence has one kept neighbour; it follows the
+    IMU from there with the yaw fitted to all kept frames (2-D Procrustes of the consecutive
+    displacements; none with a single kept frame, which keeps the IMU's own heading). The paper
+    integrates a hole from its start only, which leaves what the IMU drifted over the hole as a
+    step at b+1; with ``close_gaps`` (the default) that miss is spread linearly over the hole,
+    so that the bridge meets both neighbours. Over a gap of seconds the miss is decimetres, and
+    the fit has no camera there to correct it.
     """
     cam_pos = np.asarray(cam_pos, dtype=np.float64)
     imu_pos = np.asarray(imu_pos, dtype=np.float64)
     n_frames = len(cam_pos)
     if cam_pos.shape != (n_frames, 3) or imu_pos.shape != (n_frames, 3):
         raise ValueError(f"cam_pos and imu_pos must both be (T, 3), got {cam_pos.shape} and {imu_pos.shape}")
-    if fps <= 0 or eta <= 0 or eps <= 0:
-        raise ValueError("fps, eta and eps must be positive")
+    if fps <= 0 or eta <= 0 or eps <= 0 or max_run_s <= 0:
+        raise ValueError("fps, eta, eps and max_run_s must be positive")
     if not np.isfinite(imu_pos).all():
         raise InputError("imu", "the IMU head positions are not finite at every frame")
     localized = np.isfinite(cam_pos).all(axis=1)
     if not localized.any():
         raise InputError("localization", "no frame was localized, so the IMU cannot be placed in the scene")
 
-    frames = np.flatnonzero(localized)
-    max_run = max(1, int(round(max_outlier_run_s * fps)))
-    imu_turned = _turned_imu(cam_pos, imu_pos, frames, fps, eta)
-    iterations = 0
-    while iterations < max_iterations:
-        reject = _reject_round(cam_pos[frames], imu_turned[frames], frames, fps, eta, eps, max_run)
-        if reject is None or reject.all():
+    # Stage 1, twice: the second pass reads the yaw from the first's kept frames only.
+    kept, found = _runs_stage(cam_pos, imu_pos, localized, localized, fps, max_run_s)
+    if kept.sum() >= 2:
+        kept, found = _runs_stage(cam_pos, imu_pos, localized, kept, fps, max_run_s)
+    if not kept.any():  # nothing agrees with anything: keep the localizations, stage 2 decides
+        kept = localized.copy()
+    sigma = found["sigma_m"]
+    # Stage 2: Algorithm 1 on the filled track.
+    speed_noise = SIGMAS * np.sqrt(2.0) * float(np.linalg.norm(sigma)) * fps
+    v_imu = np.linalg.norm(np.diff(imu_pos, axis=0), axis=1) * fps
+    limit = np.minimum(eta * v_imu, eps) + speed_noise
+    stage1 = kept.copy()
+    iterations, capped = 0, False
+    unresolved = list(found["unresolved"])
+    while True:
+        t_f = _fill(cam_pos, imu_pos, kept, min_baseline_m, close_gaps)
+        v_cam = np.linalg.norm(np.diff(t_f, axis=0), axis=1) * fps
+        fast = v_cam > _pair_limit(limit, kept, v_imu, eta, speed_noise, close_gaps)
+        # A kept frame goes when both its pairs are too fast, or its one such pair has no other
+        # kept frame (or is at the sequence's end); of a too-fast pair of two kept frames whose
+        # other pairs are fine, the one the IMU disagrees with more (its other pair) goes.
+        f_left = np.r_[False, fast]  # the pair before the frame
+        f_right = np.r_[fast, False]
+        drop = kept & f_left & f_right
+        single = fast & ~(np.r_[drop[:-1]] | drop[1:])
+        a, b = np.flatnonzero(single), np.flatnonzero(single) + 1
+        excess_a = np.r_[0.0, v_cam - limit][a]  # how fast a's other pair is (<= 0: fine)
+        excess_b = np.r_[v_cam - limit, 0.0][b]
+        pick_a = kept[a] & (~kept[b] | (excess_a >= excess_b))
+        drop[a[pick_a]] = True
+        drop[b[~pick_a & kept[b]]] = True
+        drop &= kept
+        if not drop.any() or kept.sum() - drop.sum() < 1:
             break
-        frames = frames[~reject]
+        if iterations >= max_iterations:
+            capped = True
+            break
+        kept &= ~drop
         iterations += 1
-
-    kept = np.zeros(n_frames, dtype=bool)
-    kept[frames] = True
-    t_f = np.where(kept[:, None], cam_pos, np.nan)
+    t_f = _fill(cam_pos, imu_pos, kept, min_baseline_m, close_gaps)
+    v_cam = np.linalg.norm(np.diff(t_f, axis=0), axis=1) * fps
+    for i in np.flatnonzero(v_cam > _pair_limit(limit, kept, v_imu, eta, speed_noise, close_gaps))[:20]:
+        unresolved.append(
+            {"frame": int(i), "kind": "camera faster than the IMU allows", "speed_m_s": round(float(v_cam[i]), 2)}
+        )
     invalid = ~kept
-    if invalid.any():
-        disp_cam, disp_imu = np.diff(cam_pos[frames], axis=0), np.diff(imu_pos[frames], axis=0)
-        global_yaw = best_yaw(disp_imu, disp_cam)
-        starts = np.flatnonzero(invalid & ~np.r_[False, invalid[:-1]])
-        ends = np.flatnonzero(invalid & ~np.r_[invalid[1:], False])
-        before, after = starts - 1, ends + 1
-        inner = (before >= 0) & (after < n_frames)
-        lo, hi = np.where(inner, before, 0), np.where(inner, after, 0)  # both kept where inner
-        d_cam, d_imu = (cam_pos[hi] - cam_pos[lo])[:, :2], (imu_pos[hi] - imu_pos[lo])[:, :2]
-        local_yaw = np.arctan2(d_cam[:, 1], d_cam[:, 0]) - np.arctan2(d_imu[:, 1], d_imu[:, 0])
-        long_enough = np.minimum(np.linalg.norm(d_cam, axis=1), np.linalg.norm(d_imu, axis=1)) >= min_baseline_m
-        yaw = np.where(inner & long_enough, local_yaw, global_yaw)
-        anchor = np.where(before >= 0, before, after)  # one kept neighbour at the sequence ends
-        block = np.cumsum(invalid & ~np.r_[False, invalid[:-1]]) - 1  # hole index of each frame
-        holes = np.flatnonzero(invalid)
-        hb = block[holes]
-        step = imu_pos[holes] - imu_pos[anchor[hb]]
-        t_f[holes] = cam_pos[anchor[hb]] + np.einsum("nij,nj->ni", rot_z(yaw[hb]), step)
-        if close_gaps:
-            # What the turned IMU track misses the far neighbour by, spread linearly over the hole.
-            miss = cam_pos[hi] - (cam_pos[lo] + np.einsum("nij,nj->ni", rot_z(yaw), imu_pos[hi] - imu_pos[lo]))
-            share = (holes - lo[hb]) / np.maximum(hi[hb] - lo[hb], 1)
-            t_f[holes] += np.where(inner[hb, None], share[:, None] * miss[hb], 0.0)
-    return FilterResult(t_f=t_f, invalid=invalid, removed=localized & invalid, iterations=iterations)
+    stats = {
+        "sigma_m": [round(float(x), 4) for x in sigma],
+        "outliers": found["outliers"],
+        "runs": found["runs"],
+        "speed_rejected": int((stage1 & ~kept).sum()),
+        "unresolved": unresolved,
+        "capped": capped,
+    }
+    return FilterResult(t_f=t_f, invalid=invalid, removed=localized & invalid, iterations=iterations, stats=stats)

@@ -300,12 +300,36 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
         }
     )
     report = {"methods": results, "frames": frames, "units": dict(UNITS), "notes": notes}
+    if (Path(work) / "filter.npz").exists():
+        report["filter"] = filter_score(Path(work) / "filter.npz", gt.cam_poses)
     return Evaluation(
         metrics=report,
         times=gt.times,
         gt_trans=np.asarray(gt.trans, np.float64),
         trans={k: np.asarray(m.trans, np.float64) for k, m in methods.items()},
     )
+
+
+WRONG_M = 0.25  # a localization this far from the true camera is wrong (the InLoc convention)
+
+
+def filter_score(filter_npz: Path, gt_cam_poses: np.ndarray) -> dict:
+    """How Algorithm 1 did (``work/filter.npz``) against the true head-camera positions:
+    the share of the wrong localizations (off by more than WRONG_M) it removed, and the share
+    of the others it rejected, on the frames both cover."""
+    with np.load(filter_npz) as f:
+        cam, removed = np.asarray(f["cam_positions"], np.float64), np.asarray(f["removed"], bool)
+    n = min(len(cam), len(gt_cam_poses))
+    cam, removed = cam[:n], removed[:n]
+    localized = np.isfinite(cam).all(axis=1)
+    err = np.linalg.norm(np.where(localized[:, None], cam, 0.0) - np.asarray(gt_cam_poses)[:n, :3, 3], axis=1)
+    wrong, good = localized & (err > WRONG_M), localized & (err <= WRONG_M)
+    return {
+        "localized": int(localized.sum()),
+        "wrong": int(wrong.sum()),
+        "wrong_removed_share": round(float(removed[wrong].mean()), 4) if wrong.any() else None,
+        "good_rejected_share": round(float(removed[good].mean()), 4) if good.any() else None,
+    }
 
 
 def evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> dict:

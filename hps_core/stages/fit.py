@@ -166,27 +166,44 @@ def filter_and_init(
     """
 
     head_rot, head_pos = head_track(model, inputs.imu_pose, inputs.imu_trans)
-    filt = filter_localization(
-        inputs.loc_pos,
-        head_pos,
-        inputs.fps,
-        eta=conf.filter_eta,
-        eps=conf.filter_eps,
-        max_outlier_run_s=conf.filter_max_run_s,
-        max_iterations=FILTER_ROUNDS,
-    )
     localized = np.isfinite(inputs.loc_pos[:, 0])
-    valid = ~filt.invalid
-    log(
-        f"filter: {int(localized.sum())} of {len(localized)} frames localized, {int(filt.removed.sum())} "
-        f"rejected as outliers in {filt.iterations} iteration(s), {int(filt.invalid.sum())} bridged by the IMU"
-    )
-    if filt.iterations >= FILTER_ROUNDS:
-        log(
-            f"filter: warning: stopped at its cap of {FILTER_ROUNDS} rounds with camera and IMU still disagreeing; "
-            "a run of wrong localizations longer than fit.filter_max_run_s "
-            f"({conf.filter_max_run_s} s) may remain"
+
+    def run_filter(track):
+        return filter_localization(
+            inputs.loc_pos,
+            track,
+            inputs.fps,
+            eta=conf.filter_eta,
+            eps=conf.filter_eps,
+            max_run_s=conf.filter_max_run_s,
+            max_iterations=FILTER_ROUNDS,
         )
+
+    # The filter compares the camera with the IMU's head; the camera sits on a lever arm in
+    # front of the head joint, which swings centimetres when the head turns. So it runs once on
+    # the head joint, the mount is fitted to what it kept, and it runs again on the IMU's
+    # camera (head joint plus that mount).
+    filt = run_filter(head_pos)
+    if (~filt.invalid).sum() >= 3:
+        keep = ~filt.invalid
+        first = align_imu_to_scene(
+            inputs.loc_rot, np.where(keep[:, None], inputs.loc_pos, 0.0), head_rot, head_pos, keep
+        )
+        filt = run_filter(head_pos + head_rot @ first.offset_translation)
+    valid = ~filt.invalid
+    st = filt.stats
+    log(
+        f"filter: {int(localized.sum())} of {len(localized)} frames localized, noise "
+        f"{np.round(np.asarray(st['sigma_m']) * 100, 1).tolist()} cm per axis (measured); {int(filt.removed.sum())} "
+        f"rejected ({st['outliers']} lone, {sum(b - a for a, b in st['runs'])} in {len(st['runs'])} run(s), "
+        f"{st['speed_rejected']} by the speed test in {filt.iterations} round(s)), {int(filt.invalid.sum())} "
+        "bridged by the IMU"
+    )
+    for u in st["unresolved"]:
+        size = f"{u['size_m']} m" if "size_m" in u else f"{u['speed_m_s']} m/s"
+        log(f"filter: warning: unresolved at frame {u['frame']}: {u['kind']} ({size})")
+    if st["capped"]:
+        log(f"filter: warning: the speed test stopped at its cap of {FILTER_ROUNDS} rounds")
     if valid.sum() < 3:
         raise InputError(
             "localization",
@@ -229,6 +246,7 @@ def filter_and_init(
         iterations=np.int64(filt.iterations),
         eta=np.float64(conf.filter_eta),
         eps=np.float64(conf.filter_eps),
+        stats_json=np.array(json.dumps(filt.stats)),
     )
     init_out = dict(
         pose=pose.astype(np.float32),
@@ -693,6 +711,7 @@ def run_fit(
         "frames_localized": int(np.isfinite(inputs.loc_pos[:, 0]).sum()),
         "frames_valid": int(valid.sum()),
         "frames_rejected": int(filt["removed"].sum()),
+        "filter": json.loads(str(filt["stats_json"])),
         "camera_offset_translation": np.round(init["camera_offset_translation"], 4).tolist(),
         "yaw_deg": round(float(np.degrees(init["yaw_rad"])), 3),
         "terms_mean": {k: float(v.mean()) for k, v in terms.items()},

@@ -76,12 +76,14 @@ def test_a_two_second_snap_onto_one_wrong_place_goes_whole():
     truth, imu, cam, rng = walk(seed=7)
     snap = np.arange(400, 460)
     cam[snap] += np.array([1.6, -1.2, 0.3])
-    res = filter_localization(cam, imu, FPS, max_outlier_run_s=FitSection().filter_max_run_s)
-    assert removed_set(res) == set(snap.tolist()) and res.iterations < 10
+    res = filter_localization(cam, imu, FPS, max_run_s=FitSection().filter_max_run_s)
+    assert removed_set(res) == set(snap.tolist()) and res.stats["runs"] == [[400, 460]]
     assert np.linalg.norm(res.t_f - truth, axis=1)[snap].max() < 0.1
-    # A one-second run length cannot take it in one piece: good frames go, or wrong ones stay.
-    short = filter_localization(cam, imu, FPS, max_outlier_run_s=1.0)
-    assert removed_set(short) != set(snap.tolist())
+    # Keeping a disagreeing link costs max_run_s of frames: with 0.5 s the 2 s snap is cheaper
+    # to keep than to skip (only Algorithm 1's speed test nibbles at its edges), and it is
+    # reported.
+    short = filter_localization(cam, imu, FPS, max_run_s=0.5)
+    assert short.removed[snap].mean() < 0.5 and short.stats["unresolved"][0]["kind"] == "disagreeing link kept"
 
 
 def test_outliers_next_to_and_between_gaps():
@@ -203,3 +205,84 @@ def test_a_bridge_meets_both_neighbours_despite_imu_scale_error():
     assert step(closed) < 0.03  # about one frame's walk
     gap = slice(400, 520)
     assert np.abs(closed.t_f[gap] - truth[gap]).max() < np.abs(paper.t_f[gap] - truth[gap]).max()
+
+
+def harsh_walk(seed: int, noise: float, n: int = 3600):
+    """A 2-minute walk as a real capture gives it: per-axis localization noise ``noise`` (1.6x
+    in height) on a slowly varying 3 cm bias, and an IMU whose heading drifts 0.5 deg/min and
+    whose translation drifts 3 % of the distance walked."""
+    from scipy.ndimage import gaussian_filter1d
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / FPS
+    heading = np.cumsum(rng.normal(0.0, 0.03, n)) + 0.3 * np.sin(0.1 * t)
+    speed = 1.0 + 0.5 * np.sin(0.05 * t + rng.uniform(0, 6))  # 0.5 .. 1.5 m/s
+    vel = np.stack([np.cos(heading) * speed, np.sin(heading) * speed, 0.2 * np.cos(2 * np.pi * 1.8 * t)], 1) / FPS
+    truth = np.cumsum(vel, axis=0) + [0.0, 0.0, 1.6]
+    steps = np.diff(truth, axis=0, prepend=truth[:1])
+    walked = np.linalg.norm(steps[:, :2], axis=1)[:, None]
+    drift_dir = rng.uniform(-np.pi, np.pi) + 0.01 * t
+    steps_imu = steps + 0.03 * walked * np.stack([np.cos(drift_dir), np.sin(drift_dir), 0 * t], 1)
+    imu = np.cumsum(np.einsum("nij,nj->ni", rot_z(IMU_YAW + np.radians(0.5 / 60) * t), steps_imu), axis=0) + IMU_ORIGIN
+    bias = gaussian_filter1d(rng.normal(size=(n, 3)), 30 * FPS / 4, axis=0)
+    cam = truth + rng.normal(0.0, noise, truth.shape) * [1.0, 1.0, 1.6] + bias * 0.03 / np.sqrt((bias**2).mean(0))
+    return truth, imu, cam, rng
+
+
+def snap(cam, truth, frames, offset_m, yaw_deg, rng):
+    """Frames snapped onto a false place: the true path moved rigidly by ``offset_m`` in a
+    random horizontal direction and turned by ``yaw_deg`` about its first frame (in place)."""
+    angle = rng.uniform(-np.pi, np.pi)
+    pivot = truth[frames[0]]
+    cam[frames] = pivot + (cam[frames] - pivot) @ rot_z(np.radians(yaw_deg)).T
+    cam[frames] += offset_m * np.array([np.cos(angle), np.sin(angle), 0.0])
+
+
+@pytest.mark.parametrize("noise", [0.03, 0.05])
+def test_centimetres_of_noise_reject_almost_no_good_frame(noise):
+    # The paper's absolute threshold (2 m/s, tuned to 1 cm) rejected 39 % and 63 % of these.
+    truth, imu, cam, rng = harsh_walk(seed=11, noise=noise)
+    cam[500:545] = np.nan
+    cam[2000:2300] = np.nan  # 10 s in front of a blank wall
+    res = filter_localization(cam, imu, FPS)
+    localized = np.isfinite(cam[:, 0])
+    assert res.removed[localized].mean() < 0.01
+    np.testing.assert_allclose(res.stats["sigma_m"], [noise, noise, 1.6 * noise], rtol=0.15)
+    assert not res.stats["unresolved"]
+
+
+@pytest.mark.parametrize(("offset", "yaw", "noise"), [(0.3, 5.0, 0.03), (0.3, -8.0, 0.05), (1.5, 20.0, 0.05)])
+def test_a_six_second_snap_is_removed_whole(offset, yaw, noise):
+    # Offsets under about 0.5 m passed the paper's test by construction (2-4 % caught at 0.3 m),
+    # and runs over 1 s were mostly missed (52 % of a 6 s burst at 0.6-2 m).
+    truth, imu, cam, rng = harsh_walk(seed=12, noise=noise)
+    wrong = np.arange(1500, 1680)
+    snap(cam, truth, wrong, offset, yaw, rng)
+    lone = rng.choice(np.r_[100:1400, 1800:3500], 30, replace=False)
+    jump(cam, lone, rng, 0.3, 3.0)
+    cam[3000:3045] = np.nan
+    res = filter_localization(cam, imu, FPS)
+    bad = np.zeros(len(cam), bool)
+    bad[wrong] = bad[lone] = True
+    assert res.removed[bad].mean() >= 0.97
+    assert res.removed[~bad & np.isfinite(cam[:, 0])].mean() < 0.02
+    assert [1500, 1680] in res.stats["runs"] or res.removed[wrong].all()
+    err = np.linalg.norm(res.t_f - truth, axis=1)
+    assert err[wrong].max() < 0.25  # bridged by the IMU over 6 s: its drift and the noise at the ends
+
+
+def test_a_ten_second_snap_next_to_a_gap_goes_and_a_long_disagreement_is_reported():
+    truth, imu, cam, rng = harsh_walk(seed=13, noise=0.03)
+    cam[1000:1090] = np.nan  # 3 s without a pose, then 10 s on the wrong copy
+    wrong = np.arange(1090, 1390)
+    snap(cam, truth, wrong, 0.6, 12.0, rng)
+    # A suit that jumps 1 m for good (a bad reset) cannot be explained by dropping a short run:
+    # both sides are kept, and the disagreement is reported.
+    imu[2500:] += rot_z(IMU_YAW) @ [1.0, 0.0, 0.0]
+    res = filter_localization(cam, imu, FPS)
+    assert res.removed[wrong].mean() >= 0.97
+    localized = np.isfinite(cam[:, 0])
+    good = localized.copy()
+    good[wrong] = False
+    assert res.removed[good].mean() < 0.02
+    assert any(abs(u["frame"] - 2500) < 40 for u in res.stats["unresolved"])
