@@ -153,6 +153,31 @@ def floor_gap(
     return float(np.median(gap)) if gap.size else 0.0
 
 
+def filter_camera(inputs: FitInputs, conf: FitSection, head_rot: np.ndarray, head_pos: np.ndarray):
+    """Algorithm 1 (:func:`filter_localization`) on the localizations against the IMU's head
+    camera. The camera sits on a lever arm in front of the head joint, which swings
+    centimetres when the head turns; so the filter runs once on the head joint, the mount is
+    fitted to the frames it kept, and it runs again on the head joint plus that mount."""
+
+    def run(track):
+        return filter_localization(
+            inputs.loc_pos,
+            track,
+            inputs.fps,
+            eta=conf.filter_eta,
+            eps=conf.filter_eps,
+            max_run_s=conf.filter_max_run_s,
+            max_iterations=FILTER_ROUNDS,
+        )
+
+    filt = run(head_pos)
+    keep = ~filt.invalid
+    if keep.sum() < 3:
+        return filt
+    mount = align_imu_to_scene(inputs.loc_rot, np.where(keep[:, None], inputs.loc_pos, 0.0), head_rot, head_pos, keep)
+    return run(head_pos + head_rot @ mount.offset_translation)
+
+
 def filter_and_init(
     model: BodyModel, inputs: FitInputs, conf: FitSection, scene_field, log=print
 ) -> tuple[dict, dict, object]:
@@ -167,29 +192,7 @@ def filter_and_init(
 
     head_rot, head_pos = head_track(model, inputs.imu_pose, inputs.imu_trans)
     localized = np.isfinite(inputs.loc_pos[:, 0])
-
-    def run_filter(track):
-        return filter_localization(
-            inputs.loc_pos,
-            track,
-            inputs.fps,
-            eta=conf.filter_eta,
-            eps=conf.filter_eps,
-            max_run_s=conf.filter_max_run_s,
-            max_iterations=FILTER_ROUNDS,
-        )
-
-    # The filter compares the camera with the IMU's head; the camera sits on a lever arm in
-    # front of the head joint, which swings centimetres when the head turns. So it runs once on
-    # the head joint, the mount is fitted to what it kept, and it runs again on the IMU's
-    # camera (head joint plus that mount).
-    filt = run_filter(head_pos)
-    if (~filt.invalid).sum() >= 3:
-        keep = ~filt.invalid
-        first = align_imu_to_scene(
-            inputs.loc_rot, np.where(keep[:, None], inputs.loc_pos, 0.0), head_rot, head_pos, keep
-        )
-        filt = run_filter(head_pos + head_rot @ first.offset_translation)
+    filt = filter_camera(inputs, conf, head_rot, head_pos)
     valid = ~filt.invalid
     st = filt.stats
     log(
