@@ -5,7 +5,7 @@
 For each seed: the capture of scripts/bench_fit.py (synthesized without renders, a simulated
 localization, `hps imu`), then the fit's filter alone (hps_core.stages.fit.filter_camera).
 Prints per seed and on average: the share of the wrong localizations (off the true camera by
-more than 0.25 m) removed, the share of the others rejected, the filtered track's error
+more than 0.5 m) removed, the share of the others rejected, the filtered track's error
 (median, 95th percentile, worst) against the true camera, the measured noise, and what the
 filter reported unresolved. Targets: >= 95 % of the wrong removed, <= 5 % of the good rejected.
 """

@@ -310,7 +310,10 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
     )
 
 
-WRONG_M = 0.25  # a localization this far from the true camera is wrong (the InLoc convention)
+# A localization this far from the true camera is wrong (as the simulated localization counts
+# them): at the harsh world's noise (up to 6 cm per axis, 1.6 times that in height) a few per
+# cent of the right ones lie beyond InLoc's 0.25 m.
+WRONG_M = 0.5
 
 
 def filter_score(filter_npz: Path, gt_cam_poses: np.ndarray) -> dict:

@@ -62,6 +62,10 @@ def test_fit_beats_imu_only_and_smooths_the_camera(fitted):
         assert hps["root_error_m"] < metrics["imu_only"]["root_error_m"]
         assert hps["jitter"] < metrics["camera_only"]["jitter"]
         assert hps["foot_skate_m"] < metrics["camera_only"]["foot_skate_m"]
+    # The filter, scored against the true camera: every wrong localization of the simulation
+    # (3 % of frames, 0.3 to 4 m off) removed, and few right ones.
+    score = json.loads((cap / "work" / "metrics.json").read_text())["filter"]
+    assert score["wrong"] >= 5 and score["wrong_removed_share"] == 1.0 and score["good_rejected_share"] < 0.05
     for name in ("metrics.md", "metrics.png"):
         assert (cap / "work" / name).stat().st_size > 0
 
