@@ -181,7 +181,7 @@ class FitSection:
     filter_eta: float = 1.5  # ratio
     filter_eps: float = 4.0  # m/s
     # A run of localizations that steps away from the IMU's track and back is rejected when
-    # shorter than this: wrong snaps onto a repeated structure last seconds.
+    # not longer than this (a longer one is taken as right): wrong snaps last seconds.
     filter_max_run_s: float = 10.0
     mount_segment_s: float = 5.0  # the camera mount is fitted with a free IMU alignment per segment this long
     # Energy weights.

@@ -15,10 +15,11 @@ The filter works in two stages:
    is measured from the data (the spread of the residual's frame-to-frame steps). A frame
    whose residual leaves its neighbours' median is a lone outlier. The residual's means
    over half a second on either side of each frame pair show its steps; the steps cut the
-   localized frames into segments, and the segments kept are the longest chain whose
-   consecutive links agree, within the noise and the drift that the IMU may gather across
-   the link (a gap, or the frames skipped). A link that disagrees costs ``max_run_s`` of
-   frames, so a run shorter than that which steps away and back goes, while a real
+   localized frames into segments. A segment longer than ``max_run_s`` is right (wrong runs
+   are shorter); the others, longest first, are kept when they agree with the nearest kept
+   segment on either side (within the noise and the drift that the IMU may gather across
+   the link: a gap, or the frames skipped), or have none within LOOKBACK_S to be judged by.
+   So a run shorter than ``max_run_s`` that steps away and back goes, while a real
    disagreement between long stretches (a suit that jumped) keeps both and is reported. The
    whole stage runs twice, the second time with the yaw read from the first's kept frames
    only, since a wrong run's own turn would bend the yaw around it.
@@ -240,33 +241,42 @@ def _runs_stage(
     slope_tail = np.array(
         [_slope(rg[max(a, b - reach) : b], f[max(a, b - reach) : b], fps, w).mean(0) for a, b in zip(starts, ends)]
     )
-    penalty = max_run_s * fps
-    # The longest chain of segments, a disagreeing link costing `penalty` frames.
-    best = np.zeros(s)
-    prev = np.full(s, -1)
-    paid = np.zeros(s, bool)
-    for k in range(s):
-        best[k] = count[k]
-        lo = np.arange(k)
-        near = f[ends[lo] - 1] >= f[starts[k]] - LOOKBACK_S * fps
-        if k == 0:
-            continue
+    longest = max_run_s * fps
+
+    def near(j: int, k: int) -> bool:
+        """Whether segment j (before k) ends within LOOKBACK_S of k's start."""
+        return bool(f[ends[j] - 1] >= f[starts[k]] - LOOKBACK_S * fps)
+
+    def disagree(lo: np.ndarray, k: int) -> np.ndarray:
+        """Whether segments ``lo`` (before k) and ``k`` disagree."""
         sc = sigma * 1.2533 * np.sqrt(1.0 / n_tail[lo] + 1.0 / n_head[k])[:, None]
         span = (f[starts[k]] - f[ends[lo] - 1])[:, None] / fps
         trend = 0.5 * (slope_tail[lo] + slope_head[k]) * span
-        ex = _excess(head[k] - tail[lo] - trend, _allowance(path, fps, f[ends[lo] - 1], np.full(k, f[starts[k]])), sc)
-        disagree = near & (ex > SIGMAS)
-        value = best[lo] - penalty * disagree
-        j = int(np.argmax(value))
-        if value[j] > 0:
-            best[k], prev[k], paid[k] = count[k] + value[j], j, disagree[j]
-    chain = []
-    k = int(np.argmax(best))
-    while k >= 0:
-        chain.append(k)
-        k = prev[k]
-    on = np.zeros(s, bool)
-    on[chain] = True
+        allow = _allowance(path, fps, f[ends[lo] - 1], np.full(len(lo), f[starts[k]]))
+        return _excess(head[k] - tail[lo] - trend, allow, sc) > SIGMAS
+
+    # Segments of at least max_run_s are right (a wrong run is shorter); without one, the
+    # longest is. The others, longest first, are kept when they agree with the nearest kept
+    # segment on either side, or have none within LOOKBACK_S to be judged by.
+    on = count > longest
+    if not on.any():
+        on[int(np.argmax(count))] = True
+    for k in np.argsort(-count, kind="stable"):
+        if on[k]:
+            continue
+        before, after = np.flatnonzero(on[:k]), k + 1 + np.flatnonzero(on[k + 1 :])
+        votes = []
+        if len(before) and near(int(before[-1]), k):
+            votes.append(not disagree(before[-1:], k)[0])
+        if len(after) and near(k, int(after[0])):
+            votes.append(not disagree(np.array([k]), int(after[0]))[0])
+        on[k] = any(votes) if votes else True
+    chain = np.flatnonzero(on)
+    paid = np.zeros(s, bool)
+    prev = np.full(s, -1)
+    for j, k in zip(chain[:-1], chain[1:]):
+        prev[k] = j
+        paid[k] = near(int(j), int(k)) and disagree(np.array([j]), int(k))[0]
     keep_good = np.repeat(on, count)
     kept = np.zeros(n, bool)
     kept[f[keep_good]] = True
@@ -357,7 +367,7 @@ def filter_localization(
             faster than the IMU, plus SIGMAS times the speed noise of the measured noise.
         eps: the camera's top speed (m/s) on the filled track, plus the same noise.
         max_run_s: a run of localizations that steps away from its neighbours and back is
-            rejected when shorter than this (the cost of keeping a disagreeing link).
+            rejected when not longer than this; a longer one is taken as right.
         min_baseline_m: a hole whose neighbours are closer than this horizontally (in either
             trajectory) takes the global yaw instead: the direction of a short displacement
             is mostly localization noise.

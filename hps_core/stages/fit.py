@@ -157,7 +157,10 @@ def filter_camera(inputs: FitInputs, conf: FitSection, head_rot: np.ndarray, hea
     """Algorithm 1 (:func:`filter_localization`) on the localizations against the IMU's head
     camera. The camera sits on a lever arm in front of the head joint, which swings
     centimetres when the head turns; so the filter runs once on the head joint, the mount is
-    fitted to the frames it kept, and it runs again on the head joint plus that mount."""
+    fitted to the frames it kept, and it runs again on the head joint plus that mount. The
+    run under which more localizations agree is taken (a consensus, as RANSAC's): the mount
+    fitted to a first pass can be far off (its height is not observable from the
+    localizations; the scene's floor fixes it later)."""
 
     def run(track):
         return filter_localization(
@@ -175,7 +178,8 @@ def filter_camera(inputs: FitInputs, conf: FitSection, head_rot: np.ndarray, hea
     if keep.sum() < 3:
         return filt
     mount = align_imu_to_scene(inputs.loc_rot, np.where(keep[:, None], inputs.loc_pos, 0.0), head_rot, head_pos, keep)
-    return run(head_pos + head_rot @ mount.offset_translation)
+    second = run(head_pos + head_rot @ mount.offset_translation)
+    return second if second.removed.sum() < filt.removed.sum() else filt
 
 
 def filter_and_init(

@@ -79,9 +79,8 @@ def test_a_two_second_snap_onto_one_wrong_place_goes_whole():
     res = filter_localization(cam, imu, FPS, max_run_s=FitSection().filter_max_run_s)
     assert removed_set(res) == set(snap.tolist()) and res.stats["runs"] == [[400, 460]]
     assert np.linalg.norm(res.t_f - truth, axis=1)[snap].max() < 0.1
-    # Keeping a disagreeing link costs max_run_s of frames: with 0.5 s the 2 s snap is cheaper
-    # to keep than to skip (only Algorithm 1's speed test nibbles at its edges), and it is
-    # reported.
+    # A run longer than max_run_s is taken as right: with 0.5 s the 2 s snap is kept (only
+    # Algorithm 1's speed test nibbles at its edges), and its disagreement is reported.
     short = filter_localization(cam, imu, FPS, max_run_s=0.5)
     assert short.removed[snap].mean() < 0.5 and short.stats["unresolved"][0]["kind"] == "disagreeing link kept"
 
