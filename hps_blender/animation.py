@@ -203,13 +203,16 @@ def replace_collection(name: str, parent=None):
 
 
 def import_playback(
-    playback, arm, tracks: dict | None = None, camera: dict | None = None, scene=None, first_frame: int = 0
+    playback, arm, tracks: dict | None = None, camera: dict | None = None, scene=None, first_frame: int | None = None
 ):
     """Show a :class:`hps_core.render.playback.Playback` in Blender: key the body armature ``arm``
     on every frame, add the head camera (when the motion has one) and the trajectories
     ``tracks`` (name -> (T, 3), NaN gaps) with the contact frames marked on the body's
-    contact points. Sets the scene's frame rate and range. Returns the created objects."""
+    contact points. Sets the scene's frame rate and range. Returns the created objects.
+    The scene frame of row 0 is ``first_frame``, by default the playback's own (the video
+    frame where a fit starts), so that the scene's frames are the video's."""
     scene = scene or bpy.context.scene
+    first_frame = playback.first_frame if first_frame is None else first_frame
     created = {}
     set_scene_timing(scene, playback.fps, playback.frames, first_frame)
     animate_body(arm, playback.pose, playback.trans, first_frame, action_name=f"HPS_{playback.source}")

@@ -41,7 +41,7 @@ def import_result(context, settings):
     t0 = time.perf_counter()
     model = load_model(settings)
     playback = load_playback(capture, model, settings.result_source, path)
-    tracks = trajectories(capture, playback.frames)
+    tracks = trajectories(capture, playback.frames, playback.first_frame)
     if context.mode != "OBJECT":
         bpy.ops.object.mode_set(mode="OBJECT")
     arm = settings.body_object

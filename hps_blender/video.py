@@ -92,7 +92,7 @@ def add_follow_camera(
     obj = bpy.data.objects.new(name, data)
     collection.objects.link(obj)
     obj.rotation_mode = "QUATERNION"
-    frames = np.arange(playback.frames)
+    frames = playback.first_frame + np.arange(playback.frames)
     channels = [("location", i, eye[:, i], "Object Transforms") for i in range(3)] + [
         ("rotation_quaternion", i, quats[:, i], "Object Transforms") for i in range(4)
     ]
@@ -127,14 +127,17 @@ class RenderScene:
         return self.last - self.first + 1
 
 
-def frame_range(frames: int, first: int, last: int) -> tuple[int, int]:
-    """``first..last`` (inclusive, ``last`` -1: the last frame) checked against ``frames``."""
+def frame_range(frames: int, first: int, last: int, start: int = 0) -> tuple[int, int]:
+    """``first..last`` (inclusive video frames; ``first`` None: the motion's first, ``last``
+    None or -1: its last) checked against a motion of ``frames`` frames from video frame
+    ``start`` (a fit starts where the suit's recording does)."""
     from hps_core.errors import InputError
 
-    last = frames - 1 if last is None or last < 0 else min(int(last), frames - 1)
-    first = int(first or 0)
+    end = start + frames - 1
+    last = end if last is None or last < 0 else min(int(last), end)
+    first = start if first is None else max(int(first), start)
     if first < 0 or first > last:
-        raise InputError("--first", f"frame range {first}..{last} is empty (the motion has frames 0..{frames - 1})")
+        raise InputError("--first", f"frame range {first}..{last} is empty (the motion has frames {start}..{end})")
     return first, last
 
 
@@ -267,7 +270,7 @@ def build_render_scene(
     capture = Capture.open(capture_dir, overrides)
     model = load_body_model(capture.config.body)
     playback = load_playback(capture.root, model, source)
-    first, last = frame_range(playback.frames, first, last)
+    first, last = frame_range(playback.frames, first, last, playback.first_frame)
     camera, camera_path = capture_camera(capture.root)
     headcam = capture.find_input("headcam")
     if split:

@@ -83,6 +83,7 @@ class MethodMotion:
     trans: np.ndarray  # (F, 3)
     offset_rotation: np.ndarray  # (3, 3) R_off: head joint <- camera
     offset_translation: np.ndarray  # (3,) p_off, in the head joint's frame
+    first: int = 0  # the ground-truth frame of row 0 (a fit covers only what the suit recorded)
 
 
 def load_npz(path: Path, keys: tuple[str, ...], optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
@@ -166,11 +167,13 @@ def load_method(
     video ends a little before the ground truth's last frame, so ``hps imu`` makes fewer
     frames. It may also run past it when its first ``frame_times`` are the ground truth's
     (the suit of such a capture recorded on after it): it is cut to the ground truth's
-    frames. Any other count is an error."""
+    frames. And it may start later, at its ``first_frame`` (a fit covers only the frames
+    the suit recorded), its ``frame_times`` then the ground truth's from there. Any other
+    count is an error."""
     z = load_npz(
         path,
         (pose_key, trans_key, "body_model", "camera_offset_rotation", "camera_offset_translation"),
-        optional=("frame_times",),
+        optional=("frame_times", "first_frame"),
     )
     if str(z["body_model"]) != body_model:
         raise InputError(
@@ -178,28 +181,32 @@ def load_method(
             f"made with body model {str(z['body_model'])!r}, but this capture's is "
             f"{body_model!r} (capture.toml [body] model)",
         )
+    first = int(z["first_frame"]) if "first_frame" in z else 0
     frames, total = len(z[trans_key]), len(gt_times)
-    if frames != total:
+    if not 0 <= first < total:
+        raise InputError(path, f"first_frame {first} is outside the ground truth's {total} frames")
+    if first or frames != total:
         times = z.get("frame_times")
-        common = min(frames, total)
+        common = min(frames, total - first)
         prefix = (
             times is not None
             and common > 0
             and times.shape == (frames,)
-            and np.allclose(times[:common], gt_times[:common], rtol=0.0, atol=0.01 / fps)
+            and np.allclose(times[:common], gt_times[first : first + common], rtol=0.0, atol=0.01 / fps)
         )
         if not prefix:
-            why = "" if times is None else " and its first frame_times are not the ground truth's"
+            why = "" if times is None else f" and its frame_times are not the ground truth's from frame {first}"
             raise InputError(path, f"{frames} frames, but the ground truth has {total}{why}")
     pose = check_shape(path, pose_key, z[pose_key], (frames, NUM_JOINTS, 3))
     trans = check_shape(path, trans_key, z[trans_key], (frames, 3))
-    keep = min(frames, total)
+    keep = min(frames, total - first)
     return MethodMotion(
         path=path,
         pose=pose[:keep],
         trans=trans[:keep],
         offset_rotation=check_shape(path, "camera_offset_rotation", z["camera_offset_rotation"], (3, 3)),
         offset_translation=check_shape(path, "camera_offset_translation", z["camera_offset_translation"], (3,)),
+        first=first,
     )
 
 

@@ -38,7 +38,8 @@ class Playback:
     joints (T, 24, 3) and rotations (T, 24, 3, 3) world joint positions and rotations from
     the body model; cam_poses (T, 4, 4) head-camera-to-world (OpenCV camera axes) or None
     when the file has no camera mount; contacts (T, 5) bool in VERTEX_SET_NAMES order or
-    None; contact_points (T, 5, 3) the mean of each contact set's vertices.
+    None; contact_points (T, 5, 3) the mean of each contact set's vertices; first_frame the
+    video frame of row 0 (result.npz ``first_frame``; 0 when the file has none).
     """
 
     source: str
@@ -53,6 +54,7 @@ class Playback:
     cam_poses: np.ndarray | None
     contacts: np.ndarray | None
     contact_points: np.ndarray
+    first_frame: int = 0  # the video frame of row 0 (a fit covers only what the suit recorded)
 
     @property
     def frames(self) -> int:
@@ -125,6 +127,7 @@ def load_playback(capture_dir: str | Path, model, source: str = "fit", path: str
     pose, trans = z[pose_key], z[trans_key]
     frames = len(pose)
     fps, times = _fps(z, file, frames)
+    first = int(z["first_frame"]) if "first_frame" in z else 0
     body_model = str(z.get("body_model", ""))
     if body_model and body_model != model.name:
         raise InputError(file, f"made for body model {body_model!r}, not {model.name!r} (set body.model)")
@@ -149,8 +152,9 @@ def load_playback(capture_dir: str | Path, model, source: str = "fit", path: str
         imu = work_file(capture_dir, "imu.npz")
         if imu.exists():
             with np.load(imu) as zi:
-                if "contacts" in zi.files and zi["contacts"].shape == (frames, len(VERTEX_SET_NAMES)):
-                    contacts = zi["contacts"].astype(bool)
+                labels = zi["contacts"][first:] if "contacts" in zi.files else None
+                if labels is not None and labels.shape == (frames, len(VERTEX_SET_NAMES)):
+                    contacts = labels.astype(bool)
     return Playback(
         source=source,
         path=file,
@@ -163,14 +167,16 @@ def load_playback(capture_dir: str | Path, model, source: str = "fit", path: str
         rotations=rotations,
         cam_poses=cam_poses,
         contacts=contacts,
+        first_frame=first,
         contact_points=contact_points.astype(np.float64),
     )
 
 
-def trajectories(capture_dir: str | Path, frames: int) -> dict[str, np.ndarray]:
-    """(T, 3) tracks to draw beside a playback, NaN where a frame has none, for those the
-    capture has: ``imu`` (the IMU-only pelvis), ``camera`` (the head camera's
-    localizations) and ``fit`` (the fitted pelvis)."""
+def trajectories(capture_dir: str | Path, frames: int, first_frame: int = 0) -> dict[str, np.ndarray]:
+    """(T, 3) tracks to draw beside a playback of ``frames`` frames from video frame
+    ``first_frame``, NaN where a frame has none, for those the capture has: ``imu`` (the
+    IMU-only pelvis), ``camera`` (the head camera's localizations) and ``fit`` (the fitted
+    pelvis)."""
     capture_dir = Path(capture_dir)
     tracks: dict[str, np.ndarray] = {}
     init = work_file(capture_dir, "init.npz")
@@ -180,12 +186,12 @@ def trajectories(capture_dir: str | Path, frames: int) -> dict[str, np.ndarray]:
     loc = work_file(capture_dir, "localization.json")
     if loc.exists():
         try:
-            _, pos = read_localization(loc, frames)
+            _, pos = read_localization(loc, first_frame + frames)
         except InputError as exc:
             if "no frame is localized" not in exc.problem:
                 raise
-            pos = np.full((frames, 3), np.nan)
-        tracks["camera"] = pos
+            pos = np.full((first_frame + frames, 3), np.nan)
+        tracks["camera"] = pos[first_frame:]
     result = work_file(capture_dir, "result.npz")
     if result.exists():
         tracks["fit"] = _fit_length(read_motion(result)["trans"], frames)

@@ -201,11 +201,11 @@ def _rounded(values: dict[str, float]) -> dict[str, float | None]:
     return {k: (round(float(v), DIGITS[k]) if np.isfinite(v) else None) for k, v in values.items()}
 
 
-def _first_frames(motion, frames: int):
-    """A copy of a GroundTruth or MethodMotion cut to its first ``frames`` frames."""
+def _rows(motion, a: int, b: int):
+    """A copy of a GroundTruth or MethodMotion cut to its rows a..b-1."""
     keep = ("offset_rotation", "offset_translation")
     return type(motion)(
-        **{k: (v[:frames] if isinstance(v, np.ndarray) and k not in keep else v) for k, v in vars(motion).items()}
+        **{k: (v[a:b] if isinstance(v, np.ndarray) and k not in keep else v) for k, v in vars(motion).items()}
     )
 
 
@@ -221,13 +221,19 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
             continue
         _, pose_key, trans_key = METHODS[name]
         methods[name] = load_method(path, pose_key, trans_key, gt.times, gt.fps, gt.body_model)
-    # Every method on the same frames, so that their numbers compare: the frames all cover.
+    # Every method on the same frames, so that their numbers compare: the frames all cover
+    # (a fit starts where the suit's recording does, and may stop before the truth).
     total = len(gt.trans)
-    frames = min([total, *(len(m.trans) for m in methods.values())])
+    lo = max([0, *(m.first for m in methods.values())])
+    hi = min([total, *(m.first + len(m.trans) for m in methods.values())])
+    if hi <= lo:
+        raise InputError(work, "the results share no frame with each other and the ground truth")
+    frames = hi - lo
+    gt_all_cams = gt.cam_poses
     if frames < total:
-        gt = _first_frames(gt, frames)
-        methods = {k: _first_frames(m, frames) for k, m in methods.items()}
-        log(f"evaluating the first {frames} of the ground truth's {total} frames: a result stops there")
+        gt = _rows(gt, lo, hi)
+        methods = {k: _rows(m, lo - m.first, hi - m.first) for k, m in methods.items()}
+        log(f"evaluating frames {lo}-{hi - 1} of the ground truth's {total}: where every result has them")
     model = load_body_model(body)
     if model.name != gt.body_model:
         raise InputError(
@@ -285,7 +291,7 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
     notes = dict(DEFINITIONS)
     notes.update(
         {
-            "frames": f"the first {frames} of the ground truth's {total} frames (where every result has them)"
+            "frames": f"frames {lo}-{hi - 1} of the ground truth's {total} (where every result has them)"
             if frames < total
             else f"all {total} frames of the ground truth",
             "penetration_frames": (
@@ -301,7 +307,7 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
     )
     report = {"methods": results, "frames": frames, "units": dict(UNITS), "notes": notes}
     if (Path(work) / "filter.npz").exists():
-        report["filter"] = filter_score(Path(work) / "filter.npz", gt.cam_poses)
+        report["filter"] = filter_score(Path(work) / "filter.npz", gt_all_cams)
     return Evaluation(
         metrics=report,
         times=gt.times,
@@ -322,6 +328,8 @@ def filter_score(filter_npz: Path, gt_cam_poses: np.ndarray) -> dict:
     of the others it rejected, on the frames both cover."""
     with np.load(filter_npz) as f:
         cam, removed = np.asarray(f["cam_positions"], np.float64), np.asarray(f["removed"], bool)
+        first = int(f["first_frame"]) if "first_frame" in f.files else 0
+    gt_cam_poses = np.asarray(gt_cam_poses)[first:]
     n = min(len(cam), len(gt_cam_poses))
     cam, removed = cam[:n], removed[:n]
     localized = np.isfinite(cam).all(axis=1)

@@ -93,13 +93,20 @@ class FitInputs:
     loc_rot: np.ndarray  # (F, 3, 3), identity where not localized
     loc_pos: np.ndarray  # (F, 3), NaN where not localized
     body_model: str
+    first_frame: int = 0  # the video frame of row 0: the fit covers what the suit recorded
+    video_frames: int = 0  # the video's frames in all (F where the suit covers them all)
 
 
-def read_inputs(imu_path: Path, localization_path: Path) -> FitInputs:
+def read_inputs(imu_path: Path, localization_path: Path, log=print) -> FitInputs:
+    """The fit's inputs, cut to the video frames the suit's recording covers (imu.npz
+    ``valid``, first to last): where the suit recorded nothing there is no body motion to
+    fit, and holding the body still there would be wrong. Those frames are left out of every
+    output; ``first_frame`` (in result.npz) says where the fitted ones start."""
     try:
         imu = np.load(imu_path)
         pose, trans, contacts = imu["pose"], imu["trans"], imu["contacts"]
         fps, times, body = float(imu["fps"]), imu["frame_times"], str(imu["body_model"])
+        covered = np.asarray(imu["valid"], bool) if "valid" in imu.files else np.ones(len(pose), bool)
     except FileNotFoundError:
         raise InputError(imu_path, "imu file does not exist (run `hps imu` first)") from None
     except (KeyError, ValueError, OSError) as exc:
@@ -110,15 +117,26 @@ def read_inputs(imu_path: Path, localization_path: Path) -> FitInputs:
             imu_path, f"inconsistent shapes pose {pose.shape}, trans {trans.shape}, contacts {contacts.shape}"
         )
     rot, pos = read_localization(localization_path, n)
+    if covered.shape != (n,) or not covered.any():
+        raise InputError(imu_path, "its valid mask does not mark any frame as covered by the suit")
+    a, b = int(np.argmax(covered)), int(n - np.argmax(covered[::-1]))
+    if (a, b) != (0, n):
+        log(
+            f"the suit covers video frames {a}-{b - 1} of {n} ({times[a]:.2f}-{times[b - 1]:.2f} s): "
+            f"only those are fitted; the {n - (b - a)} others are left out of the result (first_frame {a})"
+        )
+    cut = slice(a, b)
     return FitInputs(
-        pose.astype(np.float64),
-        trans.astype(np.float64),
-        contacts.astype(bool),
+        pose[cut].astype(np.float64),
+        trans[cut].astype(np.float64),
+        contacts[cut].astype(bool),
         fps,
-        np.asarray(times, float),
-        rot,
-        pos,
+        np.asarray(times[cut], float),
+        rot[cut],
+        pos[cut],
         body,
+        first_frame=a,
+        video_frames=n,
     )
 
 
@@ -254,6 +272,7 @@ def filter_and_init(
         eta=np.float64(conf.filter_eta),
         eps=np.float64(conf.filter_eps),
         stats_json=np.array(json.dumps(filt.stats)),
+        first_frame=np.int64(inputs.first_frame),
     )
     init_out = dict(
         pose=pose.astype(np.float32),
@@ -268,6 +287,7 @@ def filter_and_init(
         body_model=np.array(model.name),
         fps=np.float64(inputs.fps),
         frame_times=inputs.frame_times,
+        first_frame=np.int64(inputs.first_frame),
     )
     return filter_out, init_out, field
 
@@ -545,7 +565,7 @@ def build_problem(
         raise InputError("fit.contact_refresh", "must be at least 1 (step)")
     if not Path(scan_path).exists():
         raise InputError(scan_path, "scan file does not exist")
-    inputs = read_inputs(Path(imu_path), Path(localization_path))
+    inputs = read_inputs(Path(imu_path), Path(localization_path), log=log)
     model = load_body_model(config.body)
     if inputs.body_model != model.name:
         raise InputError(
@@ -709,6 +729,8 @@ def run_fit(
         "algorithm": algorithm,
         "body_model": model.name,
         "frames": len(pose),
+        "first_frame": inputs.first_frame,
+        "video_frames": inputs.video_frames,
         "windows": len(bounds),
         "steps_per_window": conf.steps,
         "fps": inputs.fps,
@@ -737,6 +759,7 @@ def run_fit(
         camera_offset_translation=init["camera_offset_translation"],
         fps=np.float64(inputs.fps),
         frame_times=inputs.frame_times,
+        first_frame=np.int64(inputs.first_frame),
         config=np.array(json.dumps(dataclasses.asdict(conf))),
         **{f"term_{k}": v for k, v in terms.items()},
     )

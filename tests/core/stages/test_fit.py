@@ -164,3 +164,44 @@ def test_the_fit_sets_its_threads_and_gives_them_back():
     with pytest.raises(RuntimeError), torch_threads(1):
         raise RuntimeError("a failed window")
     assert torch.get_num_threads() == before
+
+
+def test_frames_the_suit_does_not_cover_are_left_out_and_marked(fitted, tmp_path, anny_body):
+    """A video that starts 3 s before the suit, while the subject walks: `hps imu` marks those
+    frames as not covered (``valid``) and holds the first sample there. They are not fitted
+    as a frozen body: result.npz starts at ``first_frame`` 90 with those frames' times, and the
+    evaluation, the playback and the trajectories line up with the video's frames."""
+    from hps_core.render.playback import load_playback, trajectories
+
+    cap, _, _ = fitted
+    clone = tmp_path / "capture"
+    for part in ("scene", "gt", "sensors", "capture.toml"):
+        (shutil.copytree if (cap / part).is_dir() else shutil.copyfile)(cap / part, clone / part)
+    (clone / "work").mkdir()
+    for name in ("localization.json", "sync.json"):
+        shutil.copy2(cap / "work" / name, clone / "work" / name)
+    imu = dict(np.load(cap / "work" / "imu.npz"))
+    late = 90
+    imu["valid"] = np.arange(len(imu["pose"])) >= late
+    for key in ("pose", "trans"):
+        imu[key][:late] = imu[key][late]  # what resampling holds before the first sample
+    np.savez(clone / "work" / "imu.npz", **imu)
+    result = run_hps("fit", str(clone), "--algorithm", "main", "--set", STEPS)
+    assert result.returncode == 0, result.stderr
+    assert f"the suit covers video frames {late}-" in result.stdout
+    out = np.load(clone / "work" / "result.npz")
+    n = len(imu["pose"]) - late
+    assert int(out["first_frame"]) == late and out["trans"].shape == (n, 3)
+    np.testing.assert_array_equal(out["frame_times"], imu["frame_times"][late:])
+    assert json.loads((clone / "work" / "result.json").read_text())["first_frame"] == late
+    result = run_hps("evaluate", str(clone))
+    assert result.returncode == 0, result.stderr
+    metrics = json.loads((clone / "work" / "metrics.json").read_text())
+    assert metrics["frames"] == n and f"frames {late}-" in metrics["notes"]["frames"]
+    assert metrics["methods"]["hps_main"]["root_error_m"] < 0.1
+    playback = load_playback(clone, anny_body)
+    assert playback.first_frame == late and playback.frames == n
+    loc = json.loads((clone / "work" / "localization.json").read_text())
+    camera = trajectories(clone, n, late)["camera"]
+    first_localized = next(k for k in range(late, late + n) if loc.get(str(k)))
+    np.testing.assert_allclose(camera[first_localized - late], loc[str(first_localized)]["position"])
