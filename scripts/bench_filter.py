@@ -48,8 +48,9 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         filt = filter_camera(inputs, cap.config.fit, head_rot, head_pos)
         seconds = time.perf_counter() - t0
-        # The frames both cover (the suit of a capture without video may record on after the truth).
-        truth = load_ground_truth(cap.root / "gt").cam_poses[:, :3, 3]
+        # The frames both cover (the fit starts where the suit does; the suit of a capture
+        # without video may record on after the truth).
+        truth = load_ground_truth(cap.root / "gt").cam_poses[inputs.first_frame :, :3, 3]
         n = min(len(truth), len(inputs.loc_pos))
         truth, loc = truth[:n], inputs.loc_pos[:n]
         filt.t_f, filt.removed = filt.t_f[:n], filt.removed[:n]
