@@ -36,6 +36,7 @@ rotation would tilt the IMU's vertical.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -161,12 +162,9 @@ def _slope(r: np.ndarray, f: np.ndarray, fps: float, base: int) -> np.ndarray:
     d = np.concatenate([np.full((base // 2, 3), np.nan), d, np.full((base - base // 2, 3), np.nan)])  # row t: centred
     padded = np.concatenate([np.full((half, 3), np.nan), d, np.full((half, 3), np.nan)])
     view = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0)[:m]
-    with np.errstate(all="ignore"):
-        import warnings  # noqa: PLC0415
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            out = np.nanmedian(view, axis=2)
+    with warnings.catch_warnings():  # rows with no difference at all (long gaps) give NaN: 0
+        warnings.simplefilter("ignore", RuntimeWarning)
+        out = np.nanmedian(view, axis=2)
     return np.nan_to_num(out)
 
 
@@ -255,7 +253,7 @@ def _runs_stage(
         allow = _allowance(path, fps, f[ends[lo] - 1], np.full(len(lo), f[starts[k]]))
         return _excess(head[k] - tail[lo] - trend, allow, sc) > SIGMAS
 
-    # Segments of at least max_run_s are right (a wrong run is shorter); without one, the
+    # Segments longer than max_run_s are right (a wrong run is not); without one, the
     # longest is. The others, longest first, are kept when they agree with the nearest kept
     # segment on either side, or have none within LOOKBACK_S to be judged by.
     on = count > longest
