@@ -291,9 +291,11 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
     notes = dict(DEFINITIONS)
     notes.update(
         {
-            "frames": f"frames {lo}-{hi - 1} of the ground truth's {total} (where every result has them)"
-            if frames < total
-            else f"all {total} frames of the ground truth",
+            "frames": f"all {total} frames of the ground truth"
+            if frames == total
+            else f"the first {frames} of the ground truth's {total} frames (where every result has them)"
+            if lo == 0
+            else f"frames {lo}-{hi - 1} of the ground truth's {total} (where every result has them)",
             "penetration_frames": (
                 f"every frame ({frames} of {frames})"
                 if step == 1
