@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     from hps_core.body import load_body_model
     from hps_core.capture import Capture
     from hps_core.outputs import load_ground_truth
-    from hps_core.stages.evaluate import WRONG_M
+    from hps_core.stages.evaluate import filter_shares
     from hps_core.stages.fit import filter_camera, head_track, read_inputs
 
     log = lambda *a: print(*a, flush=True)  # noqa: E731
@@ -52,18 +52,14 @@ def main(argv=None) -> int:
         # without video may record on after the truth).
         truth = load_ground_truth(cap.root / "gt").cam_poses[inputs.first_frame :, :3, 3]
         n = min(len(truth), len(inputs.loc_pos))
-        truth, loc = truth[:n], inputs.loc_pos[:n]
-        filt.t_f, filt.removed = filt.t_f[:n], filt.removed[:n]
-        localized = np.isfinite(loc[:, 0])
-        err = np.linalg.norm(np.where(localized[:, None], loc, 0.0) - truth, axis=1)
-        wrong, good = localized & (err > WRONG_M), localized & (err <= WRONG_M)
-        track = np.linalg.norm(filt.t_f - truth, axis=1)
+        shares = filter_shares(inputs.loc_pos, filt.removed, truth)
+        track = np.linalg.norm(filt.t_f[:n] - truth[:n], axis=1)
         row = {
-            "frames": len(localized),
-            "localized": int(localized.sum()),
-            "wrong": int(wrong.sum()),
-            "removed_wrong": float(filt.removed[wrong].mean()) if wrong.any() else 1.0,
-            "rejected_good": float(filt.removed[good].mean()),
+            "frames": n,
+            "localized": shares["localized"],
+            "wrong": shares["wrong"],
+            "removed_wrong": 1.0 if shares["wrong_removed_share"] is None else shares["wrong_removed_share"],
+            "rejected_good": shares["good_rejected_share"] or 0.0,
             "track_median_m": float(np.median(track)),
             "track_p95_m": float(np.percentile(track, 95)),
             "track_max_m": float(track.max()),

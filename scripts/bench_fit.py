@@ -62,7 +62,7 @@ def main(argv=None) -> int:
 
     overrides = list(args.overrides) + ([f"fit.steps={args.steps}"] if args.steps else [])
     log = lambda *a: print(*a, flush=True)  # noqa: E731
-    rows, reports, fit_seconds = [], [], {"main": [], "modified": []}
+    reports, fit_seconds = [], {"main": [], "modified": []}
     for seed in args.seeds:
         cap = prepare(args.root, args.preset, seed, log, args.realism)
         clear_fits(cap)
@@ -71,14 +71,12 @@ def main(argv=None) -> int:
             fit.run_capture(Capture.open(cap, overrides), algorithm=algorithm, log=lambda *_: None)
             fit_seconds[algorithm].append(time.perf_counter() - t0)
         metrics = evaluate.run_capture(Capture.open(cap, overrides), log=lambda *_: None)
-        report = json.loads(Path(metrics).read_text())
-        reports.append(report)
-        m = report["methods"]
-        rows.append(m)
+        reports.append(json.loads(Path(metrics).read_text()))
+        m = reports[-1]["methods"]
         log(f"seed {seed}: " + ", ".join(f"{k} root {m[k]['root_error_m']:.3f} m" for k in METHODS))
 
     def mean(method, key):
-        vals = [r[method][key] for r in rows if r[method][key] is not None]
+        vals = [r["methods"][method][key] for r in reports if r["methods"][method][key] is not None]
         return sum(vals) / len(vals) if vals else float("nan")
 
     print(f"\n{args.preset} preset, {args.realism} world, seeds {args.seeds}, mean over seeds")

@@ -225,7 +225,6 @@ def _runs_stage(
     cuts = np.flatnonzero((z > SIGMAS) & local_max)
     starts = np.concatenate([[0], cuts])
     ends = np.concatenate([cuts, [m]])
-    s = len(starts)
     # Each segment's residual at its two ends: medians of up to w frames.
     head = np.array([np.median(rg[a : min(b, a + w)], axis=0) for a, b in zip(starts, ends)])
     tail = np.array([np.median(rg[max(a, b - w) : b], axis=0) for a, b in zip(starts, ends)])
@@ -270,23 +269,17 @@ def _runs_stage(
             votes.append(not disagree(np.array([k]), int(after[0]))[0])
         on[k] = any(votes) if votes else True
     chain = np.flatnonzero(on)
-    paid = np.zeros(s, bool)
-    prev = np.full(s, -1)
-    for j, k in zip(chain[:-1], chain[1:]):
-        prev[k] = j
-        paid[k] = near(int(j), int(k)) and disagree(np.array([j]), int(k))[0]
-    keep_good = np.repeat(on, count)
     kept = np.zeros(n, bool)
-    kept[f[keep_good]] = True
+    kept[f[np.repeat(on, count)]] = True
     runs = [[int(f[a]), int(f[b - 1]) + 1] for a, b, o in zip(starts, ends, on) if not o]
     unresolved = [
         {
             "frame": int(f[starts[k]]),
             "kind": "disagreeing link kept",
-            "size_m": round(float(np.linalg.norm(head[k] - tail[prev[k]])), 3),
+            "size_m": round(float(np.linalg.norm(head[k] - tail[j])), 3),
         }
-        for k in chain
-        if paid[k]
+        for j, k in zip(chain[:-1], chain[1:])
+        if near(int(j), int(k)) and disagree(np.array([j]), int(k))[0]
     ]
     return kept, {"sigma_m": sigma, "outliers": int(lone.sum()), "runs": runs, "unresolved": unresolved}
 
@@ -422,7 +415,7 @@ def filter_localization(
         f_left = np.r_[False, fast]  # the pair before the frame
         f_right = np.r_[fast, False]
         drop = kept & f_left & f_right
-        single = fast & ~(np.r_[drop[:-1]] | drop[1:])
+        single = fast & ~(drop[:-1] | drop[1:])
         a, b = np.flatnonzero(single), np.flatnonzero(single) + 1
         excess_a = np.r_[0.0, v_cam - limit][a]  # how fast a's other pair is (<= 0: fine)
         excess_b = np.r_[v_cam - limit, 0.0][b]
@@ -437,9 +430,8 @@ def filter_localization(
             break
         kept &= ~drop
         iterations += 1
-    t_f = _fill(cam_pos, imu_pos, kept, min_baseline_m, close_gaps)
-    v_cam = np.linalg.norm(np.diff(t_f, axis=0), axis=1) * fps
-    for i in np.flatnonzero(v_cam > _pair_limit(limit, kept, v_imu, eta, speed_noise, close_gaps))[:20]:
+    # Every exit leaves ``kept`` as the last round filled and tested it.
+    for i in np.flatnonzero(fast)[:20]:
         unresolved.append(
             {"frame": int(i), "kind": "camera faster than the IMU allows", "speed_m_s": round(float(v_cam[i]), 2)}
         )

@@ -324,18 +324,15 @@ def _evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> Evaluati
 WRONG_M = 0.5
 
 
-def filter_score(filter_npz: Path, gt_cam_poses: np.ndarray) -> dict:
-    """How Algorithm 1 did (``work/filter.npz``) against the true head-camera positions:
-    the share of the wrong localizations (off by more than WRONG_M) it removed, and the share
-    of the others it rejected, on the frames both cover."""
-    with np.load(filter_npz) as f:
-        cam, removed = np.asarray(f["cam_positions"], np.float64), np.asarray(f["removed"], bool)
-        first = int(f["first_frame"]) if "first_frame" in f.files else 0
-    gt_cam_poses = np.asarray(gt_cam_poses)[first:]
-    n = min(len(cam), len(gt_cam_poses))
-    cam, removed = cam[:n], removed[:n]
+def filter_shares(cam: np.ndarray, removed: np.ndarray, truth: np.ndarray) -> dict:
+    """How Algorithm 1 did on localizations ``cam`` (T, 3), NaN where none, of which it
+    ``removed`` (T,), against the true head-camera positions ``truth`` (>= T, 3): the share of
+    the wrong ones (off by more than WRONG_M) it removed, and the share of the others it
+    rejected, on the frames both cover."""
+    n = min(len(cam), len(truth))
+    cam, removed, truth = np.asarray(cam, np.float64)[:n], np.asarray(removed, bool)[:n], np.asarray(truth)[:n]
     localized = np.isfinite(cam).all(axis=1)
-    err = np.linalg.norm(np.where(localized[:, None], cam, 0.0) - np.asarray(gt_cam_poses)[:n, :3, 3], axis=1)
+    err = np.linalg.norm(np.where(localized[:, None], cam, 0.0) - truth, axis=1)
     wrong, good = localized & (err > WRONG_M), localized & (err <= WRONG_M)
     return {
         "localized": int(localized.sum()),
@@ -343,6 +340,15 @@ def filter_score(filter_npz: Path, gt_cam_poses: np.ndarray) -> dict:
         "wrong_removed_share": round(float(removed[wrong].mean()), 4) if wrong.any() else None,
         "good_rejected_share": round(float(removed[good].mean()), 4) if good.any() else None,
     }
+
+
+def filter_score(filter_npz: Path, gt_cam_poses: np.ndarray) -> dict:
+    """:func:`filter_shares` of ``work/filter.npz`` against the ground truth's (T, 4, 4)
+    head-camera poses, from the filter's ``first_frame`` on."""
+    with np.load(filter_npz) as f:
+        cam, removed = f["cam_positions"], f["removed"]
+        first = int(f["first_frame"]) if "first_frame" in f.files else 0
+    return filter_shares(cam, removed, np.asarray(gt_cam_poses)[first:, :3, 3])
 
 
 def evaluate(gt_dir: Path, scan: Path, work: Path, body, log=print) -> dict:
