@@ -11,8 +11,8 @@ kills it after a grace period.
 Off a terminal the fit logs one line per window once it is done
 (``hps_core/stages/fit.py``)::
 
-    fitting 299 frames in 4 window(s) of 100, 300 Adam steps each, algorithm modified
-    fit modified: window 1/4 (frames 0-99) in 7.9 s, checkpoint window_0000.npz
+    fitting 299 frames in 4 window(s) of 100, 100 Adam steps each, algorithm modified
+    fit modified: window 1/4 (frames 0-99) in 2.6 s, checkpoint window_0000.npz
 
 besides a timed progress line every 10 s (``hps_core.progress``), and its checkpoints in
 ``work/fit/<algorithm>/`` make the next run resume. The renderer

@@ -177,7 +177,7 @@ class FitSection:
     schedule: FitSchedule = "sequential"
     overlap: int = 10  # batched: frames that consecutive windows share
     workers: int = 0  # batched: processes (0: one per core)
-    steps: int = 300  # Adam steps per window (100 to 2000)
+    steps: int = 100  # Adam steps per window (100 to 2000; the step sizes decay over them)
     lr_pose: float = 0.01  # Adam step size of the joint axis-angles (rad)
     lr_trans: float = 0.01  # Adam step size of the translation (m)
     lr_final: float = 0.1  # the step sizes shrink geometrically to this share of themselves by the last step

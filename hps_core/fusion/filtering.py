@@ -14,15 +14,19 @@ The filter works in two stages:
 1. **Runs** (beyond the paper, which finds only jumps between consecutive frames). The noise
    is measured from the data (the spread of the residual's frame-to-frame steps). A frame
    whose residual leaves its neighbours' median is a lone outlier. The residual's means
-   over half a second on either side of each frame pair show its steps; the steps cut the
-   localized frames into segments. A segment longer than ``max_run_s`` is right (wrong runs
-   are shorter); the others, longest first, are kept when they agree with the nearest kept
-   segment on either side (within the noise and the drift that the IMU may gather across
-   the link: a gap, or the frames skipped), or have none within LOOKBACK_S to be judged by.
-   So a run shorter than ``max_run_s`` that steps away and back goes, while a real
-   disagreement between long stretches (a suit that jumped) keeps both and is reported. The
-   whole stage runs twice, the second time with the yaw read from the first's kept frames
-   only, since a wrong run's own turn would bend the yaw around it.
+   over half a second on either side of each frame pair show its steps; the steps, found
+   one neighbourhood at a time and measured again within the pieces (a binary segmentation),
+   cut the localized frames into segments. A segment longer than ``max_run_s`` is right (wrong
+   runs are shorter); the others, longest first, are kept when they agree with the nearest
+   kept segment on either side (within the noise and the drift that the IMU may gather
+   across the link: a gap, or the frames skipped). Segments with no kept one within
+   LOOKBACK_S wait until the decisions around them bring one in reach; only a stretch that
+   stays cut off is decided on its own. So a run shorter than ``max_run_s`` that steps away
+   and back goes, while a real disagreement between long stretches (a suit that jumped) keeps
+   both and is reported. The whole stage runs twice, the second time with the yaw read from
+   the first's kept frames only, since a wrong run's own turn would bend the yaw around it;
+   the yaw leans on its value over a minute where the subject stands still or nothing is
+   localized.
 2. **Algorithm 1 as the supplementary states it.** The holes are filled from the IMU, the
    speeds are computed on the filled track, and a pair of frames where the camera is faster
    than ``eta`` times the IMU (plus the speed noise of the measured localization noise) or
@@ -51,8 +55,12 @@ NOISE_FLOOR_M = 0.003  # the least localization noise assumed per axis
 MEDIAN_HALF = 7  # a lone outlier leaves the median of the 2 * 7 + 1 localized frames around it
 STEP_WINDOW_S = 0.5  # the residual's means that show a step
 YAW_WINDOW_S = 5.0  # the local yaw between the IMU and the camera
+# ... leaning on the yaw over YAW_WIDE_S as much as on this many square metres of displacement
+# products (about half a second of walking), so that it holds where the subject stands still
+# or nothing is localized, and a gap is bridged with it, not with a yaw read from a few frames.
+YAW_PRIOR_M2, YAW_WIDE_S = 1.0, 60.0
 YAW_BASE_S = 0.5  # ... read from displacements over this long, well above the noise
-SLOPE_WINDOW_S = 4.0  # the residual's slow trend
+SLOPE_WINDOW_S = 4.0  # the residual's slow trend, which is extrapolated over no longer than this
 LOOKBACK_S = 20.0  # links between segments further apart than this are not checked
 # What the IMU's track may drift across a link, on top of the noise: the suit's translation
 # drift (1-4 % of the distance walked) and the yaw's error, and the localizer's bias changing.
@@ -82,9 +90,11 @@ class FilterResult:
     stats: dict = field(default_factory=dict)
 
 
-def _yaw_sums(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float) -> np.ndarray:
+def _yaw_sums(
+    cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float, window_s: float = YAW_WINDOW_S
+) -> np.ndarray:
     """(T - 1,) complex: for each IMU step, the sum over the displacements between frames of
-    ``frames`` about YAW_BASE_S apart within YAW_WINDOW_S of it of the camera's against the
+    ``frames`` about YAW_BASE_S apart within ``window_s`` of it of the camera's against the
     IMU's (2-D, as complex numbers, so that long displacements weigh most); its angle is the
     local yaw from the IMU to the camera, 0 where no such displacement is near."""
     n = len(cam)
@@ -99,7 +109,7 @@ def _yaw_sums(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float) 
         a, b = a[ok], b[ok]
         d_cam, d_imu = cam[b] - cam[a], imu[b] - imu[a]
         np.add.at(z, (a + b) // 2, np.conj(d_imu[:, 0] + 1j * d_imu[:, 1]) * (d_cam[:, 0] + 1j * d_cam[:, 1]))
-    w = max(1, int(round(YAW_WINDOW_S * fps / 2)))
+    w = max(1, int(round(window_s * fps / 2)))
     c = np.concatenate([[0], np.cumsum(z)])
     k = np.arange(n - 1)
     return c[np.minimum(k + w + 1, n)] - c[np.maximum(k - w, 0)]
@@ -107,12 +117,15 @@ def _yaw_sums(cam: np.ndarray, imu: np.ndarray, frames: np.ndarray, fps: float) 
 
 def _turned_imu(cam: np.ndarray, imu: np.ndarray, trusted: np.ndarray, fps: float) -> np.ndarray:
     """(T, 3) the IMU track with each step turned by the local yaw between the IMU and the
-    camera (:func:`_yaw_sums`) read from the ``trusted`` frames; where none is near, the yaw
-    interpolated between the nearest steps that have one (the heading drifts slowly; the
-    localizations there may be a wrong run, whose own turn would bend the track)."""
+    camera (:func:`_yaw_sums`) read from the ``trusted`` frames, pulled towards the yaw over
+    YAW_WIDE_S by YAW_PRIOR_M2; where none is near, the yaw interpolated between the nearest
+    steps that have one (the heading drifts slowly; the localizations there may be a wrong
+    run, whose own turn would bend the track)."""
     if len(cam) < 2:
         return imu.copy()
     local = _yaw_sums(cam, imu, trusted, fps)
+    wide = _yaw_sums(cam, imu, trusted, fps, YAW_WIDE_S)
+    local = local + YAW_PRIOR_M2 * wide / np.maximum(np.abs(wide), 1e-12)
     has = np.abs(local) > 0
     k = np.arange(len(local))
     yaw = np.interp(k, k[has], np.unwrap(np.angle(local[has]))) if has.any() else np.zeros(len(local))
@@ -133,19 +146,40 @@ def _noise(r: np.ndarray, frames: np.ndarray) -> np.ndarray:
     return np.maximum(1.4826 * mad / np.sqrt(2.0), NOISE_FLOOR_M)
 
 
-def _window_means(r: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(n, 3) means of ``r`` (n, 3) over its ``half`` rows before each row (exclusive) and
-    from it on (inclusive), and (n,) their row counts (truncated at the ends; the first row's
-    left mean is 0). Means, not medians: their difference peaks where a step is, where the
+def _step_scores(
+    r: np.ndarray,
+    f: np.ndarray,
+    fps: float,
+    w: int,
+    sigma: np.ndarray,
+    slope: np.ndarray,
+    path: np.ndarray,
+    cuts: np.ndarray,
+) -> np.ndarray:
+    """(m,) the step of the residual ``r`` (m, 3) at frames ``f`` before each row, in noise
+    units: the difference of its means over up to ``w`` rows on either side, within the segment
+    that holds the row (segments start at row 0 and at each of ``cuts``), less the slow trend
+    (the local ``slope`` times the time between the two windows' middles) and less the drift
+    that the IMU may gather between their middles (a window may reach across a gap). 0 where a
+    segment starts. Means, not medians: their difference peaks where a step is, where the
     medians' is flat for half a window around it."""
-    n = len(r)
-    c = np.concatenate([np.zeros((1, 3)), np.cumsum(r, axis=0)])
-    idx = np.arange(n)
-    lo, hi = np.maximum(idx - half, 0), np.minimum(idx + half, n)
+    m = len(r)
+    idx = np.arange(m)
+    bounds = np.concatenate([[0], cuts, [m]])
+    seg = np.searchsorted(bounds, idx, side="right") - 1
+    lo, hi = np.maximum(idx - w, bounds[seg]), np.minimum(idx + w, bounds[seg + 1])
     n_left, n_right = idx - lo, hi - idx
-    left = (c[idx] - c[lo]) / np.maximum(n_left, 1)[:, None]
-    right = (c[hi] - c[idx]) / n_right[:, None]
-    return left, right, n_left, n_right
+    nl = np.maximum(n_left, 1)
+    c = np.concatenate([np.zeros((1, 3)), np.cumsum(r, axis=0)])
+    ct = np.concatenate([[0.0], np.cumsum(f / fps)])
+    left, right = (c[idx] - c[lo]) / nl[:, None], (c[hi] - c[idx]) / n_right[:, None]
+    t_left, t_right = (ct[idx] - ct[lo]) / nl, (ct[hi] - ct[idx]) / n_right
+    mid_left, mid_right = f[np.maximum(idx - (n_left + 1) // 2, 0)], f[np.minimum(idx + n_right // 2, m - 1)]
+    scale = sigma * np.sqrt(1.0 / nl + 1.0 / n_right)[:, None]
+    delta = right - left - slope * (t_right - t_left)[:, None]
+    z = _excess(delta, _allowance(path, fps, mid_left, mid_right), scale)
+    z[n_left == 0] = 0.0
+    return z
 
 
 def _slope(r: np.ndarray, f: np.ndarray, fps: float, base: int) -> np.ndarray:
@@ -203,26 +237,23 @@ def _runs_stage(
     m = len(f)
     if m == 0:
         return np.zeros(n, bool), {"sigma_m": sigma, "outliers": int(lone.sum()), "runs": [], "unresolved": []}
-    # Steps of the residual: means on either side of each pair of consecutive frames.
+    # Steps of the residual, found as a binary segmentation does: the strongest step of each
+    # neighbourhood is cut, and the steps are measured again within the pieces, until none is
+    # left. Two steps closer than a window (a wrong run, a moment's right poses, another wrong
+    # run) are both found: the stronger one would hide the other from a single pass.
     w = max(2, int(round(STEP_WINDOW_S * fps)))
-    left, right, n_left, n_right = _window_means(rg, w)
-    scale = sigma * np.sqrt(1.0 / np.maximum(n_left, 1) + 1.0 / np.maximum(n_right, 1))[:, None]
-    # The residual's slow trend (the drift, and what the yaw misses times the speed) is taken out:
-    # its local slope times the time between the windows' middles. The drift allowed on top is
-    # that between the middles too, since a window may reach across a gap.
+    # The residual's slow trend (the drift, and what the yaw misses times the speed) is taken out.
     slope = _slope(rg, f, fps, w)
-    idx = np.arange(m)
-    mid_left, mid_right = f[np.maximum(idx - (n_left + 1) // 2, 0)], f[np.minimum(idx + n_right // 2, m - 1)]
-    c = np.concatenate([[0.0], np.cumsum(f / fps)])
-    t_left = (c[idx] - c[np.maximum(idx - w, 0)]) / np.maximum(n_left, 1)
-    t_right = (c[np.minimum(idx + w, m)] - c[idx]) / n_right
-    delta = right - left - slope * (t_right - t_left)[:, None]
-    z = np.zeros(m)
-    z[1:] = _excess(delta[1:], _allowance(path, fps, mid_left, mid_right)[1:], scale[1:])
-    # A step shows at its place and, weaker, up to a window around it: keep the local maxima.
-    zp = np.concatenate([np.zeros(w), z, np.zeros(w)])
-    local_max = z >= np.max(np.lib.stride_tricks.sliding_window_view(zp, 2 * w + 1), axis=1)
-    cuts = np.flatnonzero((z > SIGMAS) & local_max)
+    cuts = np.zeros(0, int)
+    while True:
+        z = _step_scores(rg, f, fps, w, sigma, slope, path, cuts)
+        # A step shows at its place and, weaker, up to a window around it: keep the local maxima.
+        zp = np.concatenate([np.zeros(w), z, np.zeros(w)])
+        local_max = z >= np.max(np.lib.stride_tricks.sliding_window_view(zp, 2 * w + 1), axis=1)
+        new = np.flatnonzero((z > SIGMAS) & local_max)
+        if not len(new):
+            break
+        cuts = np.union1d(cuts, new)
     starts = np.concatenate([[0], cuts])
     ends = np.concatenate([cuts, [m]])
     # Each segment's residual at its two ends: medians of up to w frames.
@@ -248,26 +279,60 @@ def _runs_stage(
         """Whether segments ``lo`` (before k) and ``k`` disagree."""
         sc = sigma * 1.2533 * np.sqrt(1.0 / n_tail[lo] + 1.0 / n_head[k])[:, None]
         span = (f[starts[k]] - f[ends[lo] - 1])[:, None] / fps
-        trend = 0.5 * (slope_tail[lo] + slope_head[k]) * span
+        # Not extrapolated beyond the span it was measured over: the allowance covers the rest.
+        trend = 0.5 * (slope_tail[lo] + slope_head[k]) * np.minimum(span, SLOPE_WINDOW_S)
         allow = _allowance(path, fps, f[ends[lo] - 1], np.full(len(lo), f[starts[k]]))
         return _excess(head[k] - tail[lo] - trend, allow, sc) > SIGMAS
 
     # Segments longer than max_run_s are right (a wrong run is not); without one, the
     # longest is. The others, longest first, are kept when they agree with the nearest kept
-    # segment on either side, or have none within LOOKBACK_S to be judged by.
+    # segment on either side. Those with a kept segment within LOOKBACK_S are decided first,
+    # each decision bringing others within reach; the rest (a stretch that a long gap cuts off
+    # from every kept segment) last, each kept when nothing near disagrees with it. Deciding
+    # such a stretch's longest segment first, by default, would keep a long wrong run there
+    # and let it reject the right segments around it.
     on = count > longest
     if not on.any():
         on[int(np.argmax(count))] = True
-    for k in np.argsort(-count, kind="stable"):
-        if on[k]:
-            continue
+    order = np.argsort(-count, kind="stable")
+    decided = on.copy()
+
+    def votes(k: int) -> list[bool]:
+        """Whether k agrees with the nearest kept segment on each side that is near."""
         before, after = np.flatnonzero(on[:k]), k + 1 + np.flatnonzero(on[k + 1 :])
-        votes = []
+        out = []
         if len(before) and near(int(before[-1]), k):
-            votes.append(not disagree(before[-1:], k)[0])
+            out.append(not disagree(before[-1:], k)[0])
         if len(after) and near(k, int(after[0])):
-            votes.append(not disagree(np.array([k]), int(after[0]))[0])
-        on[k] = any(votes) if votes else True
+            out.append(not disagree(np.array([k]), int(after[0]))[0])
+        return out
+
+    changed = True
+    while changed:
+        changed = False
+        for k in order:
+            if not decided[k] and (v := votes(int(k))):
+                on[k], decided[k], changed = any(v), True, True
+    for k in order:
+        if not decided[k]:
+            v = votes(int(k))
+            on[k] = any(v) if v else True
+    # A kept segment that both its kept neighbours disagree with, while they agree with each
+    # other across it, was let in before they were: it goes (a wrong run decided first).
+    changed = True
+    while changed:
+        changed = False
+        chain = np.flatnonzero(on)
+        for j, k, m2 in zip(chain[:-2], chain[1:-1], chain[2:]):
+            if count[k] > longest or not (near(int(j), int(k)) and near(int(k), int(m2))):
+                continue
+            if (
+                disagree(np.array([j]), int(k))[0]
+                and disagree(np.array([k]), int(m2))[0]
+                and not disagree(np.array([j]), int(m2))[0]
+            ):
+                on[k], changed = False, True
+                break
     chain = np.flatnonzero(on)
     kept = np.zeros(n, bool)
     kept[f[np.repeat(on, count)]] = True

@@ -285,3 +285,52 @@ def test_a_ten_second_snap_next_to_a_gap_goes_and_a_long_disagreement_is_reporte
     good[wrong] = False
     assert res.removed[good].mean() < 0.02
     assert any(abs(u["frame"] - 2500) < 40 for u in res.stats["unresolved"])
+
+
+def test_two_wrong_runs_a_moment_apart_are_both_cut():
+    # The harsh bench's failure: a wrong run, half a second of right poses, another wrong run.
+    # The stronger step hid the weaker one within its window, and the right moment, cut into the
+    # wrong run, carried it into the kept track.
+    truth, imu, cam, rng = harsh_walk(seed=14, noise=0.03)
+    first, between, second = np.arange(1500, 1700), np.arange(1700, 1717), np.arange(1717, 1830)
+    snap(cam, truth, first, 1.5, 10.0, rng)
+    snap(cam, truth, second, 2.0, -15.0, rng)
+    res = filter_localization(cam, imu, FPS)
+    wrong = np.r_[first, second]
+    assert res.removed[wrong].all()
+    assert not res.removed[between].any()
+    good = np.ones(len(cam), bool)
+    good[wrong] = False
+    assert res.removed[good].mean() < 0.01
+
+
+def test_a_stretch_cut_off_by_a_gap_keeps_its_right_poses_not_its_longest_wrong_run():
+    # The harsh bench's other failure: the capture starts with 5.5 s of right poses, 8.3 s on a
+    # false place and 8 s of right poses again, then 14 s in front of a blank wall. Decided on its
+    # own, longest first, the stretch kept its wrong run and rejected the right poses around it.
+    truth, imu, cam, rng = harsh_walk(seed=15, noise=0.04)
+    wrong = np.arange(165, 415)
+    snap(cam, truth, wrong, 2.0, 15.0, rng)
+    cam[650:1060] = np.nan
+    res = filter_localization(cam, imu, FPS)
+    assert res.removed[wrong].mean() >= 0.97
+    good = np.isfinite(cam[:, 0])
+    good[wrong] = False
+    assert res.removed[good].mean() < 0.02
+    assert not res.removed[:165].any()
+
+
+def test_a_wrong_run_that_only_a_far_judge_agrees_with_goes():
+    # A 0.35 m snap, 1.5 s of right poses, then a 1.5 m snap: judged before the right moment
+    # was, the first snap agreed with the next kept stretch 7 s on (within what the IMU may
+    # drift over 7 s) though the stretch right before it disagreed, and it stayed.
+    truth, imu, cam, rng = harsh_walk(seed=16, noise=0.03)
+    first, between, second = np.arange(1500, 1665), np.arange(1665, 1710), np.arange(1710, 1890)
+    snap(cam, truth, first, 0.35, 5.0, rng)
+    snap(cam, truth, second, 1.5, 20.0, rng)
+    res = filter_localization(cam, imu, FPS)
+    assert res.removed[first].all() and res.removed[second].all()
+    assert not res.removed[between].any()
+    good = np.ones(len(cam), bool)
+    good[first] = good[second] = False
+    assert res.removed[good].mean() < 0.01
