@@ -473,7 +473,8 @@ def filter_localization(
     while True:
         t_f = _fill(cam_pos, imu_pos, kept, min_baseline_m, close_gaps)
         v_cam = np.linalg.norm(np.diff(t_f, axis=0), axis=1) * fps
-        fast = v_cam > _pair_limit(limit, kept, v_imu, eta, speed_noise, close_gaps)
+        pair_limit = _pair_limit(limit, kept, v_imu, eta, speed_noise, close_gaps)
+        fast = v_cam > pair_limit
         # A kept frame goes when both its pairs are too fast, or its one such pair has no other
         # kept frame (or is at the sequence's end); of a too-fast pair of two kept frames whose
         # other pairs are fine, the one the IMU disagrees with more (its other pair) goes.
@@ -482,8 +483,8 @@ def filter_localization(
         drop = kept & f_left & f_right
         single = fast & ~(drop[:-1] | drop[1:])
         a, b = np.flatnonzero(single), np.flatnonzero(single) + 1
-        excess_a = np.r_[0.0, v_cam - limit][a]  # how fast a's other pair is (<= 0: fine)
-        excess_b = np.r_[v_cam - limit, 0.0][b]
+        excess_a = np.r_[0.0, v_cam - pair_limit][a]  # how fast a's other pair is (<= 0: fine)
+        excess_b = np.r_[v_cam - pair_limit, 0.0][b]
         pick_a = kept[a] & (~kept[b] | (excess_a >= excess_b))
         drop[a[pick_a]] = True
         drop[b[~pick_a & kept[b]]] = True
