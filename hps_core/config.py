@@ -214,6 +214,9 @@ class FitSection:
     smooth_rot_form: RotationSmoothing = "relative"
     # Beyond the paper: second differences of the translation follow the IMU's (0, the default: the paper's E_sm).
     w_smooth_accel: float = 0.0
+    # Beyond the paper: the suit's pose is smoothed in time (a quadratic Savitzky-Golay filter of
+    # this many frames, odd; 0: as recorded) before the fit starts from it and holds the body to it.
+    pose_smooth_window: int = 7
     w_int: float = 5.0
     w_tie: float = 100.0  # the first frame of a window to the last frame of the previous one
     max_set_vertices: int = 64  # contact terms: an even spread of at most this many vertices per set (0: all)

@@ -50,7 +50,9 @@ import numpy as np
 import roma  # the fit optimizes in torch  # noqa: TID253
 import torch  # the fit optimizes in torch  # noqa: TID253
 import trimesh
+from scipy.signal import savgol_filter
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from hps_core.atomic import atomic_path, write_atomic
 from hps_core.body import load_body_model
@@ -143,6 +145,26 @@ def read_inputs(imu_path: Path, localization_path: Path, log=print) -> FitInputs
         first_frame=a,
         video_frames=n,
     )
+
+
+def smooth_pose(pose: np.ndarray, window: int) -> np.ndarray:
+    """(T, J, 3) axis-angle ``pose`` smoothed in time: each joint's rotation track, as unit
+    quaternions kept on one hemisphere from frame to frame, through a quadratic
+    Savitzky-Golay filter of ``window`` frames (odd; the ends held), renormalized. A suit's
+    per-sample orientation noise is white and jitter (the third difference) is mostly that
+    noise: 7 frames take it to a fifth, while a local quadratic keeps a motion's swings (a
+    Gaussian low-pass of the same effect flattens a 1.5 Hz arm swing by 5 %). A window
+    under 3 returns ``pose`` as it is."""
+    pose = np.asarray(pose)
+    if window < 3 or len(pose) < window:
+        return pose
+    t, j = pose.shape[:2]
+    q = Rotation.from_rotvec(pose.reshape(-1, 3).astype(np.float64)).as_quat().reshape(t, j, 4)
+    sign = np.where(np.sum(q[1:] * q[:-1], axis=-1) < 0, -1.0, 1.0)
+    q[1:] *= np.cumprod(sign, axis=0)[..., None]
+    q = savgol_filter(q, window, 2, axis=0, mode="nearest")
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape(t, j, 3).astype(pose.dtype)
 
 
 def head_track(model: BodyModel, pose: np.ndarray, trans: np.ndarray, chunk: int = 4096):
@@ -251,8 +273,11 @@ def filter_and_init(
         }
     )
     up_in_head = np.swapaxes(head_rot, 1, 2)[:, :, 2].mean(0)  # world +Z in the head frame, on average
+    # The fit starts from (and E_prior and E_sm hold it to) the suit's pose low-passed; the
+    # IMU-only baseline keeps the suit's own.
+    fit_pose = smooth_pose(inputs.imu_pose, conf.pose_smooth_window)
     for _ in range(3):
-        pose, trans = initial_motion(inputs.imu_pose, inputs.imu_trans, head_rot, head_pos, align, filt.t_f)
+        pose, trans = initial_motion(fit_pose, inputs.imu_trans, head_rot, head_pos, align, filt.t_f)
         gap = floor_gap(model, pose, trans, inputs.contacts, field)
         if abs(gap) < 1e-3:
             break
@@ -263,7 +288,7 @@ def filter_and_init(
         f"{np.round(align.offset_translation, 3).tolist()} m (height from the floor contacts), residual "
         f"{align.rms_position_m:.3f} m / {align.rms_rotation_deg:.2f} deg"
     )
-    pose, trans = initial_motion(inputs.imu_pose, inputs.imu_trans, head_rot, head_pos, align, filt.t_f)
+    pose, trans = initial_motion(fit_pose, inputs.imu_trans, head_rot, head_pos, align, filt.t_f)
     start = start_alignment(
         inputs.loc_rot, cam_pos, head_rot, head_pos, valid, align.offset_rotation, align.offset_translation, inputs.fps
     )
@@ -655,6 +680,8 @@ def build_problem(
         raise InputError("fit.overlap", f"{conf.overlap}: the batched windows must share 1 to window - 1 frames")
     if conf.contact_refresh < 1:
         raise InputError("fit.contact_refresh", "must be at least 1 (step)")
+    if conf.pose_smooth_window < 0:
+        raise InputError("fit.pose_smooth_frames", f"{conf.pose_smooth_window} is not a width in frames (0 or more)")
     if not Path(scan_path).exists():
         raise InputError(scan_path, "scan file does not exist")
     inputs = read_inputs(Path(imu_path), Path(localization_path), log=log)
@@ -690,7 +717,8 @@ def build_problem(
         conf=conf,
         algorithm=algorithm,
         imu_trans=tt(inputs.imu_trans @ init["align_rotation"].T + init["align_translation"]),
-        imu_root=tt(init["align_rotation"]) @ roma.rotvec_to_rotmat(tt(inputs.imu_pose[:, 0])),
+        imu_root=tt(init["align_rotation"])
+        @ roma.rotvec_to_rotmat(tt(smooth_pose(inputs.imu_pose[:, :1], conf.pose_smooth_window)[:, 0])),
         init_pose=tt(init["pose"]),
         init_trans=tt(init["trans"]),
         loc_pos=tt(np.where(valid[:, None], inputs.loc_pos, 0.0)),

@@ -287,3 +287,37 @@ def test_the_batched_schedule_fits_windows_in_parallel_resumes_and_agrees_with_t
     again = np.load(clone / "work" / "result.npz")
     for key in ("pose", "trans", "term_self"):
         np.testing.assert_array_equal(again[key], batched[key])
+
+
+def test_smooth_pose_takes_the_suits_white_noise_out_and_keeps_its_motion():
+    from scipy.spatial.transform import Rotation
+
+    from hps_core.evaluation.metrics import jitter
+    from hps_core.stages.fit import smooth_pose
+
+    t = np.arange(300) / 30.0
+    # Two joints: a 1.5 Hz swing of 40 degrees, and a turn through 180 degrees and on, whose
+    # axis-angle flips sign at pi (its quaternions change hemisphere there).
+    swing = np.stack([np.radians(40) * np.sin(2 * np.pi * 1.5 * t), 0 * t, 0 * t], 1)
+    turn = np.stack([0 * t, 0 * t, np.pi * t / 5.0], 1)
+    turn = Rotation.from_rotvec(turn).as_rotvec()  # angles wrapped into [0, pi]
+    clean = np.stack([swing, turn], 1)
+    rng = np.random.default_rng(0)
+    noise = Rotation.from_rotvec(np.radians(0.5) * rng.normal(size=(600, 3)))
+    noisy = (Rotation.from_rotvec(clean.reshape(-1, 3)) * noise).as_rotvec().reshape(300, 2, 3)
+
+    def error_deg(a, b):
+        d = Rotation.from_rotvec(a.reshape(-1, 3)).inv() * Rotation.from_rotvec(b.reshape(-1, 3))
+        return np.degrees(d.magnitude()).reshape(a.shape[:2])
+
+    def tips(p):  # the tip of a 0.5 m bone on each joint, for the jitter
+        return Rotation.from_rotvec(p.reshape(-1, 3)).apply([0.0, 0.5, 0.0]).reshape(p.shape)
+
+    smooth = smooth_pose(noisy, 7)
+    assert smooth.shape == noisy.shape and smooth.dtype == noisy.dtype
+    # The jitter that the noise adds to the motion's own.
+    assert jitter(tips(smooth) - tips(clean), 30.0) < 0.3 * jitter(tips(noisy) - tips(clean), 30.0)
+    inner = slice(5, -5)
+    assert error_deg(smooth, clean)[inner].mean() < 0.7 * error_deg(noisy, clean)[inner].mean()
+    assert error_deg(smooth, clean)[inner].max() < 1.5  # the 40-degree swing keeps its amplitude
+    assert smooth_pose(noisy, 0) is noisy
