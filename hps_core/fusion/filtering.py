@@ -323,13 +323,13 @@ def _runs_stage(
     while changed:
         changed = False
         chain = np.flatnonzero(on)
-        for j, k, m2 in zip(chain[:-2], chain[1:-1], chain[2:]):
-            if count[k] > longest or not (near(int(j), int(k)) and near(int(k), int(m2))):
+        for prev, k, nxt in zip(chain[:-2], chain[1:-1], chain[2:]):
+            if count[k] > longest or not (near(int(prev), int(k)) and near(int(k), int(nxt))):
                 continue
             if (
-                disagree(np.array([j]), int(k))[0]
-                and disagree(np.array([k]), int(m2))[0]
-                and not disagree(np.array([j]), int(m2))[0]
+                disagree(np.array([prev]), int(k))[0]
+                and disagree(np.array([k]), int(nxt))[0]
+                and not disagree(np.array([prev]), int(nxt))[0]
             ):
                 on[k], changed = False, True
                 break
