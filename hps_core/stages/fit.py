@@ -680,8 +680,10 @@ def build_problem(
         raise InputError("fit.overlap", f"{conf.overlap}: the batched windows must share 1 to window - 1 frames")
     if conf.contact_refresh < 1:
         raise InputError("fit.contact_refresh", "must be at least 1 (step)")
-    if conf.pose_smooth_window < 0:
-        raise InputError("fit.pose_smooth_frames", f"{conf.pose_smooth_window} is not a width in frames (0 or more)")
+    if conf.pose_smooth_window < 0 or (conf.pose_smooth_window > 1 and conf.pose_smooth_window % 2 == 0):
+        raise InputError(
+            "fit.pose_smooth_window", f"{conf.pose_smooth_window}: the window is an odd number of frames (0: off)"
+        )
     if not Path(scan_path).exists():
         raise InputError(scan_path, "scan file does not exist")
     inputs = read_inputs(Path(imu_path), Path(localization_path), log=log)

@@ -135,6 +135,8 @@ def test_bad_inputs_exit_2_and_write_nothing(fitted, tmp_path):
     assert result.returncode == 2 and "body model" in result.stderr
     result = run_hps("fit", str(clone), "--set", "fit.algorithm=fancy")
     assert result.returncode == 2 and "fancy" in result.stderr
+    result = run_hps("fit", str(clone), "--set", "fit.pose_smooth_window=4")
+    assert result.returncode == 2 and "fit.pose_smooth_window" in result.stderr and "odd" in result.stderr
     assert not (clone / "work" / "result.npz").exists() and not (clone / "work" / "fit" / "modified").exists()
 
 
