@@ -11,8 +11,8 @@ kills it after a grace period.
 Off a terminal the fit logs one line per window once it is done
 (``hps_core/stages/fit.py``)::
 
-    fitting 299 frames in 4 window(s) of 100, 100 Adam steps each, algorithm modified
-    fit modified: window 1/4 (frames 0-99) in 2.6 s, checkpoint window_0000.npz
+    fitting 299 frames in 4 window(s) of 100, 100 Adam steps each, algorithm modified, batched ...
+    fit modified: 1/4 windows done; window 2 (frames 90-189) in 2.6 s, checkpoint batched_window_0001.npz
 
 besides a timed progress line every 10 s (``hps_core.progress``), and its checkpoints in
 ``work/fit/<algorithm>/`` make the next run resume. The renderer
@@ -34,9 +34,10 @@ from pathlib import Path
 RUNNING, DONE, FAILED, CANCELLED = "running", "done", "failed", "cancelled"
 GRACE_S = 5.0
 _WINDOWS = re.compile(r"fitting \d+ frames in (\d+) window")
-# "fit main: window 2/4 (frames 99-198) in 3.0 s, ...": a window is done. The timed progress
-# lines ("fit main: 450/1200 steps (38%), ... [window 2/4]") name the window under way.
-_WINDOW_DONE = re.compile(r"^fit \w+: window (\d+)/(\d+) \(frames")
+# "fit main: 2/4 windows done; window 3 (frames 180-279) in 3.0 s, ...": windows done so far
+# (the batched schedule finishes them out of order). The timed progress lines ("fit main:
+# 450/1200 steps (38%), ... [window 2/4]") name the window under way.
+_WINDOW_DONE = re.compile(r"^fit \w+: (\d+)/(\d+) windows done")
 _PERCENT = re.compile(r"^render: (.*?)\s(\d+)%$")
 _ERROR_PREFIXES = ("hps: error: ", "hps: internal error: ", "hps: interrupted")
 _EOF = None

@@ -172,9 +172,10 @@ class FitSection:
     # and hips in contact, + interpenetration)
     algorithm: FitAlgorithm = "modified"
     window: int = 100  # frames per window; consecutive windows share one frame
-    # sequential: the paper's, each window tied to the previous one's result; batched: every
-    # window on its own, on `workers` processes at once, the seams cross-faded over `overlap` frames.
-    schedule: FitSchedule = "sequential"
+    # batched: every window on its own, on `workers` processes at once, the seams cross-faded
+    # over `overlap` frames (real time on 2 cores); sequential: the paper's, each window tied
+    # to the previous one's result, one at a time.
+    schedule: FitSchedule = "batched"
     overlap: int = 10  # batched: frames that consecutive windows share
     workers: int = 0  # batched: processes (0: one per core)
     steps: int = 100  # Adam steps per window (100 to 2000; the step sizes decay over them)

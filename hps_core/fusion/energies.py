@@ -221,10 +221,12 @@ def interpenetration(inside_points: torch.Tensor, occupancy) -> tuple[torch.Tens
     return per_frame.sum(), per_frame
 
 
-def inside_points(vertices: torch.Tensor, faces: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+def inside_points(triangles: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
     """(T, M, 3) the centroid of each face moved ``depth`` (M,) metres against its outward
-    normal. vertices (T, V', 3), faces (M, 3) indices into them (counter-clockwise outside)."""
-    a, b, c = vertices[:, faces[:, 0]], vertices[:, faces[:, 1]], vertices[:, faces[:, 2]]
+    normal. triangles (T, M, 3, 3): each face's three vertices, counter-clockwise seen from
+    outside (``vertices[:, faces]``, or the fit's skinned face vertices as they come, three
+    by three, without a gather)."""
+    a, b, c = triangles.unbind(-2)
     n = torch.linalg.cross(b - a, c - a)
     n = n / torch.linalg.vector_norm(n, dim=-1, keepdim=True).clamp(min=1e-12)
     return (a + b + c) / 3.0 - depth[None, :, None] * n

@@ -35,6 +35,7 @@ thickness under that face (measured once in the rest pose), so that a point on a
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import filecmp
 import hashlib
@@ -42,6 +43,8 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -198,14 +201,31 @@ def floor_gap(
     return float(np.median(gap)) if gap.size else 0.0
 
 
+def fit_mount(inputs: FitInputs, head_rot: np.ndarray, head_pos: np.ndarray, valid: np.ndarray, segment_s: float):
+    """The IMU's alignment to the scene and the camera's mount on the head, from the ``valid``
+    localizations: one rigid alignment for the whole recording, then the mount's translation
+    again with an alignment of its own per ``segment_s`` (:func:`refine_mount`), which the
+    suit's drift does not bend."""
+    cam_pos = np.where(valid[:, None], inputs.loc_pos, 0.0)
+    align = align_imu_to_scene(inputs.loc_rot, cam_pos, head_rot, head_pos, valid)
+    p_off = refine_mount(cam_pos, head_rot, head_pos, valid, align, inputs.fps, segment_s=segment_s)
+    return Alignment(**{**align.__dict__, "offset_translation": p_off})
+
+
+MOUNT_PASSES = 4  # filter runs of filter_camera: the head joint, then up to 3 refitted mounts
+
+
 def filter_camera(inputs: FitInputs, conf: FitSection, head_rot: np.ndarray, head_pos: np.ndarray):
     """Algorithm 1 (:func:`filter_localization`) on the localizations against the IMU's head
     camera. The camera sits on a lever arm in front of the head joint, which swings
-    centimetres when the head turns; so the filter runs once on the head joint, the mount is
-    fitted to the frames it kept, and it runs again on the head joint plus that mount. The
-    run under which more localizations agree is taken (a consensus, as RANSAC's): the mount
-    fitted to a first pass can be far off (its height is not observable from the
-    localizations; the scene's floor fixes it later)."""
+    centimetres when the head turns or nods; so the filter runs first on the head joint, the
+    mount is fitted to the frames it kept, and it runs again on the head joint plus that
+    mount, refitting the mount to each run's kept frames while fewer localizations are
+    rejected (at most MOUNT_PASSES runs). The run under which the most agree is taken (a
+    consensus, as RANSAC's): a mount fitted to a first pass can be far off, and a wrong one
+    makes every nod a step of the residual (on the clean demo, a first mount 16 cm low had
+    6 % of the right frames rejected; the third run's, 1 %). The mount's height is not
+    observable from the localizations; the scene's floor fixes it later."""
 
     def run(track):
         return filter_localization(
@@ -218,13 +238,17 @@ def filter_camera(inputs: FitInputs, conf: FitSection, head_rot: np.ndarray, hea
             max_iterations=FILTER_ROUNDS,
         )
 
-    filt = run(head_pos)
-    keep = ~filt.invalid
-    if keep.sum() < 3:
-        return filt
-    mount = align_imu_to_scene(inputs.loc_rot, np.where(keep[:, None], inputs.loc_pos, 0.0), head_rot, head_pos, keep)
-    second = run(head_pos + head_rot @ mount.offset_translation)
-    return second if second.removed.sum() < filt.removed.sum() else filt
+    best = run(head_pos)
+    for _ in range(MOUNT_PASSES - 1):
+        keep = ~best.invalid
+        if keep.sum() < 3:
+            break
+        mount = fit_mount(inputs, head_rot, head_pos, keep, conf.mount_segment_s)
+        again = run(head_pos + head_rot @ mount.offset_translation)
+        if again.removed.sum() >= best.removed.sum():
+            break
+        best = again
+    return best
 
 
 def filter_and_init(
@@ -263,15 +287,7 @@ def filter_and_init(
         )
     field = scene_field(filt.t_f)
     cam_pos = np.where(valid[:, None], inputs.loc_pos, 0.0)
-    align = align_imu_to_scene(inputs.loc_rot, cam_pos, head_rot, head_pos, valid)
-    align = Alignment(
-        **{
-            **align.__dict__,
-            "offset_translation": refine_mount(
-                cam_pos, head_rot, head_pos, valid, align, inputs.fps, segment_s=conf.mount_segment_s
-            ),
-        }
-    )
+    align = fit_mount(inputs, head_rot, head_pos, valid, conf.mount_segment_s)
     up_in_head = np.swapaxes(head_rot, 1, 2)[:, :, 2].mean(0)  # world +Z in the head frame, on average
     # The fit starts from (and E_prior and E_sm hold it to) the suit's pose low-passed; the
     # IMU-only baseline keeps the suit's own.
@@ -492,7 +508,7 @@ def _optimize_window(p: Problem, start: int, stop: int, window_index: int, prev:
             face_v = out.vertices[:, n_contact:]
             limits = p.depth_limits[step_faces]
             depth = 0.5 * limits if report else torch.rand(len(f), generator=gen, dtype=dtype) * limits
-            pts = E.inside_points(face_v, torch.arange(3 * len(f)).reshape(-1, 3), depth)
+            pts = E.inside_points(face_v.reshape(len(face_v), len(f), 3, 3), depth)
             terms["interpenetration"] = E.interpenetration(pts, p.field.occupancy_at)
         tie = pose.new_zeros(())
         if tie_to is not None:
@@ -591,6 +607,19 @@ def blend_windows(results: list[dict], bounds: list[tuple[int, int]], pose: np.n
 # The problem the batched schedule's worker processes inherit (fork): set before the pool
 # starts, read by _batched_window.
 _BATCH: dict = {}
+
+
+def _die_with_parent(parent: int) -> None:
+    """A batched worker's start: on Linux, ask the kernel to kill it when the fit that
+    forked it dies (a crash, ``kill -9``), so that no orphan keeps fitting or waits forever
+    on the pool's queue. SIGINT is ignored: Ctrl-C reaches the whole process group, and the
+    parent alone handles it (its pool then ends the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before the request took hold
+        os._exit(1)
 
 
 def _batched_window(job: tuple[int, int, int]) -> tuple[int, dict]:
@@ -820,14 +849,19 @@ def run_fit(
                 pass
         return None
 
+    done = 0
+
     def save_checkpoint(w, start, stop, result, seconds):
+        nonlocal done
         ckpt = fit_dir / f"{prefix}_{w:04d}.npz"
         with atomic_path(ckpt) as tmp:
             np.savez(tmp, fingerprint=np.array(fingerprint), bounds=np.array([start, stop]), **result)
+        done += 1
         if not bar.terminal:  # no terminal: a line per window besides the timed lines
+            # The count first: the batched schedule finishes its windows out of order.
             log(
-                f"fit {algorithm}: window {w + 1}/{len(bounds)} (frames {start}-{stop - 1}) in "
-                f"{seconds:.1f} s, checkpoint {ckpt.name}"
+                f"fit {algorithm}: {resumed + done}/{len(bounds)} windows done; window {w + 1} "
+                f"(frames {start}-{stop - 1}) in {seconds:.1f} s, checkpoint {ckpt.name}"
             )
 
     if batched:
@@ -841,7 +875,9 @@ def run_fit(
         if todo and workers > 1:
             _BATCH["problem"] = problem
             try:
-                with multiprocessing.get_context("fork").Pool(workers) as pool:
+                with multiprocessing.get_context("fork").Pool(
+                    workers, initializer=_die_with_parent, initargs=(os.getpid(),)
+                ) as pool:
                     for w, result in pool.imap_unordered(_batched_window, todo):
                         results[w] = result
                         save_checkpoint(w, *bounds[w], result, time.perf_counter() - t_last)

@@ -73,7 +73,7 @@ def test_parse_progress_reads_the_fits_lines():
     from hps_blender.jobs import parse_progress
 
     assert parse_progress("fitting 299 frames in 4 window(s) of 100, 5 Adam steps each, algorithm main", None) == (0, 4)
-    line = "fit main: window 3/19 (frames 198-297) in 0.2 s, checkpoint window_0002.npz"
+    line = "fit main: 3/19 windows done; window 5 (frames 360-459) in 0.2 s, checkpoint batched_window_0004.npz"
     assert parse_progress(line, 19) == (3, 19)
     assert parse_progress("resumed 2 window(s) from /x/work/fit/main", 4) == (None, 4)
     assert parse_progress("filter: 284 of 299 frames localized", None) == (None, None)
@@ -139,7 +139,7 @@ def test_cancel_a_running_fit_keeps_its_checkpoints(start_job, fit_inputs, tmp_p
     assert job.returncode == 130  # interrupted like Ctrl-C, not killed
     assert job.describe().startswith("cancelled: ")
     assert not (cap / "work" / "result.npz").exists()
-    assert (cap / "work" / "fit" / "modified" / "window_0000.npz").exists()
+    assert len(list((cap / "work" / "fit" / "modified").glob("batched_window_*.npz"))) >= 1
     assert not list((cap / "work").rglob("*.tmp*"))  # no half-written output
     assert "hps: interrupted" in (cap / "work" / "logs" / "fit_modified.log").read_text()
 

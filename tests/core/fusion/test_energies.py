@@ -147,7 +147,7 @@ def test_interpenetration_points_inside_a_cube_and_the_mean_occupancy():
     # A unit cube's top face (counter-clockwise seen from +z, so its normal is +z).
     verts = torch.tensor([[[0.0, 0, 1], [1.0, 0, 1], [1.0, 1, 1], [0.0, 1, 1]]], dtype=torch.float64)
     faces = torch.tensor([[0, 1, 2], [0, 2, 3]])
-    pts = E.inside_points(verts, faces, torch.tensor([0.1, 0.4], dtype=torch.float64))
+    pts = E.inside_points(verts[:, faces], torch.tensor([0.1, 0.4], dtype=torch.float64))
     np.testing.assert_allclose(pts[0].numpy(), [[2 / 3, 1 / 3, 0.9], [1 / 3, 2 / 3, 0.6]], atol=1e-12)
     occupancy = lambda x: (x[..., 2] < 0.8).to(x.dtype)  # noqa: E731  a scene filling z < 0.8
     value, per_frame = E.interpenetration(pts, occupancy)

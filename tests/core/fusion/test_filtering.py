@@ -334,3 +334,66 @@ def test_a_wrong_run_that_only_a_far_judge_agrees_with_goes():
     good = np.ones(len(cam), bool)
     good[first] = good[second] = False
     assert res.removed[good].mean() < 0.01
+
+
+def nodding_walk(seed: int, n: int = 1800):
+    """A minute's walk whose head glances 70 degrees aside every 3 s and looks 50 degrees down
+    for 1.5 s every 4 s, with the camera on a real lever arm (9 cm ahead of the head joint and
+    10 cm above it), localized with 3 mm of noise on a 2 cm bias, by a suit whose translation
+    drifts 3 % of the distance walked; two wrong runs of 2 s, 1 m off. Returns the fit's
+    inputs, the suit's head track (rotations, positions) and the wrong frames."""
+    from scipy.ndimage import gaussian_filter1d
+    from scipy.spatial.transform import Rotation
+
+    from hps_core.stages.fit import FitInputs
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / FPS
+    heading = np.cumsum(rng.normal(0.0, 0.03, n)) + 0.3 * np.sin(0.1 * t)
+    speed = 1.0 + 0.4 * np.sin(0.05 * t)
+    head = np.cumsum(np.stack([np.cos(heading) * speed, np.sin(heading) * speed, 0 * t], 1) / FPS, 0) + [0, 0, 1.6]
+    pitch, glance = np.zeros(n), np.zeros(n)
+    for s in np.arange(60, n - 60, 120) + rng.integers(-20, 20, len(range(60, n - 60, 120))):
+        pitch[s : s + 48] = np.radians(50) * np.clip(np.minimum(np.arange(48), 47 - np.arange(48)) / 3, 0, 1)
+    for s in np.arange(100, n - 40, 90) + rng.integers(-15, 15, len(range(100, n - 40, 90))):
+        glance[s : s + 30] = np.radians(rng.choice([-70, 70])) * np.sin(np.pi * np.arange(30) / 30)
+    # The head's -Y looks ahead, its +Z up (the body model's axes).
+    rot = rot_z(heading + glance - np.pi / 2) @ Rotation.from_euler("x", -pitch[:, None]).as_matrix()
+    r_off = Rotation.from_euler("xyz", [92.0, 4.0, -7.0], degrees=True).as_matrix()
+    bias = gaussian_filter1d(rng.normal(size=(n, 3)), 60, axis=0)
+    loc = head + rot @ np.array([0.0, -0.09, 0.10]) + rng.normal(0, 0.003, (n, 3))
+    loc += 0.02 * bias / np.sqrt((bias**2).mean(0))
+    wrong = np.r_[400:460, 1000:1060]
+    loc[400:460] += [0.8, -0.6, 0.0]
+    loc[1000:1060] += [-1.0, 0.3, 0.0]
+    steps = np.diff(head, axis=0, prepend=head[:1])
+    walked = np.linalg.norm(steps[:, :2], axis=1)[:, None]
+    angle = rng.uniform(-np.pi, np.pi)
+    drifted = np.cumsum(steps + 0.03 * walked * np.array([np.cos(angle), np.sin(angle), 0.0]), axis=0) + head[0]
+    inputs = FitInputs(
+        imu_pose=np.zeros((n, 24, 3)),
+        imu_trans=np.zeros((n, 3)),
+        contacts=np.zeros((n, 5), bool),
+        fps=FPS,
+        frame_times=t,
+        loc_rot=rot @ r_off,
+        loc_pos=loc,
+        body_model="anny",
+    )
+    return inputs, rot_z(IMU_YAW) @ rot, drifted @ rot_z(IMU_YAW).T + IMU_ORIGIN, wrong
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_camera_mount_is_fitted_through_the_suits_drift_so_nods_and_glances_are_kept(seed):
+    # The clean demo lost 6 % of its right frames: the mount, fitted under one rigid alignment
+    # of the drifting suit, came out 18 cm off, and every nod stepped the residual. Here such a
+    # mount had 40 % of the right frames rejected.
+    from hps_core.config import FitSection
+    from hps_core.stages.fit import filter_camera
+
+    inputs, head_rot, head_pos, wrong = nodding_walk(seed)
+    res = filter_camera(inputs, FitSection(), head_rot, head_pos)
+    is_wrong = np.zeros(len(head_pos), bool)
+    is_wrong[wrong] = True
+    assert res.removed[is_wrong].all()
+    assert res.removed[~is_wrong].mean() < 0.01

@@ -3,6 +3,7 @@ capture's scene, IMU recording and ground truth, with a simulated localization (
 10 % missing, 3 % wrong) instead of its video, so that the fit runs in seconds."""
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -89,6 +90,20 @@ def clone_fit_inputs(cap, clone):
     return clone
 
 
+def orphans(capture) -> list[int]:
+    """The processes whose command line names ``capture``."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                cmdline = open(f"/proc/{entry}/cmdline", "rb").read()
+            except OSError:
+                continue
+            if str(capture).encode() in cmdline:
+                found.append(int(entry))
+    return found
+
+
 def test_a_killed_fit_resumes_to_the_same_result(fitted, tmp_path):
     cap, _, _ = fitted
     work = cap / "work"
@@ -99,16 +114,22 @@ def test_a_killed_fit_resumes_to_the_same_result(fitted, tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    ckpt = clone / "work" / "fit" / "modified" / "window_0001.npz"
+    fit_dir = clone / "work" / "fit" / "modified"
     deadline = time.time() + 240
-    while not ckpt.exists() and proc.poll() is None and time.time() < deadline:
+    while not list(fit_dir.glob("batched_window_*.npz")) and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert ckpt.exists() and not (clone / "work" / "result.npz").exists()
+    kept = list(fit_dir.glob("batched_window_*.npz"))
+    assert 1 <= len(kept) < 4 and not (clone / "work" / "result.npz").exists()
+    # The pool's workers die with the fit (no orphan keeps fitting or waits on its queue).
+    deadline = time.time() + 10
+    while orphans(clone) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not orphans(clone)
     result = run_hps("fit", str(clone), "--algorithm", "modified", "--set", STEPS)
     assert result.returncode == 0, result.stderr
-    assert "resumed" in result.stdout
+    assert f"resumed {len(kept)} window(s)" in result.stdout
     a = np.load(clone / "work" / "result.npz")
     b = np.load(work / "fit" / "modified" / "result.npz")
     for key in ("pose", "trans", "term_self", "term_interpenetration"):
@@ -259,36 +280,39 @@ def test_blend_windows_cross_fades_the_overlap():
     assert terms["self"].tolist() == [1, 1, 1, 1, 1, 2, 2, 2, 2, 2]
 
 
-def test_the_batched_schedule_fits_windows_in_parallel_resumes_and_agrees_with_the_sequential(fitted, tmp_path):
+def test_the_sequential_schedule_agrees_with_the_batched_and_resumes(fitted, tmp_path):
     cap, _, _ = fitted
     work = cap / "work"
+    summary = json.loads((work / "result.json").read_text())
+    # The default: the windows on their own, one process per core (2 here, at most the windows).
+    assert summary["schedule"] == "batched" and summary["processes"] == min(4, len(os.sched_getaffinity(0)))
     clone = clone_fit_inputs(cap, tmp_path / "capture")
-    args = ["fit", str(clone), "--algorithm", "modified", "--set", STEPS, "--set", "fit.schedule=batched"]
-    args += ["--set", "fit.window=60", "--set", "fit.overlap=10", "--set", "fit.workers=2"]
+    args = ["fit", str(clone), "--algorithm", "modified", "--set", STEPS, "--set", "fit.schedule=sequential"]
     result = run_hps(*args)
     assert result.returncode == 0, result.stderr
-    assert "batched on 2 process(es)" in result.stdout
+    assert "sequential" in result.stdout
     summary = json.loads((clone / "work" / "result.json").read_text())
-    assert summary["schedule"] == "batched" and summary["processes"] == 2 and summary["windows"] >= 5
-    batched = np.load(clone / "work" / "result.npz")
-    sequential = np.load(work / "fit" / "modified" / "result.npz")
+    assert summary["schedule"] == "sequential" and summary["processes"] == 1 and summary["windows"] == 4
+    sequential = np.load(clone / "work" / "result.npz")
+    batched = np.load(work / "fit" / "modified" / "result.npz")
     # The same motion as the paper's schedule, within centimetres, and no step at a seam.
     apart = np.linalg.norm(batched["trans"] - sequential["trans"], axis=1)
     assert np.median(apart) < 0.03, np.median(apart)
     steps = np.linalg.norm(np.diff(batched["trans"], axis=0), axis=1)
     seq_steps = np.linalg.norm(np.diff(sequential["trans"], axis=0), axis=1)
     assert steps.max() < 2 * seq_steps.max() + 0.01
-    # A run that lost a window's checkpoint and its result fits that window only, to the same result.
-    ckpts = sorted((clone / "work" / "fit" / "modified").glob("batched_window_*.npz"))
-    assert len(ckpts) == summary["windows"]
+    # A run that lost a window's checkpoint and its result fits from that window on, to the same
+    # result (the later windows' checkpoints are still good: the tie to window 3 is the same).
+    ckpts = sorted((clone / "work" / "fit" / "modified").glob("window_*.npz"))
+    assert len(ckpts) == 4
     ckpts[2].unlink()
     (clone / "work" / "fit" / "modified" / "result.npz").unlink()
     result = run_hps(*args)
     assert result.returncode == 0, result.stderr
-    assert f"resumed {summary['windows'] - 1} window(s)" in result.stdout
+    assert "resumed 3 window(s)" in result.stdout
     again = np.load(clone / "work" / "result.npz")
     for key in ("pose", "trans", "term_self"):
-        np.testing.assert_array_equal(again[key], batched[key])
+        np.testing.assert_array_equal(again[key], sequential[key])
 
 
 def test_smooth_pose_takes_the_suits_white_noise_out_and_keeps_its_motion():
