@@ -21,6 +21,20 @@ from hps_core.localization.matching import make_matcher, match_dtype
 from hps_core.localization.retrieval import top_k, vlad
 
 
+def mapped_scene_bounds(images) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) corners of the box that a localized camera must lie in: the database's points
+    (their 0.5-99.5 percentiles) and its cameras' centres, with a margin of a quarter of the
+    box's longest side. A pose far outside both is a degenerate solution (all inliers on one
+    distant plane, say), not a localization; the centres count because cameras often stand
+    outside their points (photos taken around an object, a street seen from its end)."""
+    points = np.concatenate([im.points3d for im in images if len(im.points3d)])
+    lo, hi = np.percentile(points, [0.5, 99.5], axis=0)
+    centres = np.array([np.asarray(im.cam_to_world)[:3, 3] for im in images])
+    lo, hi = np.minimum(lo, centres.min(0)), np.maximum(hi, centres.max(0))
+    margin = 0.25 * float(np.max(hi - lo))
+    return lo - margin, hi + margin
+
+
 class Localizer:
     def __init__(self, db: FeatureDatabase, camera: Camera, conf: LocalizeSection):
         import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
@@ -39,12 +53,7 @@ class Localizer:
 
         self.dtype = match_dtype(conf.match_precision)
         self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)).to(self.dtype) for im in db.images]
-        # A head camera is inside the mapped scene: a pose far outside every database point is a
-        # degenerate solution (e.g. all inliers on one distant plane), not a localization.
-        points = np.concatenate([im.points3d for im in db.images if len(im.points3d)])
-        lo, hi = np.percentile(points, [0.5, 99.5], axis=0)
-        margin = 0.25 * float(np.max(hi - lo))
-        self.bounds = (lo - margin, hi + margin)
+        self.bounds = mapped_scene_bounds(db.images)
 
     def localize(self, rgb: np.ndarray) -> tuple[np.ndarray | None, dict]:
         """(4, 4) camera-to-world pose (or None) of one (H, W, 3) frame, and its stats."""

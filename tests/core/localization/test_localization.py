@@ -327,3 +327,24 @@ def test_bad_inputs_exit_2_and_write_nothing(mapped, queries, tmp_path):
     assert result.returncode == 2 and "no_such_dir" in result.stderr
     result = run_hps("map", "--images", str(db_dir / "images"), "--out", str(tmp_path / "db.h5"))
     assert result.returncode == 2 and "exactly one of" in result.stderr
+
+
+def test_cameras_standing_outside_their_points_are_inside_the_mapped_scene():
+    from hps_core.localization.database import DbImage
+    from hps_core.localization.localizer import mapped_scene_bounds
+
+    # A street 40 m long and 10 m wide, photographed from 30 m before its start, looking down it.
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-5.0, 0.0, 0.0], [5.0, 40.0, 8.0], (500, 3)).astype(np.float32)
+    images = []
+    for k, y in enumerate((-30.0, -28.0, -26.0)):
+        pose = np.eye(4)
+        pose[:3, 3] = [0.0, y, 1.6]
+        empty = np.zeros((0, 2), np.float32)
+        images.append(DbImage(f"{k}.jpg", empty, np.zeros((0, 128), np.float16), points[k::3], {}, pose))
+    lo, hi = mapped_scene_bounds(images)
+    for y in (-31.0, -27.0, 20.0):  # a query beside the database's cameras, and one in the street
+        assert ((lo <= [0.0, y, 1.6]) & ([0.0, y, 1.6] <= hi)).all()
+    # A degenerate pose far off is still outside: 100 m beyond the street's end, or 60 m up.
+    assert not ((lo <= [0.0, 140.0, 1.6]) & ([0.0, 140.0, 1.6] <= hi)).all()
+    assert not ((lo <= [0.0, 10.0, 60.0]) & ([0.0, 10.0, 60.0] <= hi)).all()
