@@ -57,7 +57,14 @@ def main(argv=None) -> int:
     metrics = out / "work" / "metrics.json"
     if metrics.exists():
         summary = json.loads(metrics.read_text())
-        print("root error:", json.dumps(summary.get("summary", summary).get("root_error_cm", "?")))
+        roots = {name: round(100 * m["root_error_m"], 2) for name, m in summary["methods"].items()}
+        print("root error (cm):", ", ".join(f"{name} {cm}" for name, cm in roots.items()))
+        if summary.get("filter"):
+            f = summary["filter"]
+            print(
+                f"filter: {f['wrong']} wrong localizations, {f['wrong_removed_share']:.1%} of them removed, "
+                f"{f['good_rejected_share']:.1%} of the right ones rejected"
+            )
     if not args.keep and args.out is None:
         shutil.rmtree(out.parent, ignore_errors=True)
     return 0
