@@ -223,8 +223,9 @@ def filter_camera(inputs: FitInputs, conf: FitSection, head_rot: np.ndarray, hea
     mount, refitting the mount to each run's kept frames while fewer localizations are
     rejected (at most MOUNT_PASSES runs). The run under which the most agree is taken (a
     consensus, as RANSAC's): a mount fitted to a first pass can be far off, and a wrong one
-    makes every nod a step of the residual (on the clean demo, a first mount 16 cm low had
-    6 % of the right frames rejected; the third run's, 1 %). The mount's height is not
+    makes every nod a step of the residual. The mount is fitted through the suit's drift
+    (:func:`fit_mount`): under one rigid alignment the clean demo's came out 18 cm off and
+    had 6.4 % of its right frames rejected (now 1.2 %). The mount's height is poorly
     observable from the localizations; the scene's floor fixes it later."""
 
     def run(track):
