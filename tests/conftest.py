@@ -32,7 +32,8 @@ def tiny_capture(tmp_path_factory, anny_body):
     """A `hps synth --preset tiny --seed 1` capture, made once per session (about a minute).
     Tests may add files under its work/ folder, never change its inputs."""
     out = tmp_path_factory.mktemp("synth") / "capture"
-    result = run_hps("synth", "--preset", "tiny", "--seed", "1", "--out", str(out))
+    # A minute or two; the whole session depends on it, so a busy machine gets 15 minutes.
+    result = run_hps("synth", "--preset", "tiny", "--seed", "1", "--out", str(out), timeout=900)
     assert result.returncode == 0, result.stderr
     return out
 
@@ -79,7 +80,7 @@ def fitted_capture(tiny_capture, tmp_path_factory):
 
     cap = copy_inputs(tiny_capture, tmp_path_factory.mktemp("fit") / "capture")
     report = simulate_capture_localization(cap, seed=4)
-    result = run_hps("run", str(cap), "--set", FIT_STEPS)
+    result = run_hps("run", str(cap), "--set", FIT_STEPS, timeout=900)
     assert result.returncode == 0, result.stderr
     return cap, report, json.loads(result.stdout[result.stdout.index("{") :])
 

@@ -23,9 +23,9 @@ def real_file(relative: str) -> Path:
     return path
 
 
-def run_hps(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+def run_hps(*args: str, cwd: Path | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "hps_core.cli", *args], capture_output=True, text=True, cwd=cwd or ROOT, timeout=300
+        [sys.executable, "-m", "hps_core.cli", *args], capture_output=True, text=True, cwd=cwd or ROOT, timeout=timeout
     )
 
 
