@@ -156,7 +156,7 @@ def test_batch_fit_glob_one_bad_capture(fit_inputs):
     assert result.returncode == 2, result.stdout + result.stderr
     z = np.load(good / "work" / "result.npz")
     assert str(z["algorithm"]) == "main" and z["pose"].shape[1:] == (24, 3)
-    assert "window 1/" in (good / "work" / "logs" / "batch_fit.log").read_text()
+    assert "windows done; window 1 " in (good / "work" / "logs" / "batch_fit.log").read_text()
     assert "imu.npz" in (bad / "work" / "logs" / "batch_fit.log").read_text()
     assert not (bad / "work" / "result.npz").exists()
     summary = result.stdout[result.stdout.index("hps_batch fit:") :]
