@@ -131,7 +131,10 @@ class MapSection:
     """The localization database (``hps map``)."""
 
     extractor: ExtractorName = "sift"  # local features (hps_core.localization.features.EXTRACTORS)
-    max_keypoints: int = 4096  # per database image
+    max_keypoints: int = 4096  # per database image (scan mode)
+    # colmap and sfm modes: per photo. Only the keypoints that end in a track enter the
+    # database; with 4,096 the 29 Lund photos broke into pieces at their one turn.
+    model_max_keypoints: int = 8192
     sift_contrast: float = 0.02  # SIFT contrast threshold (OpenCV's default is 0.04)
     codebook_size: int = 64  # VLAD words for retrieval
     fisheye_fov_deg: float = 110.0  # field of view of the perspective camera fisheye photos are undistorted onto
@@ -142,6 +145,11 @@ class MapSection:
     exhaustive_below: int = 60  # colmap/sfm: match every pair below this many images, else by retrieval
     sfm_pairs: int = 20  # colmap/sfm: retrieval neighbours matched per image
     threads: int = 2  # pycolmap threads
+    # sfm mode: the focal lengths (times the photos' longer side) incremental SfM is run with,
+    # fixed, beside the EXIF one; each run is seeded sfm_seeds ways, and the model that
+    # registers most photos, then with the lowest reprojection error, is kept and refined.
+    sfm_focal_factors: list[float] = field(default_factory=lambda: [0.6, 0.8, 1.0, 1.2])
+    sfm_seeds: int = 2
 
 
 @dataclass
@@ -157,6 +165,7 @@ class LocalizeSection:
     max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)
     min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)
     min_inlier_ratio: float = 0.0  # also reject below this share of inliers among the matches (0: off)
+    min_inlier_cells: int = 3  # also reject when the inliers lie in fewer of a 4x4 grid's cells
     every: int = 1  # localize every Nth frame
     first: int = 0  # first frame
     last: int = -1  # last frame (-1: to the end)

@@ -257,6 +257,27 @@ class Camera:
             raise InputError(path, f"not a camera.json (model, width, height, params): {exc}") from None
 
     @classmethod
+    def from_colmap(cls, model: str, width: int, height: int, params) -> Camera:
+        """The camera of a COLMAP camera (its model's name and parameters, COLMAP's pixel
+        centres at +0.5): SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, FULL_OPENCV
+        or OPENCV_FISHEYE, as the PINHOLE, OPENCV, FULL_OPENCV or OPENCV_FISHEYE camera that
+        projects the same."""
+        p = [float(v) for v in params]
+        counts = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5, **PARAM_COUNT}
+        if model not in counts or model == "OCAM":
+            raise ValueError(f"COLMAP camera model {model!r} has no equivalent here (known: {', '.join(counts)})")
+        if len(p) != counts[model]:
+            raise ValueError(f"a COLMAP {model} camera has {counts[model]} parameters, got {len(p)}")
+        if model.startswith("SIMPLE_") or model == "RADIAL":
+            f, cx, cy, *k = p
+            p = [f, f, cx, cy, *k]
+        ours = {"SIMPLE_PINHOLE": "PINHOLE", "SIMPLE_RADIAL": "OPENCV", "RADIAL": "OPENCV"}.get(model, model)
+        p[2] -= 0.5  # COLMAP's pixel centres are at +0.5, ours (OpenCV's) at integers
+        p[3] -= 0.5
+        p += [0.0] * (PARAM_COUNT[ours] - len(p))
+        return cls(ours, int(width), int(height), p)
+
+    @classmethod
     def load(cls, path: Path) -> Camera:
         path = Path(path)
         return cls.from_json(read_json(path, "camera"), path)

@@ -24,6 +24,24 @@ def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.nda
     return scale, rot, mu_d - scale * rot @ mu_s
 
 
+def pose_similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(scale s, rotation R, translation t) that bring (N, 4, 4) camera-to-world poses ``src``
+    onto ``dst``: R is the chordal mean of the cameras' relative rotations, s and t the least
+    squares fit of the centres. Unlike :func:`umeyama` on the centres alone, this holds when
+    the centres lie on a line (photos taken walking down a street), about which the centres
+    leave the rotation free."""
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    if len(src) < 2:
+        raise ValueError("a similarity transform of poses needs at least 2 of them")
+    u, _, vt = np.linalg.svd(np.einsum("nij,nkj->ik", dst[:, :3, :3], src[:, :3, :3]))
+    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rot = u @ sign @ vt
+    a, b = src[:, :3, 3] @ rot.T, dst[:, :3, 3]
+    a0, b0 = a - a.mean(0), b - b.mean(0)
+    scale = float((a0 * b0).sum() / max((a0 * a0).sum(), 1e-300))
+    return scale, rot, b.mean(0) - scale * a.mean(0)
+
+
 def apply_similarity(poses: np.ndarray, scale: float, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
     """(N, 4, 4) camera-to-world poses moved by x -> s R x + t (the camera axes turn by R)."""
     out = np.array(poses, dtype=float, copy=True)

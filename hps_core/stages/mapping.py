@@ -37,6 +37,7 @@ from hps_core.atomic import write_atomic
 from hps_core.config import MapSection
 from hps_core.errors import InputError, read_json, require_file
 from hps_core.geometry.camera import Camera
+from hps_core.geometry.pose_error import apply_similarity, pose_errors, pose_similarity
 from hps_core.geometry.scene_io import load_scan
 from hps_core.geometry.splat import render_splats, undistort_image, undistort_index_map, undistortion_maps
 from hps_core.localization.database import DbImage, FeatureDatabase
@@ -49,8 +50,11 @@ from hps_core.outputs import pose_from_json
 from hps_core.progress import Progress
 
 
-def extractor_for(conf: MapSection):
-    return make_extractor(conf.extractor, max_keypoints=conf.max_keypoints, contrast_threshold=conf.sift_contrast)
+def extractor_for(conf: MapSection, model: bool = False):
+    """The extractor of scan mode, or with ``model`` of the colmap and sfm modes (more keypoints:
+    only those in a track enter the database)."""
+    keypoints = conf.model_max_keypoints if model else conf.max_keypoints
+    return make_extractor(conf.extractor, max_keypoints=keypoints, contrast_threshold=conf.sift_contrast)
 
 
 def _file_stamp(path: Path) -> list:
@@ -300,6 +304,132 @@ def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> 
     return images
 
 
+def _incremental_sfm(work: Path, images_dir: Path, long_side: int, conf: MapSection, log):
+    """The best model of incremental SfM (pycolmap) on the verified matches in
+    ``work/database.db``, or None when no run registered anything.
+
+    COLMAP refines the focal length in every bundle adjustment, from its first two-view
+    model on. Photos taken walking forward (a street, a corridor) barely constrain it
+    there: on the 29 Lund photos the first pair's focal length flew from 1,035 (EXIF) to
+    between 387 and 6,900 pixels and most seeds registered 2 or 3 photos; pycolmap's own
+    pipeline, on its own features, registered 29 with one seed of 8, 28 with another, and
+    2 or 3 with the other six, and both of its fullest models hold wrong poses (jumps of
+    30 and 105 degrees between neighbouring photos). A fixed focal length that is a few
+    per cent off breaks other scenes instead: 40 photos orbiting a room, mapped at 192
+    pixels where the truth is 200, come out 16 cm and 1.6 degrees off at the median (7 mm
+    and 0.1 degrees with COLMAP's way).
+
+    So SfM runs ``sfm_seeds`` times (seeded) COLMAP's way, and as many times with the focal
+    length fixed at the EXIF value and at each of ``sfm_focal_factors`` times the longer
+    side. A bundle adjustment then frees each model's focal length and distortion. The
+    model kept has the most photos whose pose another run confirms (within 5 degrees and
+    5 % of the scene, once the two are brought together by a similarity), less twice those
+    that another run has and none confirms; then the most photos registered; then the
+    lowest reprojection error. Those unconfirmed photos are then taken out of it. Wrong
+    poses (a stretch of photos, or one photo turned 51 degrees in a model otherwise
+    right, as in most runs on COLMAP's features) are rarely alike in two runs."""
+    import pycolmap  # pycolmap: heavy  # noqa: PLC0415
+
+    database = str(work / "database.db")
+    with pycolmap.Database.open(database) as db:
+        (camera,) = db.read_all_cameras()  # import_images(CameraMode.SINGLE): one camera
+    focals = [float(camera.params[0])] if camera.has_prior_focal_length else []
+    for factor in conf.sfm_focal_factors:
+        if all(abs(factor * long_side - f) > 0.05 * f for f in focals):
+            focals.append(factor * long_side)
+    models, runs = [], []
+    for focal in [None, *focals]:  # None: COLMAP's way, the focal length refined from the start
+        if focal is not None:
+            camera.params = [focal, *camera.params[1:]]
+            camera.has_prior_focal_length = True
+        with pycolmap.Database.open(database) as db:
+            db.update_camera(camera)
+        for seed in range(max(1, conf.sfm_seeds)):
+            options = pycolmap.IncrementalPipelineOptions()
+            options.random_seed = seed  # the mapper's and the triangulator's RANSAC
+            options.num_threads = conf.threads
+            options.ba_refine_focal_length = options.ba_refine_extra_params = focal is None
+            # The model keeps an observation within this many pixels of its point. COLMAP's 4
+            # pixels are 13 pixels of a 1024-pixel photo on a 320-pixel one: matches between two
+            # copies of a repeated texture (a tiled floor, a wallpaper) then stay in the model
+            # as observations of the wrong point, bend the bundle adjustment, and can register a
+            # run of photos onto the wrong copy.
+            options.mapper.filter_max_reproj_error = _scaled_px(options.mapper.filter_max_reproj_error, long_side)
+            sparse = work / f"sparse_{len(runs)}"
+            sparse.mkdir()
+            found = pycolmap.incremental_mapping(database, str(images_dir), str(sparse), options)
+            runs.append(f"{'free' if focal is None else f'{focal:.0f}'}, {seed}: ")
+            if not found:
+                runs[-1] += "0"
+                continue
+            rec = max(found.values(), key=lambda r: r.num_reg_images())
+            ba = pycolmap.BundleAdjustmentOptions()
+            ba.print_summary = False
+            pycolmap.bundle_adjustment(rec, ba)  # focal length and distortion free
+            error = rec.compute_mean_reprojection_error()
+            runs[-1] += f"{rec.num_reg_images()}"
+            if np.isfinite(error) and error < 1e3:  # else the bundle adjustment diverged
+                models.append((rec, error))
+                runs[-1] += f" at {error:.2f} px"
+    if not models:
+        log("SfM runs (focal, seed: registered): " + "; ".join(runs))
+        return None
+    poses = [_model_poses(rec) for rec, _ in models]
+    confirmed = [{n for q in poses if q is not p for n in _agreeing(p, q)} for p in poses]
+    contradicted = [(set(p) & {n for q in poses if q is not p for n in q}) - c for p, c in zip(poses, confirmed)]
+    # A photo whose pose no other run confirms, where another run has the photo, is wrong here
+    # or in every other run (one photo turned 51 degrees in a model otherwise right, say). It
+    # counts twice against the model: a photo left out of the database only goes unused, a
+    # wrong one misplaces its points.
+    scores = [
+        (len(c) - 2 * len(w), rec.num_reg_images(), -error)
+        for c, w, (rec, error) in zip(confirmed, contradicted, models)
+    ]
+    best = max(range(len(models)), key=lambda i: scores[i])
+    rec = models[best][0]
+    for image in list(rec.images.values()):
+        if image.name in contradicted[best]:
+            rec.deregister_frame(image.frame_id)
+    log(
+        "SfM runs (focal, seed: registered): "
+        + "; ".join(runs)
+        + f"; kept the model of {rec.num_reg_images()} photos, {len(confirmed[best])} of them posed alike by "
+        + "another run"
+        + (
+            f", less {', '.join(sorted(contradicted[best]))}, posed unlike every other run"
+            if contradicted[best]
+            else ""
+        )
+    )
+    return rec
+
+
+def _model_poses(rec) -> dict[str, np.ndarray]:
+    """Image name -> (4, 4) camera-to-world pose of the registered images of a pycolmap model."""
+    poses = {}
+    for image in rec.images.values():
+        if image.has_pose:
+            pose = np.eye(4)
+            pose[:3, :4] = image.cam_from_world().inverse().matrix()
+            poses[image.name] = pose
+    return poses
+
+
+def _agreeing(a: dict, b: dict, max_deg: float = 5.0, max_share: float = 0.05) -> list[str]:
+    """The photos in both models ``a`` and ``b`` that have the same pose in both, once the
+    similarity of all of them brings ``a`` onto ``b``: within ``max_deg`` degrees and
+    ``max_share`` of ``b``'s extent. Right models agree with each other; a wrong stretch of
+    photos (or one photo registered the wrong way) agrees with no right model."""
+    common = sorted(set(a) & set(b))
+    if len(common) < 3:
+        return []
+    src, dst = np.stack([a[n] for n in common]), np.stack([b[n] for n in common])
+    moved = apply_similarity(src, *pose_similarity(src, dst))
+    dpos, drot = pose_errors(moved, dst)
+    extent = float(np.ptp(dst[:, :3, 3], axis=0).max())
+    return [n for n, ok in zip(common, (drot < max_deg) & (dpos < max_share * extent)) if ok]
+
+
 def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
     """Incremental SfM (pycolmap) on our features. The photos share one camera, whose
     intrinsics (COLMAP's SIMPLE_RADIAL) SfM estimates with the poses."""
@@ -309,7 +439,7 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
     names = list_images(images_dir)
     if len(names) < 3:
         raise InputError(images_dir, f"SfM needs at least 3 images, found {len(names)}")
-    extractor = extractor_for(conf)
+    extractor = extractor_for(conf, model=True)
     feats = _extract_all(images_dir, names, extractor, log)
     pairs = (
         {(i, j) for i in range(len(names)) for j in range(i + 1, len(names))}
@@ -328,25 +458,17 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
         verify = pycolmap.TwoViewGeometryOptions()
         verify.ransac.random_seed = 0  # RANSAC seeded here and in the mapper: the same photos, the same model
         pycolmap.verify_matches(str(tmp / "database.db"), str(tmp / "pairs.txt"), verify)
-        options = pycolmap.IncrementalPipelineOptions()
-        options.random_seed = 0  # the mapper's and the triangulator's RANSAC
-        options.num_threads = conf.threads
-        # The model keeps an observation within this many pixels of its point. COLMAP's 4
-        # pixels are 13 pixels of a 1024-pixel photo on a 320-pixel one: matches between two
-        # copies of a repeated texture (a tiled floor, a wallpaper) then stay in the model
-        # as observations of the wrong point, bend the bundle adjustment, and can register a
-        # run of photos onto the wrong copy.
-        options.mapper.filter_max_reproj_error = _scaled_px(options.mapper.filter_max_reproj_error, long_side)
-        log("incremental SfM")
-        models = pycolmap.incremental_mapping(str(tmp / "database.db"), str(images_dir), str(tmp / "sparse"), options)
-        if not models:
+        rec = _incremental_sfm(tmp, images_dir, long_side, conf, log)
+        if rec is None:
             raise InputError(images_dir, "SfM registered no images: do the photos overlap enough?")
-        rec = max(models.values(), key=lambda r: r.num_reg_images())
         sfm_dir = Path(str(out) + ".sfm")
         if sfm_dir.exists():
             shutil.rmtree(sfm_dir)
         sfm_dir.mkdir(parents=True)
         rec.write(str(sfm_dir))
+    (camera,) = rec.cameras.values()
+    # The photos' camera as SfM estimated it, for `hps localize --camera` on more of its photos.
+    Camera.from_colmap(camera.model.name, camera.width, camera.height, camera.params).save(sfm_dir / "camera.json")
     images = _db_images_from_model(rec, feats, names)
     db = FeatureDatabase(
         "sfm",
@@ -370,7 +492,7 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
     }
     log(
         f"wrote {out}: {len(images)}/{len(names)} images registered, {rec.num_points3D():,} 3D points; "
-        f"model in {sfm_dir}"
+        f"model and the photos' camera.json in {sfm_dir}"
     )
     return summary
 
@@ -392,7 +514,7 @@ def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, l
         raise InputError(model_dir, "the model has no posed images")
     for name in names:
         require_file(Path(images_dir) / name)
-    extractor = extractor_for(conf)
+    extractor = extractor_for(conf, model=True)
     feats = _extract_all(images_dir, names, extractor, log)
     index = {n: i for i, n in enumerate(names)}
     covisible: dict[tuple, int] = {}
@@ -431,6 +553,7 @@ def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, l
         (tmp / "tri").mkdir()
         options = pycolmap.IncrementalPipelineOptions()
         options.num_threads = conf.threads
+        options.triangulation.ignore_two_view_tracks = False
         rec = pycolmap.triangulate_points(
             reference,
             str(tmp / "database.db"),

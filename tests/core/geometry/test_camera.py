@@ -189,3 +189,22 @@ def test_remap_maps_between_models():
     wide = Camera("PINHOLE", 801, 801, [60.0, 60.0, 400.0, 400.0])  # 84 degrees out at the corners
     mx, my = remap_maps(wide, fisheye)
     assert mx[0, 0] == -1 and my[0, 0] == -1 and mx[400, 400] == pytest.approx(119.5, abs=1e-3)
+
+
+def test_colmap_cameras_become_ours_with_the_same_projection():
+    """A COLMAP camera and its converted one project the same points to the same pixels, less
+    COLMAP's half-pixel offset of pixel centres."""
+    points = np.array([[0.1, -0.2, 2.0], [-0.5, 0.3, 3.0], [0.0, 0.0, 1.0]])
+    radial = Camera.from_colmap("SIMPLE_RADIAL", 1024, 768, [720.0, 512.0, 384.0, -0.05])
+    assert radial.model == "OPENCV"
+    np.testing.assert_allclose(radial.params, [720, 720, 511.5, 383.5, -0.05, 0, 0, 0])
+    x = points[:, :2] / points[:, 2:]
+    r2 = (x * x).sum(1, keepdims=True)
+    colmap_pixels = 720.0 * x * (1 - 0.05 * r2) + [512.0, 384.0]  # COLMAP's SIMPLE_RADIAL
+    np.testing.assert_allclose(radial.project(points), colmap_pixels - 0.5, atol=1e-6)
+    pinhole = Camera.from_colmap("SIMPLE_PINHOLE", 640, 480, [500.0, 320.0, 240.0])
+    assert pinhole.model == "PINHOLE" and list(pinhole.params) == [500, 500, 319.5, 239.5]
+    with pytest.raises(ValueError, match="no equivalent"):
+        Camera.from_colmap("FOV", 10, 10, [1, 2, 3, 4, 5])
+    with pytest.raises(ValueError, match="has 4 parameters"):
+        Camera.from_colmap("SIMPLE_RADIAL", 10, 10, [1, 2, 3])

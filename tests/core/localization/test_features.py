@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hps_core.geometry.pose_error import apply_similarity, pose_errors, umeyama
+from hps_core.geometry.pose_error import apply_similarity, pose_errors, pose_similarity, umeyama
 from hps_core.localization.features import SiftExtractor, resize_max_side
 from hps_core.localization.retrieval import top_k, train_codebook, vlad
 
@@ -86,6 +86,33 @@ def test_lift_keypoints_on_a_plane_and_at_an_edge():
     np.testing.assert_array_equal(keep, [True, True, False, True])  # the third straddles the box's edge
     np.testing.assert_allclose(world[0], [(120.3 - 79.5) / 100 * 2, (40.7 - 59.5) / 100 * 2, 2.0], atol=1e-5)
     np.testing.assert_allclose(world[1, 2], 1.0, atol=1e-6)
+
+
+def test_pose_similarity_holds_for_cameras_along_a_line():
+    """Cameras walking down a straight street: their centres leave Umeyama's rotation free
+    about the line, but their orientations fix it."""
+    from scipy.spatial.transform import Rotation
+
+    poses = np.tile(np.eye(4), (12, 1, 1))
+    poses[:, :3, :3] = Rotation.from_euler("y", np.linspace(-4, 4, 12)[:, None], degrees=True).as_matrix()
+    poses[:, :3, 3] = np.outer(np.arange(12.0), [0, 0, 1.5])  # along the cameras' z
+    rot = Rotation.random(random_state=7).as_matrix()
+    moved = apply_similarity(poses, 0.4, rot, np.array([3.0, -1, 2]))
+    s, r, t = pose_similarity(poses, moved)
+    assert s == pytest.approx(0.4) and np.allclose(r, rot) and np.allclose(t, [3, -1, 2])
+    dp, dr = pose_errors(apply_similarity(poses, s, r, t), moved)
+    assert dp.max() < 1e-9 and dr.max() < 1e-4
+    with pytest.raises(ValueError, match="at least 2"):
+        pose_similarity(poses[:1], moved[:1])
+
+
+def test_inliers_bunched_in_one_corner_cover_one_cell():
+    from hps_core.localization.localizer import inlier_cells
+
+    rng = np.random.default_rng(0)
+    assert inlier_cells(rng.uniform(0, 100, (50, 2)), 640, 480) == 1
+    assert inlier_cells(rng.uniform([0, 0], [640, 480], (400, 2)), 640, 480) == 16
+    assert inlier_cells(np.array([[639.9, 479.9], [0, 0], [320, 0]]), 640, 480) == 3
 
 
 def test_umeyama_recovers_a_similarity():
