@@ -35,6 +35,18 @@ def mapped_scene_bounds(images) -> tuple[np.ndarray, np.ndarray]:
     return lo - margin, hi + margin
 
 
+SPREAD_GRID = 4  # the inliers' spread: how many cells of a 4x4 grid over the image hold one
+
+
+def inlier_cells(pixels: np.ndarray, width: int, height: int) -> int:
+    """How many cells of a SPREAD_GRID x SPREAD_GRID grid over a (width, height) image hold at
+    least one of the (N, 2) pixels. A pose held by inliers bunched in one corner is poorly
+    constrained, and a wrong pose found on one patch of repeated texture looks like that."""
+    cells = np.floor(np.asarray(pixels, float) / [width, height] * SPREAD_GRID).astype(np.int64)
+    cells = cells.clip(0, SPREAD_GRID - 1)
+    return int(len(np.unique(cells[:, 0] * SPREAD_GRID + cells[:, 1])))
+
+
 class Localizer:
     def __init__(self, db: FeatureDatabase, camera: Camera, conf: LocalizeSection):
         import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
@@ -127,7 +139,13 @@ class Localizer:
                 xc = p3d[inl] @ rot.T + trans
                 uv = xc[:, :2] / xc[:, 2:3] * params[:2] + params[2:]
                 stats["reprojection_error_px"] = round(float(np.linalg.norm(uv - p2d[inl], axis=1).mean() * factor), 3)
-                if ((centre < self.bounds[0]) | (centre > self.bounds[1])).any():
+                stats["inlier_cells"] = inlier_cells(p2d[inl], w, h)
+                if stats["inlier_cells"] < self.conf.min_inlier_cells:
+                    stats["rejected"] = (
+                        f"inliers in {stats['inlier_cells']} of the image's {SPREAD_GRID**2} cells "
+                        f"(fewer than {self.conf.min_inlier_cells})"
+                    )
+                elif ((centre < self.bounds[0]) | (centre > self.bounds[1])).any():
                     stats["rejected"] = "outside the mapped scene"
                 else:
                     pose = np.eye(4)
