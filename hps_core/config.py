@@ -29,6 +29,7 @@ CalibrationModel = Literal["OPENCV", "FULL_OPENCV", "PINHOLE"]  # hps_core.calib
 ExtractorName = Literal["sift"]  # hps_core.localization.features.EXTRACTORS
 MatcherName = Literal["mutual_ratio"]  # hps_core.localization.matching.MATCHERS
 MatchPrecision = Literal["auto", "float32", "bfloat16"]  # hps_core.localization.matching.match_dtype
+MatchSearch = Literal["exact", "ivf"]  # hps_core.localization.localizer.Localizer
 FitAlgorithm = Literal["main", "modified"]  # hps_core.stages.fit.ALGORITHMS
 FitSchedule = Literal["sequential", "batched"]  # hps_core.stages.fit.run_fit
 ContactNorm = Literal["l2", "squared"]  # hps_core.fusion.energies.NORMS
@@ -161,6 +162,11 @@ class LocalizeSection:
     top_k: int = 40  # database images retrieved per frame (as in the paper)
     matcher: MatcherName = "mutual_ratio"  # hps_core.localization.matching.MATCHERS
     match_precision: MatchPrecision = "auto"  # auto (bfloat16 where the CPU has it natively) | float32 | bfloat16
+    # exact: one product per retrieved image; ivf: one approximate search over the database
+    # (faiss inverted file, hps_core.localization.matching.DatabaseIndex)
+    search: MatchSearch = "exact"
+    ivf_probes: int = 8  # ivf: inverted lists visited per descriptor
+    ivf_neighbours: int = 16  # ivf: nearest rows found per descriptor, over all retrieved images
     ratio: float = 0.8  # Lowe's ratio test
     max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)
     min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)

@@ -14,7 +14,9 @@
    localized with one and with two processes, and with 40 (the default), 20 and 10
    retrieved images; frames per second and the split per stage (per frame, in one
    process's time).
-   Target: >= 3 frames per second on 2 cores.
+   Target: >= 3 frames per second on 2 cores. The accuracy run and the default speed run
+   are repeated with ``localize.search = "ivf"`` (one approximate faiss search over the
+   database instead of one exact product per retrieved image), side by side.
 """
 
 from __future__ import annotations
@@ -76,11 +78,13 @@ def main(argv=None) -> int:
 
     rows = []
     runs = [
-        ("accuracy", args.width, args.every, 2, 40),
-        ("speed, 1 process", 1024, None, 1, 40),
-        *((f"speed, 2 processes, top {k}", 1024, None, 2, k) for k in (40, 20, 10)),
+        ("accuracy", args.width, args.every, 2, 40, "exact"),
+        ("accuracy, ivf", args.width, args.every, 2, 40, "ivf"),
+        ("speed, 1 process", 1024, None, 1, 40, "exact"),
+        *((f"speed, 2 processes, top {k}", 1024, None, 2, k, "exact") for k in (40, 20, 10)),
+        ("speed, 2 processes, top 40, ivf", 1024, None, 2, 40, "ivf"),
     ]
-    for name, width, every, workers, top in runs:
+    for name, width, every, workers, top, search in runs:
         queries = out / f"queries_{width}_{every or 'speed'}"
         if not (queries / "query_poses.json").exists():
             if every is None:  # spread the speed frames over the whole path
@@ -94,7 +98,7 @@ def main(argv=None) -> int:
             db,
             queries / "query_camera.json",
             loc,
-            LocalizeSection(workers=workers, top_k=top),
+            LocalizeSection(workers=workers, top_k=top, search=search),
             images=queries / "images",
             log=quiet,
         )
@@ -128,15 +132,16 @@ def main(argv=None) -> int:
             for name, width, _, _, split in rows
         )
     )
-    acc, speed = rows[0][3], rows[2][2]
+    for label, acc in (("exact", rows[0][3]), ("ivf", rows[1][3])):
+        print(
+            f"accuracy ({label}): {100 * acc['localized_fraction']:.1f} % localized (target >= 95 %), median "
+            f"{100 * acc.get('position_median_m', np.nan):.2f} cm (<= 3 cm), "
+            f"{acc.get('rotation_median_deg', np.nan):.3f} deg (<= 0.5 deg)"
+        )
+    speed, ivf = rows[3][2], rows[6][2]
     print(
-        f"accuracy: {100 * acc['localized_fraction']:.1f} % localized (target >= 95 %), median "
-        f"{100 * acc.get('position_median_m', np.nan):.2f} cm (<= 3 cm), {acc.get('rotation_median_deg', np.nan):.3f} deg "
-        f"(<= 0.5 deg)"
-    )
-    print(
-        f"speed: {speed['fps']:.2f} frames/s at 1024 px with the default top 40 and 2 processes "
-        f"(target >= 3; ratio {speed['fps'] / 3.0:.2f}); top 10: {rows[4][2]['fps']:.2f} frames/s"
+        f"speed: {speed['fps']:.2f} frames/s at 1024 px with the default top 40 and 2 processes, exact matching; "
+        f"{ivf['fps']:.2f} with localize.search = ivf (target >= 3); top 10, exact: {rows[5][2]['fps']:.2f} frames/s"
     )
     print(f"files in {out}")
     return 0

@@ -17,7 +17,7 @@ from hps_core.geometry.splat import undistort_image, undistortion_maps
 from hps_core.localization.database import FeatureDatabase
 from hps_core.localization.features import make_extractor, resize_max_side, to_colmap_pixels, to_gray
 from hps_core.localization.lifting import perspective_target
-from hps_core.localization.matching import make_matcher, match_dtype
+from hps_core.localization.matching import DatabaseIndex, make_matcher, match_dtype
 from hps_core.localization.retrieval import top_k, vlad
 
 
@@ -64,7 +64,12 @@ class Localizer:
         self.globals = db.global_descriptors.astype(np.float32)
 
         self.dtype = match_dtype(conf.match_precision)
-        self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)).to(self.dtype) for im in db.images]
+        self.index = None
+        if conf.search == "ivf":
+            descriptors = [im.descriptors for im in db.images]
+            self.index = DatabaseIndex(descriptors, conf.ivf_probes, conf.ivf_neighbours, self.dtype)
+        else:
+            self.descriptors = [torch.from_numpy(im.descriptors.astype(np.float32)).to(self.dtype) for im in db.images]
         self.bounds = mapped_scene_bounds(db.images)
 
     def localize(self, rgb: np.ndarray) -> tuple[np.ndarray | None, dict]:
@@ -89,10 +94,13 @@ class Localizer:
         t = time.perf_counter()
         import torch  # torch: heavy, only where the fit optimizes  # noqa: PLC0415
 
-        q = torch.from_numpy(feats.descriptors).to(self.dtype)  # once, not once per retrieved image
         rows, p3d = [np.zeros(0, np.int64)], [np.zeros((0, 3), np.float32)]
-        for j in retrieved:
-            m = self.match(q, self.descriptors[j])
+        if self.index is not None:
+            matches = self.index.match(feats.descriptors, retrieved, self.conf.ratio)
+        else:
+            q = torch.from_numpy(feats.descriptors).to(self.dtype)  # once, not once per retrieved image
+            matches = {j: self.match(q, self.descriptors[j]) for j in retrieved}
+        for j, m in matches.items():
             rows.append(m[:, 0])
             p3d.append(self.db.images[j].points3d[m[:, 1]])
         rows, p3d = np.concatenate(rows), np.concatenate(p3d)

@@ -87,3 +87,93 @@ def make_matcher(name: str, ratio: float = 0.8, precision: str = "auto") -> Call
     if name not in MATCHERS:
         raise InputError("matcher", f"unknown matcher {name!r} (known: {', '.join(MATCHERS)})")
     return MATCHERS[name](ratio, precision)
+
+
+class DatabaseIndex:
+    """Approximate matching of a frame against its retrieved database images, in one search:
+    an inverted file (faiss ``IndexIVFFlat``, inner product) over every database descriptor,
+    searched with the frame's descriptors for their ``neighbours`` nearest among the
+    retrieved images' rows only.
+
+    Per frame and retrieved image, the nearest row found is the match; the ratio test takes
+    the second nearest found in the same image, or, when the search found only one there, the
+    farthest neighbour found (the image's own second nearest is at least that far). The mutual
+    check is exact: each matched row's nearest frame descriptor, by one matrix product.
+
+    Against the exact matcher (one product per retrieved image) this computes a few per cent
+    of the distances: the frame's descriptors against the inverted file's centres, then
+    against the rows in its ``probes`` nearest lists."""
+
+    def __init__(
+        self,
+        descriptors: list[np.ndarray],
+        probes: int = 8,
+        neighbours: int = 16,
+        dtype: torch.dtype = torch.float32,
+        seed: int = 0,
+    ):
+        import faiss  # faiss: heavy  # noqa: PLC0415
+
+        sizes = [len(d) for d in descriptors]
+        rows = np.concatenate([np.asarray(d, np.float32) for d in descriptors]) if descriptors else None
+        if rows is None or len(rows) < 64:
+            raise ValueError(f"{0 if rows is None else len(rows)} database descriptors: too few for an index")
+        self.starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.image_of_row = np.repeat(np.arange(len(sizes)), sizes)
+        lists = int(np.clip(np.sqrt(len(rows)), 16, 1024))
+        quantizer = faiss.IndexFlatIP(rows.shape[1])
+        self.index = faiss.IndexIVFFlat(quantizer, rows.shape[1], lists, faiss.METRIC_INNER_PRODUCT)
+        rng = np.random.default_rng(seed)
+        sample = rows[rng.choice(len(rows), min(len(rows), 32 * lists), replace=False)]
+        self.index.cp.seed = seed
+        self.index.train(sample)
+        self.index.add(rows)
+        self.rows, self.dtype = torch.from_numpy(rows).to(dtype), dtype  # for the mutual check
+        self.probes, self.neighbours = probes, neighbours
+
+    def match(self, query: np.ndarray, retrieved: np.ndarray, ratio: float = 0.8) -> dict[int, np.ndarray]:
+        """{retrieved image: (K, 2) int64 [query row, image row]} of (N, D) unit descriptors."""
+        import faiss  # faiss: heavy  # noqa: PLC0415
+
+        query = np.ascontiguousarray(query, np.float32)
+        if len(query) == 0:
+            return {}
+        ids = np.concatenate([np.arange(self.starts[j], self.starts[j + 1]) for j in retrieved])
+        params = faiss.SearchParametersIVF(sel=faiss.IDSelectorBatch(ids), nprobe=self.probes)
+        sims, found = self.index.search(query, self.neighbours, params=params)
+        q_idx, rank = np.nonzero(found >= 0)
+        if len(q_idx) == 0:
+            return {}
+        rows = found[q_idx, rank]
+        images = self.image_of_row[rows]
+        dist = np.sqrt(np.clip(2 - 2 * sims[q_idx, rank], 0, None))
+        # The farthest neighbour found per query row bounds the second nearest of any image
+        # (where the search found fewer than ``neighbours`` there is no bound: no match).
+        farthest = np.zeros(len(query))
+        last = np.nonzero(found[:, -1] >= 0)[0]
+        farthest[last] = np.sqrt(np.clip(2 - 2 * sims[last, -1], 0, None))
+        # First and second occurrence of each (query row, image) in rank order.
+        order = np.lexsort((rank, images, q_idx))
+        q_idx, images, rows, dist = q_idx[order], images[order], rows[order], dist[order]
+        first = np.ones(len(q_idx), bool)
+        first[1:] = (q_idx[1:] != q_idx[:-1]) | (images[1:] != images[:-1])
+        heads = np.nonzero(first)[0]
+        has_second = np.zeros(len(heads), bool)
+        nxt = heads + 1
+        inside = nxt < len(q_idx)
+        has_second[inside] = ~first[nxt[inside]]
+        second = np.where(has_second, dist[np.minimum(nxt, len(dist) - 1)], farthest[q_idx[heads]])
+        passes = dist[heads] < ratio * second
+        q_keep, img_keep, row_keep = q_idx[heads][passes], images[heads][passes], rows[heads][passes]
+        if len(row_keep) == 0:
+            return {}
+        # Mutual check: each chosen row's nearest query row, exactly.
+        cols, inverse = np.unique(row_keep, return_inverse=True)
+        back = (self.rows[torch.from_numpy(cols)] @ torch.from_numpy(query).to(self.dtype).T).argmax(dim=1).numpy()
+        mutual = back[inverse] == q_keep
+        out = {}
+        for j in retrieved:
+            sel = mutual & (img_keep == j)
+            if sel.any():
+                out[int(j)] = np.stack([q_keep[sel], row_keep[sel] - self.starts[j]], axis=1).astype(np.int64)
+        return out

@@ -128,3 +128,33 @@ def test_umeyama_recovers_a_similarity():
     assert s == pytest.approx(2.5) and np.allclose(r, rot) and np.allclose(t, [1, 2, 3])
     dp, dr = pose_errors(apply_similarity(poses, s, r, t), moved)
     assert dp.max() < 1e-9 and dr.max() < 1e-4
+
+
+def test_the_database_index_finds_the_right_matches_of_the_retrieved_images_only():
+    """Descriptors of 20,000 distinct points seen (with noise) by 60 database images: the
+    inverted file's matches against 40 retrieved images are right, are in those images only,
+    and are nearly as many as exact matching finds."""
+    from hps_core.localization.matching import DatabaseIndex, mutual_ratio_matches
+
+    rng = np.random.default_rng(0)
+
+    def unit(x):
+        return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+    points = unit(np.abs(rng.normal(size=(20000, 128))) ** 3)
+    seen = [rng.choice(20000, 2000, replace=False) for _ in range(60)]
+    db = [unit(points[ids] + 0.05 * rng.normal(size=(2000, 128))) for ids in seen]
+    query_ids = rng.choice(20000, 4096, replace=False)
+    query = unit(points[query_ids] + 0.05 * rng.normal(size=(4096, 128)))
+    retrieved = np.arange(5, 45)
+    found = DatabaseIndex(db).match(query, retrieved)
+    assert set(found) <= set(retrieved.tolist())
+    right = sum(int((query_ids[m[:, 0]] == seen[j][m[:, 1]]).sum()) for j, m in found.items())
+    total = sum(len(m) for m in found.values())
+    exact = sum(
+        int((query_ids[m[:, 0]] == seen[j][m[:, 1]]).sum())
+        for j in retrieved
+        for m in [mutual_ratio_matches(query, db[j])]
+    )
+    assert right >= 0.999 * total and right >= 0.9 * exact, (right, total, exact)
+    assert DatabaseIndex(db).match(query[:0], retrieved) == {}

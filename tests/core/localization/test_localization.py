@@ -117,6 +117,24 @@ def test_localize_near_database_photos(mapped, queries, tmp_path):
     assert out.read_text() == before
 
 
+def test_the_approximate_search_localizes_as_the_exact_one(mapped, queries, tmp_path):
+    """``localize.search = "ivf"`` (one faiss search over the database per frame) localizes
+    the same frames as closely as exact matching, with as many inliers within a fifth."""
+    runs = {}
+    for search in ("exact", "ivf"):
+        out = tmp_path / f"{search}.json"
+        result = _localize_images(mapped / "work" / "database.h5", queries, out, "--set", f"localize.search={search}")
+        assert result.returncode == 0, result.stderr
+        found = json.loads(out.read_text())
+        stats = json.loads((tmp_path / f"{search}_stats.json").read_text())["frames"]
+        runs[search] = (localization_errors(found, json.loads((queries / "query_poses.json").read_text())), stats)
+    (exact, exact_stats), (ivf, ivf_stats) = runs["exact"], runs["ivf"]
+    assert ivf["localized_fraction"] >= exact["localized_fraction"] - 1 / 16, (ivf, exact)
+    assert ivf["position_median_m"] < 0.01 and ivf["rotation_median_deg"] < 0.2, ivf
+    inliers = [(ivf_stats[k]["inliers"], exact_stats[k]["inliers"]) for k in exact_stats if exact_stats[k]["inliers"]]
+    assert np.median([a / b for a, b in inliers]) > 0.8, inliers
+
+
 def test_localize_every_and_range(mapped, queries, tmp_path):
     out = tmp_path / "loc.json"
     result = _localize_images(

@@ -12,6 +12,8 @@ localized) runs on our SfM model's poses.
 
 import json
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -33,28 +35,38 @@ def lund():
     return real_file("opensfm_lund/images")
 
 
+COLMAP_DEFAULT = """
+import sys
+import pycolmap
+
+images, work = sys.argv[1], sys.argv[2]
+database = work + "/database.db"
+extraction = pycolmap.FeatureExtractionOptions()
+extraction.num_threads = 2
+pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=extraction)
+pycolmap.match_exhaustive(database)
+for seed in range(4):
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed, options.num_threads = seed, 2
+    models = pycolmap.incremental_mapping(database, images, f"{work}/default_{seed}", options)
+    print("registered", max([0, *(m.num_reg_images() for m in models.values())]), flush=True)
+"""
+
+
 @pytest.fixture(scope="module")
 def colmap_default_best(lund, tmp_path_factory) -> int:
     """The most photos pycolmap's default pipeline (its features, exhaustive matching, its
-    incremental mapper) registers in one model over 4 seeds."""
-    import pycolmap
-
+    incremental mapper) registers in one model over 4 seeds. In a child process: one run of
+    the suite aborted inside pycolmap here, which took pytest down with it."""
     work = tmp_path_factory.mktemp("lund_colmap")
-    database = str(work / "database.db")
-    extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = 2
-    pycolmap.extract_features(
-        database, str(lund), camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=extraction
-    )
-    pycolmap.match_exhaustive(database)
-    best = 0
     for seed in range(4):
-        options = pycolmap.IncrementalPipelineOptions()
-        options.random_seed, options.num_threads = seed, 2
         (work / f"default_{seed}").mkdir()
-        models = pycolmap.incremental_mapping(database, str(lund), str(work / f"default_{seed}"), options)
-        best = max([best, *(m.num_reg_images() for m in models.values())])
-    return best
+    result = subprocess.run(
+        [sys.executable, "-c", COLMAP_DEFAULT, str(lund), str(work)], capture_output=True, text=True, timeout=900
+    )
+    counts = [int(line.split()[1]) for line in result.stdout.splitlines() if line.startswith("registered ")]
+    assert result.returncode == 0 and len(counts) == 4, (result.returncode, result.stdout, result.stderr[-3000:])
+    return max(counts)
 
 
 @pytest.fixture(scope="module")
