@@ -1,9 +1,10 @@
 """One head-camera frame's camera-to-world pose in the scan (:class:`Localizer`):
 undistort onto a perspective camera, shrink to ``max_side``, extract features, retrieve
 the ``top_k`` most similar database images (VLAD), match against each (ratio test and
-mutual check), pool the 2D-3D matches, and solve with
-``pycolmap.estimate_and_refine_absolute_pose`` (LO-RANSAC, then non-linear refinement).
-A pose is accepted with at least ``min_inliers`` inliers."""
+mutual check; exactly, or with ``search = "ivf"`` in one faiss search over the database),
+pool the 2D-3D matches, and solve with ``pycolmap.estimate_and_refine_absolute_pose``
+(LO-RANSAC, then non-linear refinement). A pose is accepted with at least ``min_inliers``
+inliers spread over ``min_inlier_cells`` cells of the frame, inside the mapped scene."""
 
 from __future__ import annotations
 
