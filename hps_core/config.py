@@ -146,9 +146,9 @@ class MapSection:
     exhaustive_below: int = 60  # colmap/sfm: match every pair below this many images, else by retrieval
     sfm_pairs: int = 20  # colmap/sfm: retrieval neighbours matched per image
     threads: int = 2  # pycolmap threads
-    # sfm mode: the focal lengths (times the photos' longer side) incremental SfM is run with,
-    # fixed, beside the EXIF one; each run is seeded sfm_seeds ways, and the model that
-    # registers most photos, then with the lowest reprojection error, is kept and refined.
+    # sfm mode: incremental SfM runs sfm_seeds times COLMAP's way (focal length free) and as
+    # many with the focal length fixed at EXIF's and at each of these times the photos'
+    # longer side; the model whose poses the other runs confirm is kept (stages.mapping._incremental_sfm).
     sfm_focal_factors: list[float] = field(default_factory=lambda: [0.6, 0.8, 1.0, 1.2])
     sfm_seeds: int = 2
 

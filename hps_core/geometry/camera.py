@@ -264,7 +264,7 @@ class Camera:
         projects the same."""
         p = [float(v) for v in params]
         counts = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5, **PARAM_COUNT}
-        if model not in counts or model == "OCAM":
+        if model not in counts:
             raise ValueError(f"COLMAP camera model {model!r} has no equivalent here (known: {', '.join(counts)})")
         if len(p) != counts[model]:
             raise ValueError(f"a COLMAP {model} camera has {counts[model]} parameters, got {len(p)}")

@@ -281,9 +281,6 @@ def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> 
         ids = np.array([p.point3D_id if p.has_point3D() else -1 for p in image.points2D], dtype=np.int64)
         keep = np.nonzero(ids >= 0)[0]
         xyz = np.array([rec.points3D[int(k)].xyz for k in ids[keep]], dtype=np.float32).reshape(-1, 3)
-        world_from_cam = image.cam_from_world().inverse()
-        cam_to_world = np.eye(4)
-        cam_to_world[:3, :4] = world_from_cam.matrix()
         cam = rec.cameras[image.camera_id]
         images.append(
             DbImage(
@@ -297,7 +294,7 @@ def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> 
                     "height": cam.height,
                     "params": [float(p) for p in cam.params],
                 },
-                cam_to_world,
+                _cam_to_world(image),
             )
         )
     images.sort(key=lambda im: names.index(im.name))
@@ -404,15 +401,16 @@ def _incremental_sfm(work: Path, images_dir: Path, long_side: int, conf: MapSect
     return rec
 
 
+def _cam_to_world(image) -> np.ndarray:
+    """(4, 4) camera-to-world pose of a registered pycolmap image."""
+    pose = np.eye(4)
+    pose[:3, :4] = image.cam_from_world().inverse().matrix()
+    return pose
+
+
 def _model_poses(rec) -> dict[str, np.ndarray]:
     """Image name -> (4, 4) camera-to-world pose of the registered images of a pycolmap model."""
-    poses = {}
-    for image in rec.images.values():
-        if image.has_pose:
-            pose = np.eye(4)
-            pose[:3, :4] = image.cam_from_world().inverse().matrix()
-            poses[image.name] = pose
-    return poses
+    return {image.name: _cam_to_world(image) for image in rec.images.values() if image.has_pose}
 
 
 def _agreeing(a: dict, b: dict, max_deg: float = 5.0, max_share: float = 0.05) -> list[str]:

@@ -29,6 +29,13 @@ def run_hps(*args: str, cwd: Path | None = None, timeout: float = 300) -> subpro
     )
 
 
+def localize_images(db: Path, camera: Path, images: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
+    """``hps localize`` of a folder of photos against a database."""
+    return run_hps(
+        "localize", "--db", str(db), "--camera", str(camera), "--images", str(images), "--out", str(out), *extra
+    )
+
+
 FIT_STEPS = "fit.steps=40"
 
 

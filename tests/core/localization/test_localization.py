@@ -7,7 +7,7 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from helpers import run_hps
+from helpers import localize_images, run_hps
 
 from hps_core.geometry.camera import Camera
 from hps_core.geometry.rotations import matrix_to_wxyz
@@ -33,18 +33,7 @@ def queries(tmp_path_factory, tiny_capture):
 
 
 def _localize_images(db, queries, out, *extra):
-    return run_hps(
-        "localize",
-        "--db",
-        str(db),
-        "--camera",
-        str(queries / "query_camera.json"),
-        "--images",
-        str(queries / "images"),
-        "--out",
-        str(out),
-        *extra,
-    )
+    return localize_images(db, queries / "query_camera.json", queries / "images", out, *extra)
 
 
 def test_scan_database_points_lie_on_the_scan(mapped):

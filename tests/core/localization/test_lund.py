@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import real_file, run_hps
+from helpers import localize_images, real_file, run_hps
 
 from hps_core.geometry.camera import Camera
 from hps_core.geometry.pose_error import pose_errors, rotation_angle_deg
@@ -113,9 +113,9 @@ def test_colmap_mode_localizes_four_held_out_photos_along_the_street(lund, lund_
     of the photos of another place anywhere."""
     import pycolmap
 
-    db, result = lund_sfm
+    db_sfm, result = lund_sfm
     assert result.returncode == 0, result.stderr
-    reference = pycolmap.Reconstruction(str(db.with_name("lund.h5.sfm")))
+    reference = pycolmap.Reconstruction(str(db_sfm.with_name("lund.h5.sfm")))
     truth = mapping._model_poses(reference)
     assert set(HELD_OUT) <= set(truth)
     for image in list(reference.images.values()):
@@ -126,24 +126,12 @@ def test_colmap_mode_localizes_four_held_out_photos_along_the_street(lund, lund_
     (tmp_path / "queries").mkdir()
     for name in HELD_OUT:
         shutil.copyfile(lund / name, tmp_path / "queries" / name)
-    (camera,) = reference.cameras.values()
-    Camera.from_colmap(camera.model.name, camera.width, camera.height, camera.params).save(tmp_path / "camera.json")
 
     db = tmp_path / "held_out.h5"
     result = run_hps("map", "--colmap", str(tmp_path / "model"), "--images", str(lund), "--out", str(db), timeout=900)
     assert result.returncode == 0, result.stderr
     out = tmp_path / "loc.json"
-    result = run_hps(
-        "localize",
-        "--db",
-        str(db),
-        "--camera",
-        str(tmp_path / "camera.json"),
-        "--images",
-        str(tmp_path / "queries"),
-        "--out",
-        str(out),
-    )
+    result = localize_images(db, db_sfm.with_name("lund.h5.sfm") / "camera.json", tmp_path / "queries", out)
     assert result.returncode == 0, result.stderr
     found = json.loads(out.read_text())
     length = street_length(truth)
@@ -158,18 +146,7 @@ def test_colmap_mode_localizes_four_held_out_photos_along_the_street(lund, lund_
     camera = Camera("PINHOLE", 640, 480, [600.0, 600.0, 319.5, 239.5])
     camera.save(tmp_path / "desk_camera.json")
     out = tmp_path / "desk.json"
-    desk = real_file("opencv_calib_left")
-    result = run_hps(
-        "localize",
-        "--db",
-        str(db),
-        "--camera",
-        str(tmp_path / "desk_camera.json"),
-        "--images",
-        str(desk),
-        "--out",
-        str(out),
-    )
+    result = localize_images(db, tmp_path / "desk_camera.json", real_file("opencv_calib_left"), out)
     assert result.returncode == 0, result.stderr
     found = json.loads(out.read_text())
     assert len(found) >= 10 and all(v is None for v in found.values()), found
