@@ -26,8 +26,9 @@ from hps_core.errors import InputError
 BodyModelName = Literal["anny", "smpl", "capsule"]  # hps_core.body.BODY_MODELS
 BvhSkeleton = Literal["auto", "cmu", "xsens"]  # auto, and hps_core.imu.retarget.BVH_JOINT_MAPS
 CalibrationModel = Literal["OPENCV", "FULL_OPENCV", "PINHOLE"]  # hps_core.calibration.checkerboard
-ExtractorName = Literal["sift"]  # hps_core.localization.features.EXTRACTORS
-MatcherName = Literal["mutual_ratio"]  # hps_core.localization.matching.MATCHERS
+ExtractorName = Literal["sift", "superpoint", "disk", "aliked"]  # hps_core.localization.features.EXTRACTORS
+MatcherName = Literal["mutual_ratio", "lightglue"]  # hps_core.localization.matching.MATCHERS
+RetrievalName = Literal["vlad", "netvlad"]  # hps_core.localization.retrieval.RETRIEVALS
 MatchPrecision = Literal["auto", "float32", "bfloat16"]  # hps_core.localization.matching.match_dtype
 MatchSearch = Literal["exact", "ivf"]  # hps_core.localization.localizer.Localizer
 FitAlgorithm = Literal["main", "modified"]  # hps_core.stages.fit.ALGORITHMS
@@ -131,17 +132,25 @@ class CalibrateSection:
 class MapSection:
     """The localization database (``hps map``)."""
 
-    extractor: ExtractorName = "sift"  # local features (hps_core.localization.features.EXTRACTORS)
+    # local features (hps_core.localization.features.EXTRACTORS): sift, or a learned one whose
+    # weights file is read from weights_dir (hps_core.localization.weights)
+    extractor: ExtractorName = "sift"
+    weights_dir: str = ""  # learned weights: this folder, else $HPS_WEIGHTS_DIR, else ~/.cache/hps/weights
     max_keypoints: int = 4096  # per database image (scan mode)
     # colmap and sfm modes: per photo. Only the keypoints that end in a track enter the
     # database; with 4,096 the 29 Lund photos broke into pieces at their one turn.
     model_max_keypoints: int = 8192
     sift_contrast: float = 0.02  # SIFT contrast threshold (OpenCV's default is 0.04)
+    # global descriptors for retrieval: vlad (of the local features, its codebook trained on the
+    # database) or netvlad (of the image; Pitts30K_struct.mat from weights_dir)
+    retrieval: RetrievalName = "vlad"
     codebook_size: int = 64  # VLAD words for retrieval
     fisheye_fov_deg: float = 110.0  # field of view of the perspective camera fisheye photos are undistorted onto
     point_size_m: float = 0.015  # splat width of a scan point: about 1.5x the scan spacing closes the lattice gaps
     depth_tolerance: float = 0.03  # a keypoint whose 3x3 depths spread more than this fraction is on an edge
-    matcher: MatcherName = "mutual_ratio"  # colmap and sfm modes (hps_core.localization.matching.MATCHERS)
+    matcher: MatcherName = (
+        "mutual_ratio"  # colmap/sfm modes: mutual_ratio | lightglue (hps_core.localization.matching.MATCHERS)
+    )
     ratio: float = 0.8  # Lowe's ratio test (colmap and sfm modes)
     exhaustive_below: int = 60  # colmap/sfm: match every pair below this many images, else by retrieval
     sfm_pairs: int = 20  # colmap/sfm: retrieval neighbours matched per image
@@ -160,7 +169,11 @@ class LocalizeSection:
     max_side: int = 1024  # frames are shrunk to this longer side before feature extraction
     max_keypoints: int = 4096
     top_k: int = 40  # database images retrieved per frame (as in the paper)
-    matcher: MatcherName = "mutual_ratio"  # hps_core.localization.matching.MATCHERS
+    # The local features are the database's (it records its extractor); naming another here is an error.
+    extractor: Literal[ExtractorName, ""] = ""
+    retrieval: Literal[RetrievalName, ""] = ""  # the same: the database's (it records its retrieval)
+    weights_dir: str = ""  # learned weights: this folder, else $HPS_WEIGHTS_DIR, else ~/.cache/hps/weights
+    matcher: MatcherName = "mutual_ratio"  # mutual_ratio | lightglue (hps_core.localization.matching.MATCHERS)
     match_precision: MatchPrecision = "auto"  # auto (bfloat16 where the CPU has it natively) | float32 | bfloat16
     # exact: one product per retrieved image; ivf: one approximate search over the database
     # (faiss inverted file, hps_core.localization.matching.DatabaseIndex)
@@ -169,9 +182,19 @@ class LocalizeSection:
     ivf_neighbours: int = 16  # ivf: nearest rows found per descriptor, over all retrieved images
     ratio: float = 0.8  # Lowe's ratio test
     max_error_px: float = 12.0  # RANSAC inlier threshold, in pixels of a 1024-pixel-wide frame (scaled)
+    # RANSAC runs this many times the trials its confidence needs (COLMAP's
+    # dyn_num_trials_multiplier; COLMAP's default is 3)
+    ransac_trials_factor: float = 1.0
     min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)
     min_inlier_ratio: float = 0.0  # also reject below this share of inliers among the matches (0: off)
     min_inlier_cells: int = 3  # also reject when the inliers lie in fewer of a 4x4 grid's cells
+    # tracking between keyframes (hps_core.localization.tracking): after each fully localized
+    # keyframe, this many frames follow its inliers by optical flow (0: off, every frame in full)
+    track: int = 0
+    # the temporal check (hps_core.localization.temporal): a pose that disagrees with most of the
+    # localized frames within this many seconds is rejected (0: off)
+    temporal_window_s: float = 2.0
+    frame_rate: float = 0.0  # --images named by frame number: their rate, for the temporal check (0: no check)
     every: int = 1  # localize every Nth frame
     first: int = 0  # first frame
     last: int = -1  # last frame (-1: to the end)

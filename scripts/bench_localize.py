@@ -10,6 +10,9 @@
    median position and rotation errors against the truth.
    Targets: >= 95 % localized, median <= 3 cm and <= 0.5 degrees. Also printed: the
    share localized but wrong (more than 0.5 m or 5 degrees off).
+   The ivf accuracy run is repeated with the temporal check (the frames' times from their
+   numbers, ``localize.frame_rate``), which rejects poses that jump against the frames
+   around them.
 3. **Speed**: ``--speed-frames`` frames rendered at 1024 x 576 (the default maximum side),
    localized with one and with two processes, and with 40 (the default), 20 and 10
    retrieved images; frames per second and the split per stage (per frame, in one
@@ -17,6 +20,10 @@
    Target: >= 3 frames per second on 2 cores. The accuracy run and the default speed run
    are repeated with ``localize.search = "ivf"`` (one approximate faiss search over the
    database instead of one exact product per retrieved image), side by side.
+4. **Tracking**: ``--video-frames`` consecutive frames from a third of the way along the
+   path, at 1024 px, localized every one in full and with ``localize.track = --track``
+   (a keyframe in full, then that many frames tracked by optical flow), both with the
+   temporal check. Target: >= 10 frames/s on 2 cores at the accuracy of full localization.
 """
 
 from __future__ import annotations
@@ -41,12 +48,14 @@ def main(argv=None) -> int:
     parser.add_argument("--every", type=int, default=10)
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--speed-frames", type=int, default=30)
+    parser.add_argument("--video-frames", type=int, default=300, help="consecutive frames of the tracking runs")
+    parser.add_argument("--track", type=int, default=9, help="tracked frames per keyframe in the tracking run")
     args = parser.parse_args(argv)
 
     import torch
 
     torch.set_num_threads(2)
-    from hps_core.config import LocalizeSection, MapSection
+    from hps_core.config import LocalizeSection, MapSection, load_config
     from hps_core.stages.localize import run_localize
     from hps_core.stages.mapping import map_scan
     from hps_core.synth.generate import synthesize
@@ -77,20 +86,36 @@ def main(argv=None) -> int:
     )
 
     rows = []
+    fps = load_config(capture / "capture.toml").capture.fps
+    clock = {"frame_rate": fps}  # the query images are named by frame number: the temporal check runs
     runs = [
-        ("accuracy", args.width, args.every, 2, 40, "exact"),
-        ("accuracy, ivf", args.width, args.every, 2, 40, "ivf"),
-        ("speed, 1 process", 1024, None, 1, 40, "exact"),
-        *((f"speed, 2 processes, top {k}", 1024, None, 2, k, "exact") for k in (40, 20, 10)),
-        ("speed, 2 processes, top 40, ivf", 1024, None, 2, 40, "ivf"),
+        ("accuracy", args.width, args.every, 2, 40, {"search": "exact"}),
+        ("accuracy, ivf", args.width, args.every, 2, 40, {"search": "ivf"}),
+        ("accuracy, ivf, temporal check", args.width, args.every, 2, 40, {"search": "ivf", **clock}),
+        ("speed, 1 process", 1024, None, 1, 40, {"search": "exact"}),
+        *((f"speed, 2 processes, top {k}", 1024, None, 2, k, {"search": "exact"}) for k in (40, 20, 10)),
+        ("speed, 2 processes, top 40, ivf", 1024, None, 2, 40, {"search": "ivf"}),
+        ("video, every frame in full, ivf", 1024, "video", 2, 40, {"search": "ivf", **clock}),
+        (
+            f"video, tracking {args.track} per keyframe, ivf",
+            1024,
+            "video",
+            2,
+            40,
+            {"search": "ivf", "track": args.track, **clock},
+        ),
     ]
-    for name, width, every, workers, top, search in runs:
+    for name, width, every, workers, top, settings in runs:
         queries = out / f"queries_{width}_{every or 'speed'}"
         if not (queries / "query_poses.json").exists():
-            if every is None:  # spread the speed frames over the whole path
+            if every == "video":  # consecutive frames from the middle of the path
                 n = len(json.loads((capture / "gt" / "headcam_poses.json").read_text()))
-                every = max(1, n // args.speed_frames)
-            headcam_queries(capture, queries, every, width)
+                headcam_queries(capture, queries, 1, width, first=n // 3, count=args.video_frames)
+            else:
+                if every is None:  # spread the speed frames over the whole path
+                    n = len(json.loads((capture / "gt" / "headcam_poses.json").read_text()))
+                    every = max(1, n // args.speed_frames)
+                headcam_queries(capture, queries, every, width)
         loc = queries / "localization.json"
         for stale in (loc, queries / "localization_stats.json"):
             stale.unlink(missing_ok=True)
@@ -98,7 +123,7 @@ def main(argv=None) -> int:
             db,
             queries / "query_camera.json",
             loc,
-            LocalizeSection(workers=workers, top_k=top, search=search),
+            LocalizeSection(workers=workers, top_k=top, **settings),
             images=queries / "images",
             log=quiet,
         )
@@ -106,9 +131,8 @@ def main(argv=None) -> int:
             json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text())
         )
         stats = json.loads((queries / "localization_stats.json").read_text())["frames"]
-        split = {
-            k: float(np.mean([s["seconds"][k] for s in stats.values()])) for k in next(iter(stats.values()))["seconds"]
-        }
+        full = [s for s in stats.values() if not s.get("tracked")]
+        split = {k: float(np.mean([s["seconds"][k] for s in full])) for k in full[0]["seconds"]}
         rows.append((name, width, result, errors, split))
 
     print()
@@ -132,16 +156,26 @@ def main(argv=None) -> int:
             for name, width, _, _, split in rows
         )
     )
-    for label, acc in (("exact", rows[0][3]), ("ivf", rows[1][3])):
+    for label, acc in (("exact", rows[0][3]), ("ivf", rows[1][3]), ("ivf, temporal check", rows[2][3])):
         print(
             f"accuracy ({label}): {100 * acc['localized_fraction']:.1f} % localized (target >= 95 %), median "
             f"{100 * acc.get('position_median_m', np.nan):.2f} cm (<= 3 cm), "
             f"{acc.get('rotation_median_deg', np.nan):.3f} deg (<= 0.5 deg)"
         )
-    speed, ivf = rows[3][2], rows[6][2]
+    speed, ivf = rows[4][2], rows[7][2]
     print(
         f"speed: {speed['fps']:.2f} frames/s at 1024 px with the default top 40 and 2 processes, exact matching; "
-        f"{ivf['fps']:.2f} with localize.search = ivf (target >= 3); top 10, exact: {rows[5][2]['fps']:.2f} frames/s"
+        f"{ivf['fps']:.2f} with localize.search = ivf (target >= 3); top 10, exact: {rows[6][2]['fps']:.2f} frames/s"
+    )
+    full, tracked = rows[8], rows[9]
+    print(
+        f"tracking: {tracked[2]['fps']:.2f} frames/s on {tracked[3]['frames']} consecutive frames at 1024 px "
+        f"(target >= 10), {100 * tracked[3]['localized_fraction']:.1f} % localized, "
+        f"{100 * tracked[3].get('wrong', 0) / max(tracked[3]['frames'], 1):.1f} % wrong, median "
+        f"{100 * tracked[3].get('position_median_m', np.nan):.2f} cm; every frame in full: {full[2]['fps']:.2f} "
+        f"frames/s, {100 * full[3]['localized_fraction']:.1f} % localized, "
+        f"{100 * full[3].get('wrong', 0) / max(full[3]['frames'], 1):.1f} % wrong, median "
+        f"{100 * full[3].get('position_median_m', np.nan):.2f} cm"
     )
     print(f"files in {out}")
     return 0

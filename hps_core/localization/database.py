@@ -4,7 +4,8 @@ descriptors and their 3D points, plus the retrieval codebook and global descript
 Layout (``format = "hps-localization-db"``, ``version = 1``)::
 
     /                      attrs: format, version, mode (scan | colmap | sfm), frame
-                           (scene | model), extractor (JSON: name and conf), meta (JSON)
+                           (scene | model), extractor (JSON: name and conf), retrieval
+                           (JSON: name and conf; vlad when absent), meta (JSON)
     /images/<key>/         one group per image (<key> is the name with "/" as "|")
         keypoints          (N, 2) float32 pixels in the image the features were taken from
         descriptors        (N, D) float16
@@ -12,7 +13,8 @@ Layout (``format = "hps-localization-db"``, ``version = 1``)::
                            mode; the COLMAP model's frame otherwise)
         attrs: name, camera (camera.json of that image), cam_to_world (4, 4), stamp
     /retrieval/codebook    (C, D) float32 VLAD codebook, trained on this database
-    /retrieval/global      (M, C * D) float16 global descriptor per image, in /images order
+    /retrieval/global      (M, G) float16 global descriptor per image, in /images order (VLAD:
+                           G = C * D; NetVLAD: 4096)
 
 Only keypoints with a 3D point are kept: the others cannot take part in a 2D-3D match.
 ``stamp`` records what an entry was computed from, so a rebuild recomputes only the
@@ -56,9 +58,11 @@ class FeatureDatabase:
     codebook: np.ndarray | None = None  # (C, D)
     global_descriptors: np.ndarray | None = None  # (M, C * D)
     meta: dict = field(default_factory=dict)
+    retrieval: dict = field(default_factory=lambda: {"name": "vlad"})  # how global_descriptors were made
 
-    def finalize(self, codebook_size: int = 64, seed: int = 0) -> None:
-        """Train the retrieval codebook on the database and describe every image."""
+    def finalize(self, codebook_size: int = 64, seed: int = 0, global_descriptors: np.ndarray | None = None) -> None:
+        """Train the retrieval codebook on the database and describe every image: by VLAD, or
+        with the given (M, G) ``global_descriptors`` of a retrieval that describes the images."""
 
         desc = np.concatenate(
             [im.descriptors for im in self.images if len(im.descriptors)] or [np.zeros((0, 128), np.float16)]
@@ -71,6 +75,11 @@ class FeatureDatabase:
                 "too few to build a database (are the photos and the scan of the same scene?)",
             )
         self.codebook = train_codebook(desc, size, seed=seed)
+        if global_descriptors is not None:
+            if len(global_descriptors) != len(self.images):
+                raise ValueError(f"{len(global_descriptors)} global descriptors for {len(self.images)} images")
+            self.global_descriptors = np.asarray(global_descriptors, np.float16)
+            return
         self.global_descriptors = np.stack(
             [vlad(im.descriptors.astype(np.float32), self.codebook) for im in self.images]
         ).astype(np.float16)
@@ -87,6 +96,7 @@ class FeatureDatabase:
                 mode=self.mode,
                 frame=self.frame,
                 extractor=json.dumps(self.extractor),
+                retrieval=json.dumps(self.retrieval),
                 meta=json.dumps(self.meta),
             )
             group = f.create_group("images")
@@ -142,6 +152,7 @@ class FeatureDatabase:
                     f["retrieval/codebook"][()],
                     f["retrieval/global"][()],
                     json.loads(f.attrs["meta"]),
+                    json.loads(f.attrs.get("retrieval", '{"name": "vlad"}')),
                 )
         except InputError:
             raise

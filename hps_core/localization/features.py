@@ -5,8 +5,12 @@ Zisserman 2012: L1-normalize, then square root; the dot product of two RootSIFT
 descriptors is the Hellinger kernel of the SIFT histograms, which matches better than
 SIFT's Euclidean distance). It needs no learned weights.
 
-A learned extractor (SuperPoint, DISK, ...) plugs in as any callable with a ``name``,
-a ``conf`` dict, and ``__call__(gray) -> Features``, registered in :data:`EXTRACTORS`.
+The learned extractors, registered in :data:`EXTRACTORS` by name beside ``sift``, are
+SuperPoint (our own module, :mod:`hps_core.localization.superpoint`) and kornia's DISK and
+ALIKED (:mod:`hps_core.localization.learned`); each reads its official weights from the
+user's weights folder (:mod:`hps_core.localization.weights`). Any callable with a
+``name``, a ``conf`` dict (what the database records) and ``__call__(image) -> Features``
+plugs in the same way.
 
 Keypoints use OpenCV pixel coordinates (pixel centres at integers). COLMAP puts pixel
 centres at +0.5; :func:`to_colmap_pixels` converts at that boundary.
@@ -29,19 +33,20 @@ class Features:
     keypoints: np.ndarray  # (N, 2) float32 pixels
     descriptors: np.ndarray  # (N, D) float32, unit L2 norm
     scores: np.ndarray  # (N,) float32 detector response, higher is stronger
+    size: tuple[int, int] | None = None  # (width, height) of the image, for matchers that need it
 
     def __len__(self) -> int:
         return len(self.keypoints)
 
     def subset(self, keep: np.ndarray) -> Features:
-        return Features(self.keypoints[keep], self.descriptors[keep], self.scores[keep])
+        return Features(self.keypoints[keep], self.descriptors[keep], self.scores[keep], self.size)
 
 
 class Extractor(Protocol):
     name: str
     conf: dict
 
-    def __call__(self, gray: np.ndarray) -> Features: ...
+    def __call__(self, image: np.ndarray) -> Features: ...
 
 
 class SiftExtractor:
@@ -61,29 +66,63 @@ class SiftExtractor:
             nfeatures=self.conf["max_keypoints"], contrastThreshold=contrast_threshold, edgeThreshold=edge_threshold
         )
 
-    def __call__(self, gray: np.ndarray) -> Features:
-        """Features of a (H, W) uint8 image."""
-        if gray.ndim != 2 or gray.dtype != np.uint8:
-            raise ValueError(f"expected a (H, W) uint8 image, got {gray.shape} {gray.dtype}")
+    def __call__(self, image: np.ndarray) -> Features:
+        """Features of an (H, W, 3) RGB or (H, W) gray uint8 image."""
+        if image.ndim not in (2, 3) or image.dtype != np.uint8:
+            raise ValueError(f"expected an (H, W) or (H, W, 3) uint8 image, got {image.shape} {image.dtype}")
+        gray = to_gray(image)
+        size = (gray.shape[1], gray.shape[0])
         kps, desc = self._sift.detectAndCompute(gray, None)
         if not kps:
-            return Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), np.zeros(0, np.float32))
+            empty = np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), np.zeros(0, np.float32)
+            return Features(*empty, size)
         xy = np.array([k.pt for k in kps], dtype=np.float32)
         scores = np.array([k.response for k in kps], dtype=np.float32)
         # OpenCV may return a few more than nfeatures (ties), and duplicates for several orientations.
         order = np.argsort(-scores, kind="stable")[: self.conf["max_keypoints"]]
         desc = desc[order].astype(np.float32)
         desc /= np.maximum(desc.sum(axis=1, keepdims=True), 1e-12)
-        return Features(xy[order], np.sqrt(desc), scores[order])
+        return Features(xy[order], np.sqrt(desc), scores[order], size)
 
 
-EXTRACTORS: dict[str, Callable[..., Extractor]] = {"sift": SiftExtractor}
+def _superpoint(**conf) -> Extractor:
+    from hps_core.localization.superpoint import SuperPointExtractor  # torch: heavy  # noqa: PLC0415
+
+    return SuperPointExtractor(**conf)
 
 
-def make_extractor(name: str, **conf) -> Extractor:
+def _disk(**conf) -> Extractor:
+    from hps_core.localization.learned import DiskExtractor  # kornia: heavy  # noqa: PLC0415
+
+    return DiskExtractor(**conf)
+
+
+def _aliked(**conf) -> Extractor:
+    from hps_core.localization.learned import AlikedExtractor  # kornia: heavy  # noqa: PLC0415
+
+    return AlikedExtractor(**conf)
+
+
+# name -> factory(**conf, weights_dir="") -> extractor; the learned ones read their weights file
+EXTRACTORS: dict[str, Callable[..., Extractor]] = {
+    "sift": SiftExtractor,
+    "superpoint": _superpoint,
+    "disk": _disk,
+    "aliked": _aliked,
+}
+
+
+def make_extractor(name: str, weights_dir: str = "", **conf) -> Extractor:
+    """The extractor ``name`` with its configuration ``conf`` (its defaults where not given);
+    a learned one reads its weights from ``weights_dir`` (see :mod:`hps_core.localization.weights`)."""
     if name not in EXTRACTORS:
         raise InputError("extractor", f"unknown feature extractor {name!r} (known: {', '.join(EXTRACTORS)})")
-    return EXTRACTORS[name](**conf)
+    if name != "sift":
+        conf["weights_dir"] = weights_dir
+    try:
+        return EXTRACTORS[name](**conf)
+    except TypeError as exc:  # a configuration key this extractor does not have
+        raise InputError("extractor", f"{name}: {exc}") from None
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

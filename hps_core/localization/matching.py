@@ -3,9 +3,9 @@
 Exact matching with one matrix product per image pair (torch): for unit descriptors the
 squared distance is ``2 - 2 * dot``. The product runs in bfloat16 where the CPU has
 native bfloat16 dot products (AVX512-BF16 or AMX), about three times faster than float32
-there; the inputs lose precision below 0.4 %, far inside the ratio test's margin. A learned matcher (SuperGlue,
-LightGlue) plugs in as any callable ``(query Features, database Features) -> (K, 2)``
-registered in :data:`MATCHERS`.
+there; the inputs lose precision below 0.4 %, far inside the ratio test's margin. The
+learned matcher, ``lightglue`` (kornia's LightGlue with the user's weights,
+:mod:`hps_core.localization.learned`), is registered in :data:`MATCHERS` beside it.
 """
 
 from __future__ import annotations
@@ -75,18 +75,35 @@ def mutual_ratio_matches(
     return torch.stack([keep, nearest[keep]], dim=1).numpy().astype(np.int64)
 
 
-# name -> factory(ratio) -> match(query descriptors, database descriptors) -> (K, 2) index pairs
+def _lightglue(ratio=0.8, precision="auto", extractor="superpoint", weights_dir=""):
+    from hps_core.localization.learned import LightGlueMatcher  # kornia: heavy  # noqa: PLC0415
+
+    return LightGlueMatcher(extractor, weights_dir=weights_dir)
+
+
+# name -> factory(ratio, precision, extractor, weights_dir) -> match. A matcher with
+# ``takes_features`` is called with two Features (keypoints, descriptors and image size),
+# any other with two descriptor arrays; both return (K, 2) [query row, database row] pairs.
 MATCHERS: dict[str, Callable[..., Callable]] = {
-    "mutual_ratio": lambda ratio=0.8, precision="auto": (
+    "mutual_ratio": lambda ratio=0.8, precision="auto", extractor="", weights_dir="": (
         lambda q, d, dtype=match_dtype(precision): mutual_ratio_matches(q, d, ratio, dtype)
     ),
+    "lightglue": _lightglue,
 }
 
 
-def make_matcher(name: str, ratio: float = 0.8, precision: str = "auto") -> Callable:
+def make_matcher(
+    name: str, ratio: float = 0.8, precision: str = "auto", extractor: str = "sift", weights_dir: str = ""
+) -> Callable:
+    """The matcher ``name`` for ``extractor``'s features (LightGlue has weights per extractor)."""
     if name not in MATCHERS:
         raise InputError("matcher", f"unknown matcher {name!r} (known: {', '.join(MATCHERS)})")
-    return MATCHERS[name](ratio, precision)
+    return MATCHERS[name](ratio, precision, extractor, weights_dir)
+
+
+def takes_features(match: Callable) -> bool:
+    """Whether ``match`` wants two Features rather than two descriptor arrays."""
+    return bool(getattr(match, "takes_features", False))
 
 
 class DatabaseIndex:
@@ -138,8 +155,14 @@ class DatabaseIndex:
         query = np.ascontiguousarray(query, np.float32)
         if len(query) == 0:
             return {}
-        ids = np.concatenate([np.arange(self.starts[j], self.starts[j + 1]) for j in retrieved])
-        params = faiss.SearchParametersIVF(sel=faiss.IDSelectorBatch(ids), nprobe=self.probes)
+        # The retrieved images' rows as a bitmap: one bit test per scanned row (a hash set of
+        # the ids costs a lookup each, and its construction per frame).
+        member = np.zeros(len(self.image_of_row), bool)
+        for j in retrieved:
+            member[self.starts[j] : self.starts[j + 1]] = True
+        bitmap = np.packbits(member, bitorder="little")
+        selector = faiss.IDSelectorBitmap(len(member), faiss.swig_ptr(bitmap))
+        params = faiss.SearchParametersIVF(sel=selector, nprobe=self.probes)
         sims, found = self.index.search(query, self.neighbours, params=params)
         q_idx, rank = np.nonzero(found >= 0)
         if len(q_idx) == 0:

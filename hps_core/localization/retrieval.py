@@ -4,14 +4,49 @@ VLAD (Jegou et al. 2010, with the intra-normalization of Arandjelovic and Zisser
 2013): each descriptor is assigned to its nearest codeword, the residuals to the
 codeword are summed per codeword, each sum is L2-normalized, and the concatenation is
 L2-normalized again. The codebook is trained with k-means on the database's own
-descriptors, so nothing is downloaded. A learned global descriptor (NetVLAD, ...) plugs in
-by writing its vectors in the same place of the database file.
+descriptors, so nothing is downloaded.
+
+The learned alternative is NetVLAD (:mod:`hps_core.localization.netvlad`, the user's
+weights file), which describes the image itself. :data:`RETRIEVALS` names both; the
+database records which one described its images, and the localizer describes its frames
+the same way (:func:`frame_describer`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
+
+from hps_core.errors import InputError
+
+# name -> what it describes: the local descriptors (vlad) or the image (netvlad)
+RETRIEVALS = {"vlad": "descriptors", "netvlad": "image"}
+
+
+def image_describer(name: str, weights_dir: str = "", **conf) -> Callable[[np.ndarray], np.ndarray]:
+    """The global descriptor of an (H, W, 3) image by retrieval ``name``, for those that
+    describe the image (``RETRIEVALS[name] == "image"``)."""
+    if RETRIEVALS.get(name) != "image":
+        raise InputError("retrieval", f"unknown image retrieval {name!r} (known: netvlad)")
+    from hps_core.localization.netvlad import NetVLADRetrieval  # torch: heavy  # noqa: PLC0415
+
+    return NetVLADRetrieval(weights_dir, **conf)
+
+
+def frame_describer(retrieval: dict, codebook: np.ndarray, weights_dir: str = "") -> Callable:
+    """``describe(image, features) -> (G,)`` of a database's ``retrieval`` record
+    ({"name", **conf}): VLAD of the features with the database's codebook, or the image's
+    NetVLAD vector."""
+    conf = dict(retrieval)
+    name = conf.pop("name", "vlad")
+    if name not in RETRIEVALS:
+        raise InputError("retrieval", f"unknown retrieval {name!r} (known: {', '.join(RETRIEVALS)})")
+    if RETRIEVALS[name] == "descriptors":
+        return lambda image, feats: vlad(feats.descriptors, codebook)
+    describe = image_describer(name, weights_dir, **conf)
+    return lambda image, feats: describe(image)
 
 
 def train_codebook(descriptors: np.ndarray, size: int = 64, seed: int = 0, max_samples: int = 200_000) -> np.ndarray:

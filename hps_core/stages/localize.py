@@ -2,10 +2,13 @@
 
 Per frame (:class:`Localizer`): undistort with the calibrated camera onto a perspective
 camera, shrink to ``max_side``, extract features, retrieve the ``top_k`` most similar
-database images (VLAD), match against each (ratio test and mutual check), pool the
-2D-3D matches, and solve with ``pycolmap.estimate_and_refine_absolute_pose``
-(LO-RANSAC, then non-linear refinement). A pose is accepted with at least
-``min_inliers`` inliers; otherwise the frame is ``null``.
+database images (VLAD, or the database's retrieval), match against each (ratio test and
+mutual check, or LightGlue), pool the 2D-3D matches, and solve with
+``pycolmap.estimate_and_refine_absolute_pose`` (LO-RANSAC, then non-linear refinement).
+A pose is accepted with at least ``min_inliers`` inliers spread over the frame, inside
+the mapped scene; otherwise the frame is ``null``. With ``localize.track = K`` the frames
+go in runs of K + 1 consecutive ones: the first localized in full, the next K tracked
+(:mod:`hps_core.localization.tracking`), each run one task of a worker.
 
 Outputs: ``localization.json`` in the HPS format ``{"<frame>": {"position",
 "quaternion"} | null}`` (camera-to-world, OpenCV camera axes) and, beside it,
@@ -33,9 +36,10 @@ from hps_core.errors import InputError
 from hps_core.geometry.camera import Camera
 from hps_core.localization.database import FeatureDatabase
 from hps_core.localization.localizer import Localizer
+from hps_core.localization.temporal import temporal_outliers
 from hps_core.media.audio import open_media, video_frame_times
 from hps_core.media.images import list_images, read_rgb
-from hps_core.outputs import pose_to_json
+from hps_core.outputs import pose_from_json, pose_to_json
 from hps_core.progress import Progress
 
 FLUSH_EVERY = 25
@@ -44,22 +48,22 @@ FLUSH_EVERY = 25
 # ---------------------------------------------------------------- frame sources
 
 
-def video_frames(path: Path, wanted) -> Iterator[tuple[str, np.ndarray]]:
-    """(frame index as str, (H, W, 3) RGB) of the frames ``wanted(i)`` accepts."""
+def video_frames(path: Path, wanted) -> Iterator[tuple[int, str, np.ndarray]]:
+    """(frame index, the index as str, (H, W, 3) RGB) of the frames ``wanted(i)`` accepts."""
 
     with open_media(path) as container:
         if not container.streams.video:
             raise InputError(path, "has no video stream")
         for i, frame in enumerate(container.decode(video=0)):
             if wanted(i):
-                yield str(i), frame.to_ndarray(format="rgb24")
+                yield i, str(i), frame.to_ndarray(format="rgb24")
 
 
-def image_frames(folder: Path, wanted) -> Iterator[tuple[str, np.ndarray]]:
-
+def image_frames(folder: Path, wanted) -> Iterator[tuple[int, str, np.ndarray]]:
+    """(position in name order, file stem, (H, W, 3) RGB) of the images ``wanted(i)`` accepts."""
     for i, name in enumerate(list_images(folder)):
         if wanted(i):
-            yield Path(name).stem, read_rgb(Path(folder) / name)
+            yield i, Path(name).stem, read_rgb(Path(folder) / name)
 
 
 # ---------------------------------------------------------------- the stage
@@ -70,7 +74,29 @@ _WORKER: Localizer | None = None
 def _work(item):
     key, rgb = item
     pose, stats = _WORKER.localize(rgb)
-    return key, pose, stats
+    return [(key, pose, stats)]
+
+
+def _work_tracked(items):
+    """Consecutive frames: the first localized in full, the rest tracked (FrameTracker)."""
+    from hps_core.localization.tracking import FrameTracker  # noqa: PLC0415
+
+    tracker = FrameTracker(_WORKER)
+    return [(key, *tracker.localize(rgb, keyframe=i == 0)) for i, (key, rgb) in enumerate(items)]
+
+
+def _runs_of(frames, size: int, step: int):
+    """Lists of at most ``size`` consecutive (key, frame) items of (index, key, frame) ones; a
+    gap in the indices (frames done by an earlier run) starts a new list."""
+    run, last = [], None
+    for index, key, rgb in frames:
+        if run and (len(run) == size or index != last + step):
+            yield run
+            run = []
+        run.append((key, rgb))
+        last = index
+    if run:
+        yield run
 
 
 def _inputs_digest(db_path: Path, camera: Camera, conf: LocalizeSection) -> str:
@@ -82,6 +108,28 @@ def _inputs_digest(db_path: Path, camera: Camera, conf: LocalizeSection) -> str:
         default=str,
     )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _temporal_check(results: dict, frame_stats: dict, time_of, conf: LocalizeSection) -> int:
+    """Reject (set to null, with the reason in the stats) the localized frames that disagree
+    with most localized frames around them (:func:`temporal_outliers`); how many."""
+    keys = [k for k, v in results.items() if v is not None]
+    if len(keys) < 3 or conf.temporal_window_s <= 0:
+        return 0
+    outlier, chain = temporal_outliers(
+        np.array([time_of(k) for k in keys]),
+        np.stack([pose_from_json(results[k]) for k in keys]),
+        window_s=conf.temporal_window_s,
+    )
+    sizes = np.bincount(chain)
+    for key, bad, c in zip(keys, outlier, chain):
+        if bad:
+            results[key] = None
+            frame_stats[key]["rejected"] = (
+                f"temporal check: a jump, {sizes[c]} frame(s) against a longer run of frames "
+                f"within {conf.temporal_window_s:g} s"
+            )
+    return int(outlier.sum())
 
 
 def stats_path(out: Path) -> Path:
@@ -103,8 +151,24 @@ def run_localize(
         raise InputError("localize", "give exactly one of --video and --images")
     if conf.every < 1:
         raise InputError("localize.every", f"must be at least 1, got {conf.every}")
+    if conf.track < 0:
+        raise InputError("localize.track", f"must be 0 (off) or more, got {conf.track}")
     camera = Camera.load(camera_path)
     db = FeatureDatabase.load(db_path)
+    built_with = db.extractor.get("name")
+    if conf.extractor and conf.extractor != built_with:
+        raise InputError(
+            db_path,
+            f"the database holds {built_with} features, but localize.extractor is {conf.extractor}: "
+            f"rebuild it with `hps map --set map.extractor={conf.extractor}`, or leave localize.extractor unset",
+        )
+    described_by = db.retrieval.get("name")
+    if conf.retrieval and conf.retrieval != described_by:
+        raise InputError(
+            db_path,
+            f"the database's images are described by {described_by}, but localize.retrieval is {conf.retrieval}: "
+            f"rebuild it with `hps map --set map.retrieval={conf.retrieval}`, or leave localize.retrieval unset",
+        )
     digest = _inputs_digest(db_path, camera, conf)
     results: dict = {}
     frame_stats: dict = {}
@@ -124,7 +188,8 @@ def run_localize(
 
     source = video_frames(video, wanted) if video is not None else image_frames(images, wanted)
     if video is not None:
-        count = len(video_frame_times(video)[0])
+        frame_times = video_frame_times(video)[0]
+        count = len(frame_times)
     else:
         count = len(list_images(images))
     total = (
@@ -134,7 +199,7 @@ def run_localize(
     )
 
     def todo():
-        for key, rgb in source:
+        for index, key, rgb in source:
             if rgb.shape[:2] != (camera.height, camera.width):
                 where = video if video is not None else images
                 raise InputError(
@@ -143,8 +208,14 @@ def run_localize(
                     f"{camera.width}x{camera.height}",
                 )
             if key not in results:
-                yield key, rgb
+                yield index, key, rgb
 
+    if conf.search == "ivf" and conf.workers > 1:
+        import faiss  # faiss: heavy  # noqa: PLC0415
+
+        # Each worker searches with its share of the cores; set before the index is built and
+        # the workers fork, so that no OpenMP pool of the parent's size is inherited.
+        faiss.omp_set_num_threads(max(1, (os.cpu_count() or 2) // conf.workers))
     _WORKER = Localizer(db, camera, conf)
 
     def flush():
@@ -161,6 +232,10 @@ def run_localize(
     done = 0
     bar = Progress("localize", total=max(total, 0), unit="frame", log=log)
     pool = None
+    if conf.track > 0:  # a keyframe, then `track` tracked frames, per task
+        work, tasks = _work_tracked, _runs_of(todo(), conf.track + 1, conf.every)
+    else:
+        work, tasks = _work, ((key, rgb) for _, key, rgb in todo())
     try:
         import torch  # an optional import  # noqa: PLC0415
 
@@ -174,10 +249,10 @@ def run_localize(
             torch.set_num_threads(max(1, (os.cpu_count() or 2) // conf.workers))
             pool = mp.get_context("fork").Pool(conf.workers)
             torch.set_num_threads(threads)
-            stream = pool.imap(_work, todo(), chunksize=1)
+            stream = pool.imap(work, tasks, chunksize=1)
         else:
-            stream = map(_work, todo())
-        for key, pose, stats in stream:
+            stream = map(work, tasks)
+        for key, pose, stats in (item for done_task in stream for item in done_task):
             results[key] = None if pose is None else pose_to_json(pose, digits=8)
             frame_stats[key] = stats
             done += 1
@@ -200,10 +275,19 @@ def run_localize(
     if not done and not Path(out).exists():
         flush()
     elapsed = time.perf_counter() - started
+    if video is not None:
+        rejected = _temporal_check(results, frame_stats, lambda key: float(frame_times[int(key)]), conf)
+    elif conf.frame_rate > 0 and all(k.isdigit() for k in results):
+        rejected = _temporal_check(results, frame_stats, lambda key: int(key) / conf.frame_rate, conf)
+    else:
+        rejected = 0
+    if rejected:
+        flush()
     localized = sum(v is not None for v in results.values())
     summary = {
         "frames": len(results),
         "localized": localized,
+        "temporal_rejected": rejected,
         "new": done,
         "resumed": resumed,
         "fps": round(done / elapsed, 2) if done else None,
@@ -211,6 +295,7 @@ def run_localize(
     log(
         f"wrote {out}: {localized}/{len(results)} frames localized ({done} new, {resumed} from the last run"
         + (f", {done / elapsed:.2f} frames/s" if done else "")
+        + (f"; {rejected} rejected by the temporal check" if rejected else "")
         + ")"
     )
     return summary

@@ -41,10 +41,10 @@ from hps_core.geometry.pose_error import apply_similarity, pose_errors, pose_sim
 from hps_core.geometry.scene_io import load_scan
 from hps_core.geometry.splat import render_splats, undistort_image, undistort_index_map, undistortion_maps
 from hps_core.localization.database import DbImage, FeatureDatabase
-from hps_core.localization.features import Features, make_extractor, to_colmap_pixels, to_gray
+from hps_core.localization.features import Features, make_extractor, to_colmap_pixels
 from hps_core.localization.lifting import lift_keypoints, perspective_target
-from hps_core.localization.matching import make_matcher
-from hps_core.localization.retrieval import top_k, train_codebook, vlad
+from hps_core.localization.matching import make_matcher, takes_features
+from hps_core.localization.retrieval import RETRIEVALS, image_describer, top_k, train_codebook, vlad
 from hps_core.media.images import list_images, read_rgb
 from hps_core.outputs import pose_from_json
 from hps_core.progress import Progress
@@ -54,7 +54,8 @@ def extractor_for(conf: MapSection, model: bool = False):
     """The extractor of scan mode, or with ``model`` of the colmap and sfm modes (more keypoints:
     only those in a track enter the database)."""
     keypoints = conf.model_max_keypoints if model else conf.max_keypoints
-    return make_extractor(conf.extractor, max_keypoints=keypoints, contrast_threshold=conf.sift_contrast)
+    extra = {"contrast_threshold": conf.sift_contrast} if conf.extractor == "sift" else {}
+    return make_extractor(conf.extractor, conf.weights_dir, max_keypoints=keypoints, **extra)
 
 
 def _file_stamp(path: Path) -> list:
@@ -144,7 +145,7 @@ def map_scan(
         rendered, index, _ = render_splats(points, colors, camera, cam_to_world, point_size=conf.point_size_m)
         flat = undistort_image(photo, maps[cam_name])
         flat_index = undistort_index_map(index, maps[cam_name])
-        feats = extractor(to_gray(flat))
+        feats = extractor(flat)
         keep, world = lift_keypoints(feats.keypoints, flat_index, points, target, cam_to_world, conf.depth_tolerance)
         f = feats.subset(keep)
         images.append(
@@ -169,7 +170,11 @@ def map_scan(
         images,
         meta={"source": str(scan_path), "images": str(images_dir), "settings": settings},
     )
-    db.finalize(conf.codebook_size)
+
+    def undistorted_photo(name):
+        return undistort_image(read_rgb(Path(images_dir) / name), maps[poses[name][0]])
+
+    _finalize(db, conf, undistorted_photo, log, previous)
     db.save(out)
     kept = [len(im.keypoints) for im in images]
     summary = {
@@ -195,6 +200,29 @@ def _write_side_by_side(path: Path, photo: np.ndarray, rendered: np.ndarray) -> 
     write_atomic(path, jpg.tobytes())
 
 
+def _finalize(db: FeatureDatabase, conf: MapSection, photo_of, log, previous: FeatureDatabase | None = None) -> None:
+    """The retrieval index of ``db``: VLAD of its descriptors, or with ``map.retrieval``
+    netvlad the global descriptor of each image ``photo_of(name)`` (the rows of ``previous``
+    reused for images it holds unchanged, described the same way)."""
+    if RETRIEVALS[conf.retrieval] == "descriptors":
+        db.retrieval = {"name": conf.retrieval}
+        db.finalize(conf.codebook_size)
+        return
+    describe = image_describer(conf.retrieval, conf.weights_dir)
+    db.retrieval = {"name": describe.name, **describe.conf}
+    old = {}
+    if previous is not None and previous.retrieval == db.retrieval:
+        old = {im.name: (im.stamp, row) for im, row in zip(previous.images, previous.global_descriptors)}
+    rows = []
+    bar = _progress(len(db.images), f"retrieval ({describe.name})", log)
+    for im in db.images:
+        stamp, row = old.get(im.name, (None, None))
+        rows.append(row.astype(np.float32) if stamp == im.stamp and im.stamp else describe(photo_of(im.name)))
+        bar.update()
+    bar.close()
+    db.finalize(conf.codebook_size, global_descriptors=np.stack(rows))
+
+
 def _previous(out: Path, mode: str) -> FeatureDatabase | None:
     """The database being rebuilt, when it exists, is readable and was built the same way."""
     if not Path(out).exists():
@@ -213,7 +241,7 @@ def _extract_all(images_dir: Path, names: list[str], extractor, log) -> dict[str
     feats = {}
     bar = _progress(len(names), "features", log)
     for name in names:
-        feats[name] = extractor(to_gray(read_rgb(Path(images_dir) / name)))
+        feats[name] = extractor(read_rgb(Path(images_dir) / name))
         bar.update()
     bar.close()
     return feats
@@ -238,14 +266,14 @@ def _match_into(
     names: list[str],
     feats: dict[str, Features],
     pairs: set,
-    matcher: str,
-    ratio: float,
+    conf: MapSection,
 ) -> int:
     """Write the keypoints and the matches of ``pairs`` (index pairs into ``names``) into the
     COLMAP database whose images already exist; returns the number of matches."""
     import pycolmap  # pycolmap: heavy  # noqa: PLC0415
 
-    match = make_matcher(matcher, ratio)
+    match = make_matcher(conf.matcher, conf.ratio, extractor=conf.extractor, weights_dir=conf.weights_dir)
+    side = (lambda f: f) if takes_features(match) else (lambda f: f.descriptors)
     total = 0
     with pycolmap.Database.open(str(db_path)) as db:
         ids = {im.name: im.image_id for im in db.read_all_images()}
@@ -254,7 +282,7 @@ def _match_into(
         lines = []
         for i, j in sorted(pairs):
             a, b = names[i], names[j]
-            m = match(feats[a].descriptors, feats[b].descriptors)
+            m = match(side(feats[a]), side(feats[b]))
             if len(m) >= 15:
                 db.write_matches(ids[a], ids[b], m.astype(np.uint32))
                 lines.append(f"{a} {b}")
@@ -449,7 +477,7 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
         reader = pycolmap.ImageReaderOptions()
         pycolmap.Database.open(str(tmp / "database.db")).close()  # import_images wants an existing file
         pycolmap.import_images(str(tmp / "database.db"), str(images_dir), pycolmap.CameraMode.SINGLE, names, reader)
-        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf.matcher, conf.ratio)
+        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf)
         with pycolmap.Database.open(str(tmp / "database.db")) as cdb:
             long_side = max(max(cam.width, cam.height) for cam in cdb.read_all_cameras())
         log(f"{len(pairs)} image pairs, {n:,} matches; verifying")
@@ -479,7 +507,7 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
             "unregistered": sorted(set(names) - {im.name for im in images}),
         },
     )
-    db.finalize(conf.codebook_size)
+    _finalize(db, conf, lambda name: read_rgb(Path(images_dir) / name), log)
     db.save(out)
     summary = {
         "mode": "sfm",
@@ -545,7 +573,7 @@ def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, l
                 db.write_frame(frame, use_frame_id=True)
             for image in reference.images.values():
                 db.write_image(image, use_image_id=True)
-        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf.matcher, conf.ratio)
+        n = _match_into(tmp / "database.db", tmp / "pairs.txt", names, feats, pairs, conf)
         log(f"{len(pairs)} co-visible pairs, {n:,} matches; verifying and triangulating with the model's poses")
         pycolmap.verify_matches(str(tmp / "database.db"), str(tmp / "pairs.txt"))
         (tmp / "tri").mkdir()
@@ -569,7 +597,7 @@ def map_colmap(model_dir: Path, images_dir: Path, out: Path, conf: MapSection, l
         images,
         meta={"source": str(images_dir), "model": str(model_dir)},
     )
-    db.finalize(conf.codebook_size)
+    _finalize(db, conf, lambda name: read_rgb(Path(images_dir) / name), log)
     db.save(out)
     summary = {
         "mode": "colmap",

@@ -66,12 +66,14 @@ def write_queries(
     camera.save(out / "query_camera.json")
 
 
-def headcam_queries(capture: Path, out: Path, every: int, width: int) -> list[str]:
-    """Every ``every``-th frame of the capture's true head-camera path, at ``width`` x 9/16
-    width; in a hard capture (``gt/realism.json``) with that frame's blur, exposure, noise
-    and compression."""
+def headcam_queries(
+    capture: Path, out: Path, every: int, width: int, first: int = 0, count: int | None = None
+) -> list[str]:
+    """Every ``every``-th frame of the capture's true head-camera path (``count`` of them from
+    frame ``first``, or all), at ``width`` x 9/16 width; in a hard capture
+    (``gt/realism.json``) with that frame's blur, exposure, noise and compression."""
     gt = json.loads((Path(capture) / "gt" / "headcam_poses.json").read_text())
-    keys = [k for k in gt if int(k) % every == 0]
+    keys = [k for k in gt if int(k) >= first and (int(k) - first) % every == 0][:count]
     hard = None
     realism = Path(capture) / "gt" / "realism.json"
     if realism.exists():

@@ -13,6 +13,7 @@ from hps_core.config import (
     FitAlgorithm,
     MatcherName,
     MatchPrecision,
+    RetrievalName,
     load_config,
 )
 from hps_core.errors import InputError
@@ -88,9 +89,12 @@ CHOICES = [
     ("body", "model", ("anny", "smpl", "capsule")),
     ("imu", "bvh_skeleton", ("auto", "cmu", "xsens")),
     ("calibrate", "model", ("OPENCV", "FULL_OPENCV", "PINHOLE")),
-    ("map", "extractor", ("sift",)),
-    ("map", "matcher", ("mutual_ratio",)),
-    ("localize", "matcher", ("mutual_ratio",)),
+    ("map", "extractor", ("sift", "superpoint", "disk", "aliked")),
+    ("map", "matcher", ("mutual_ratio", "lightglue")),
+    ("map", "retrieval", ("vlad", "netvlad")),
+    ("localize", "extractor", ("sift", "superpoint", "disk", "aliked", "")),
+    ("localize", "matcher", ("mutual_ratio", "lightglue")),
+    ("localize", "retrieval", ("vlad", "netvlad", "")),
     ("localize", "match_precision", ("auto", "float32", "bfloat16")),
     ("fit", "algorithm", ("main", "modified")),
 ]
@@ -148,6 +152,7 @@ def test_the_library_registries_agree_with_the_config_choices():
     from hps_core.imu.retarget import BVH_JOINT_MAPS
     from hps_core.localization.features import EXTRACTORS
     from hps_core.localization.matching import MATCHERS, match_dtype
+    from hps_core.localization.retrieval import RETRIEVALS
     from hps_core.stages.fit import ALGORITHMS
 
     assert typing.get_args(BodyModelName) == BODY_MODELS
@@ -155,6 +160,7 @@ def test_the_library_registries_agree_with_the_config_choices():
     assert typing.get_args(CalibrationModel) == CALIBRATION_MODELS
     assert set(typing.get_args(ExtractorName)) == set(EXTRACTORS)
     assert set(typing.get_args(MatcherName)) == set(MATCHERS)
+    assert set(typing.get_args(RetrievalName)) == set(RETRIEVALS)
     assert typing.get_args(FitAlgorithm) == ALGORITHMS
     for precision in typing.get_args(MatchPrecision):
         match_dtype(precision)  # each is accepted
