@@ -5,7 +5,8 @@ metres and tens of degrees away from the right poses of the frames around it. Th
 localized frames are chained in time order: a frame continues a chain when the chain's
 last frame, at most ``window_s`` earlier, agrees with it, their camera centres within
 ``speed_mps * dt + slack_m`` and their rotations within ``turn_dps * dt + slack_deg``
-(it joins the longest such chain). Chains that overlap in time, give or take
+(it joins the one whose last frame is the most recent: an older chain's bounds have grown
+with the time since, so it agrees more easily, also with a wrong pose). Chains that overlap in time, give or take
 ``window_s``, contradict each other; a chain with fewer frames than one it contradicts is
 rejected. So a single wrong frame, or a short run of them (a wrong keyframe followed by
 tracking), loses against the right chain around it, while a long gap (no frame within
@@ -47,12 +48,11 @@ def temporal_outliers(
                 continue
             dist = float(np.linalg.norm(poses[i, :3, 3] - poses[j, :3, 3]))
             turn = float(rotation_angle_deg(poses[i : i + 1, :3, :3], poses[j : j + 1, :3, :3])[0])
-            if (
-                dist <= speed_mps * dt + slack_m
-                and turn <= turn_dps * dt + slack_deg
-                and (best < 0 or size[c] > size[best])
-            ):
-                best = c
+            # The agreeing chain whose last frame is the most recent: the tightest bound. (An
+            # older chain agrees more easily, its bounds grown with the time since.)
+            if dist <= speed_mps * dt + slack_m and turn <= turn_dps * dt + slack_deg:
+                if best < 0 or times[j] > times[last[best]]:
+                    best = c
         if best < 0:
             last.append(int(i))
             size.append(0)

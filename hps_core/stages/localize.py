@@ -8,7 +8,9 @@ mutual check, or LightGlue), pool the 2D-3D matches, and solve with
 A pose is accepted with at least ``min_inliers`` inliers spread over the frame, inside
 the mapped scene; otherwise the frame is ``null``. With ``localize.track = K`` the frames
 go in runs of K + 1 consecutive ones: the first localized in full, the next K tracked
-(:mod:`hps_core.localization.tracking`), each run one task of a worker.
+(:mod:`hps_core.localization.tracking`), each run one task of a worker. At the end of a
+run over a video, the temporal check (:mod:`hps_core.localization.temporal`) rejects the
+poses that jump against the frames around them.
 
 Outputs: ``localization.json`` in the HPS format ``{"<frame>": {"position",
 "quaternion"} | null}`` (camera-to-world, OpenCV camera axes) and, beside it,
@@ -37,6 +39,7 @@ from hps_core.geometry.camera import Camera
 from hps_core.localization.database import FeatureDatabase
 from hps_core.localization.localizer import Localizer
 from hps_core.localization.temporal import temporal_outliers
+from hps_core.localization.tracking import FrameTracker
 from hps_core.media.audio import open_media, video_frame_times
 from hps_core.media.images import list_images, read_rgb
 from hps_core.outputs import pose_from_json, pose_to_json
@@ -79,8 +82,6 @@ def _work(item):
 
 def _work_tracked(items):
     """Consecutive frames: the first localized in full, the rest tracked (FrameTracker)."""
-    from hps_core.localization.tracking import FrameTracker  # noqa: PLC0415
-
     tracker = FrameTracker(_WORKER)
     return [(key, *tracker.localize(rgb, keyframe=i == 0)) for i, (key, rgb) in enumerate(items)]
 
@@ -210,11 +211,14 @@ def run_localize(
             if key not in results:
                 yield index, key, rgb
 
+    faiss_threads = None
     if conf.search == "ivf" and conf.workers > 1:
         import faiss  # faiss: heavy  # noqa: PLC0415
 
         # Each worker searches with its share of the cores; set before the index is built and
-        # the workers fork, so that no OpenMP pool of the parent's size is inherited.
+        # the workers fork, so that no OpenMP pool of the parent's size is inherited (restored
+        # once the workers exist).
+        faiss_threads = faiss.omp_get_max_threads()
         faiss.omp_set_num_threads(max(1, (os.cpu_count() or 2) // conf.workers))
     _WORKER = Localizer(db, camera, conf)
 
@@ -249,6 +253,8 @@ def run_localize(
             torch.set_num_threads(max(1, (os.cpu_count() or 2) // conf.workers))
             pool = mp.get_context("fork").Pool(conf.workers)
             torch.set_num_threads(threads)
+            if faiss_threads is not None:
+                faiss.omp_set_num_threads(faiss_threads)
             stream = pool.imap(work, tasks, chunksize=1)
         else:
             stream = map(work, tasks)

@@ -63,3 +63,29 @@ def test_fast_real_motion_and_sparse_frames_are_kept():
     assert not temporal_outliers(t2, p2)[0].any()
     far = np.array([0.0, 10.0, 20.0])
     assert not temporal_outliers(far, _walk(n=3)[1])[0].any()
+
+
+def test_the_stage_nulls_the_jumps_and_says_why():
+    from hps_core.config import LocalizeSection
+    from hps_core.outputs import pose_to_json
+    from hps_core.stages.localize import _temporal_check
+
+    t, poses = _walk(n=60)
+    poses[20, :3, 3] += [0.0, 5.0, 0.0]
+    results = {str(i): pose_to_json(p) for i, p in enumerate(poses)}
+    results["7"] = None  # not localized: stays as it is
+    stats = {k: {"inliers": 100} for k in results}
+    assert _temporal_check(results, stats, lambda key: int(key) / 30.0, LocalizeSection()) == 1
+    assert results["20"] is None and "temporal check" in stats["20"]["rejected"]
+    assert sum(v is None for v in results.values()) == 2 and "rejected" not in stats["21"]
+    assert _temporal_check(results, stats, lambda key: int(key) / 30.0, LocalizeSection(temporal_window_s=0)) == 0
+
+
+def test_a_wrong_run_half_a_second_long_does_not_rejoin_the_walk():
+    """A repeated wall 1.5 m along: fifteen frames, then fifteen more right after, all off by
+    the same 1.5 m. After 0.5 s the walk's bounds would admit them; they must still lose."""
+    t, poses = _walk(speed=0.6)
+    poses[60:90, :3, 3] += [1.5, 0.0, 0.0]
+    outlier, chain = temporal_outliers(t, poses)
+    assert list(np.nonzero(outlier)[0]) == list(range(60, 90))
+    assert len(set(chain[:60]) | set(chain[90:])) == 1
