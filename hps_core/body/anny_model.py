@@ -138,7 +138,9 @@ def fold_anny(anny_model, phenotype: dict[str, float]) -> BodyModel:
     np.add.at(dense, (np.repeat(np.arange(len(bone_i)), bone_i.shape[1]), b2j[bone_i].ravel()), bone_w.ravel())
     dense /= dense.sum(axis=1, keepdims=True)
     k = int((dense > 0).sum(axis=1).max())
-    skin_joints = np.argsort(-dense, axis=1)[:, :k]
+    # A stable sort: the joints of equal weight (the zeros past a vertex's last joint) keep their
+    # index order on every CPU (numpy's default sort orders ties differently with AVX-512).
+    skin_joints = np.argsort(-dense, axis=1, kind="stable")[:, :k]
     skin_weights = np.take_along_axis(dense, skin_joints, axis=1)
 
     faces = anny_model.faces.long().numpy()

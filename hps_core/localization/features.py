@@ -19,27 +19,13 @@ centres at +0.5; :func:`to_colmap_pixels` converts at that boundary.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Protocol
 
 import cv2
 import numpy as np
 
 from hps_core.errors import InputError
-
-
-@dataclass
-class Features:
-    keypoints: np.ndarray  # (N, 2) float32 pixels
-    descriptors: np.ndarray  # (N, D) float32, unit L2 norm
-    scores: np.ndarray  # (N,) float32 detector response, higher is stronger
-    size: tuple[int, int] | None = None  # (width, height) of the image, for matchers that need it
-
-    def __len__(self) -> int:
-        return len(self.keypoints)
-
-    def subset(self, keep: np.ndarray) -> Features:
-        return Features(self.keypoints[keep], self.descriptors[keep], self.scores[keep], self.size)
+from hps_core.localization.keypoints import Features, to_gray
 
 
 class Extractor(Protocol):
@@ -123,11 +109,6 @@ def make_extractor(name: str, weights_dir: str = "", **conf) -> Extractor:
         return EXTRACTORS[name](**conf)
     except TypeError as exc:  # a configuration key this extractor does not have
         raise InputError("extractor", f"{name}: {exc}") from None
-
-
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 of an RGB (H, W, 3) or gray image."""
-    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
 def resize_max_side(image: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:

@@ -23,7 +23,7 @@ import numpy as np
 import torch  # this module is imported only where learned features run  # noqa: TID253
 
 from hps_core.errors import InputError
-from hps_core.localization.features import Features
+from hps_core.localization.keypoints import Features
 from hps_core.localization.weights import load_torch_weights, weights_file
 
 

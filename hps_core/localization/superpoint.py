@@ -24,7 +24,7 @@ import torch.nn.functional as F  # noqa: TID253
 from torch import nn  # noqa: TID253
 
 from hps_core.errors import InputError
-from hps_core.localization.features import Features, to_gray
+from hps_core.localization.keypoints import Features, to_gray
 from hps_core.localization.weights import load_torch_weights, weights_file
 
 WEIGHTS = "superpoint_v1.pth"
