@@ -101,7 +101,7 @@ def test_sfm_registers_the_street_as_colmap_does_at_best(lund_sfm, colmap_defaul
 
 @pytest.mark.xfail(
     reason="a known defect, open in issue 19: on a CPU without AVX-512 two SfM runs agree on a wrong pose "
-    "of photo 22 (turned 81 degrees), and the confirmed-poses vote keeps it; it passed on the AVX-512 machine",
+    "of photo 22 (turned 81 degrees), and the confirmed-poses vote keeps it; it passed in the last CI, on another machine",
     strict=False,
 )
 def test_sfm_turns_no_photo_against_its_neighbours_more_than_the_street_does(lund_sfm):
