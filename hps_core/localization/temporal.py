@@ -40,12 +40,14 @@ def temporal_outliers(
     chain = np.full(len(times), -1, np.int64)
     last: list[int] = []  # per chain, its last frame (an index into times)
     size: list[int] = []
+    open_chains: list[int] = []  # the chains whose last frame is within window_s of the current one
     for i in order:
+        # Frames come in time order: a chain that ends too long ago can never be joined again.
+        open_chains = [c for c in open_chains if times[i] - times[last[c]] <= window_s]
         best = -1
-        for c, j in enumerate(last):
+        for c in open_chains:
+            j = last[c]
             dt = times[i] - times[j]
-            if dt > window_s:
-                continue
             dist = float(np.linalg.norm(poses[i, :3, 3] - poses[j, :3, 3]))
             turn = float(rotation_angle_deg(poses[i : i + 1, :3, :3], poses[j : j + 1, :3, :3])[0])
             # The agreeing chain whose last frame is the most recent: the tightest bound. (An
@@ -57,6 +59,7 @@ def temporal_outliers(
             last.append(int(i))
             size.append(0)
             best = len(last) - 1
+            open_chains.append(best)
         chain[i] = best
         last[best] = int(i)
         size[best] += 1

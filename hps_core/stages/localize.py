@@ -156,20 +156,16 @@ def run_localize(
         raise InputError("localize.track", f"must be 0 (off) or more, got {conf.track}")
     camera = Camera.load(camera_path)
     db = FeatureDatabase.load(db_path)
-    built_with = db.extractor.get("name")
-    if conf.extractor and conf.extractor != built_with:
-        raise InputError(
-            db_path,
-            f"the database holds {built_with} features, but localize.extractor is {conf.extractor}: "
-            f"rebuild it with `hps map --set map.extractor={conf.extractor}`, or leave localize.extractor unset",
-        )
-    described_by = db.retrieval.get("name")
-    if conf.retrieval and conf.retrieval != described_by:
-        raise InputError(
-            db_path,
-            f"the database's images are described by {described_by}, but localize.retrieval is {conf.retrieval}: "
-            f"rebuild it with `hps map --set map.retrieval={conf.retrieval}`, or leave localize.retrieval unset",
-        )
+    for key, asked, recorded, what in (
+        ("extractor", conf.extractor, db.extractor.get("name"), "the database holds {} features"),
+        ("retrieval", conf.retrieval, db.retrieval.get("name"), "the database's images are described by {}"),
+    ):
+        if asked and asked != recorded:
+            raise InputError(
+                db_path,
+                f"{what.format(recorded)}, but localize.{key} is {asked}: "
+                f"rebuild it with `hps map --set map.{key}={asked}`, or leave localize.{key} unset",
+            )
     digest = _inputs_digest(db_path, camera, conf)
     results: dict = {}
     frame_stats: dict = {}
