@@ -157,9 +157,12 @@ class MapSection:
     threads: int = 2  # pycolmap threads
     # sfm mode: incremental SfM runs sfm_seeds times COLMAP's way (focal length free) and as
     # many with the focal length fixed at EXIF's and at each of these times the photos'
-    # longer side; the model whose poses the other runs confirm is kept (stages.mapping._incremental_sfm).
+    # longer side, and global SfM (GLOMAP) once at each of those focal lengths (sfm_global);
+    # the model whose poses the other runs confirm and the verified matches explain is kept
+    # (stages.mapping._sfm_model).
     sfm_focal_factors: list[float] = field(default_factory=lambda: [0.6, 0.8, 1.0, 1.2])
     sfm_seeds: int = 2
+    sfm_global: bool = True
 
 
 @dataclass
@@ -175,9 +178,10 @@ class LocalizeSection:
     weights_dir: str = ""  # learned weights: this folder, else $HPS_WEIGHTS_DIR, else ~/.cache/hps/weights
     matcher: MatcherName = "mutual_ratio"  # mutual_ratio | lightglue (hps_core.localization.matching.MATCHERS)
     match_precision: MatchPrecision = "auto"  # auto (bfloat16 where the CPU has it natively) | float32 | bfloat16
-    # exact: one product per retrieved image; ivf: one approximate search over the database
-    # (faiss inverted file, hps_core.localization.matching.DatabaseIndex)
-    search: MatchSearch = "exact"
+    # ivf: one approximate search over the database (faiss inverted file,
+    # hps_core.localization.matching.DatabaseIndex; exact below its MIN_ROWS descriptors);
+    # exact: one product per retrieved image
+    search: MatchSearch = "ivf"
     ivf_probes: int = 8  # ivf: inverted lists visited per descriptor
     ivf_neighbours: int = 16  # ivf: nearest rows found per descriptor, over all retrieved images
     ratio: float = 0.8  # Lowe's ratio test
@@ -200,6 +204,12 @@ class LocalizeSection:
     last: int = -1  # last frame (-1: to the end)
     workers: int = 1  # parallel processes
     fov_deg: float = 0.0  # perspective camera the frames are undistorted onto (0: same focal length, same size)
+    # Ray (hps localize --ray; hps_core.cluster): "" off; "local" a Ray of this machine's
+    # CPUs for the run; "auto", HOST:PORT or ray://HOST:PORT a running cluster
+    ray: str = ""
+    ray_chunk: int = 256  # consecutive frames per task of a Localizer actor
+    ray_actors: int = 0  # Localizer actors (0: one per ray_cpus_per_actor CPUs of the cluster)
+    ray_cpus_per_actor: int = 1  # CPUs (and threads) of each Localizer actor
 
 
 @dataclass

@@ -75,7 +75,7 @@ class Localizer:
         self.index = None
         if takes_features(self.match):  # a learned matcher: keypoints and image size too, per pair
             self.descriptors = [_db_features(im) for im in db.images]
-        elif conf.search == "ivf":
+        elif conf.search == "ivf" and sum(len(im.descriptors) for im in db.images) >= DatabaseIndex.MIN_ROWS:
             descriptors = [im.descriptors for im in db.images]
             self.index = DatabaseIndex(descriptors, conf.ivf_probes, conf.ivf_neighbours, self.dtype)
         else:

@@ -121,6 +121,10 @@ class DatabaseIndex:
     of the distances: the frame's descriptors against the inverted file's centres, then
     against the rows in its ``probes`` nearest lists."""
 
+    # Fewer rows and the index pays off no more, and its 16 lists (the fewest) train on fewer
+    # than faiss's 39 points per list: the localizer then matches exactly.
+    MIN_ROWS = 1024
+
     def __init__(
         self,
         descriptors: list[np.ndarray],

@@ -329,30 +329,39 @@ def _db_images_from_model(rec, feats: dict[str, Features], names: list[str]) -> 
     return images
 
 
-def _incremental_sfm(work: Path, images_dir: Path, long_side: int, conf: MapSection, log):
-    """The best model of incremental SfM (pycolmap) on the verified matches in
-    ``work/database.db``, or None when no run registered anything.
+def _sfm_model(work: Path, images_dir: Path, long_side: int, conf: MapSection, log):
+    """The best model of SfM (pycolmap) on the verified matches in ``work/database.db``, or
+    None when no run registered anything.
 
-    COLMAP refines the focal length in every bundle adjustment, from its first two-view
-    model on. Photos taken walking forward (a street, a corridor) barely constrain it
-    there: on the 29 Lund photos the first pair's focal length flew from 1,035 (EXIF) to
-    between 387 and 6,900 pixels and most seeds registered 2 or 3 photos; pycolmap's own
-    pipeline, on its own features, registered 29 with one seed of 8, 28 with another, and
-    2 or 3 with the other six, and both of its fullest models hold wrong poses (jumps of
-    30 and 105 degrees between neighbouring photos). A fixed focal length that is a few
-    per cent off breaks other scenes instead: 40 photos orbiting a room, mapped at 192
+    COLMAP's incremental mapper refines the focal length in every bundle adjustment, from
+    its first two-view model on. Photos taken walking forward (a street, a corridor) barely
+    constrain it there: on the 29 Lund photos the first pair's focal length flew from 1,035
+    (EXIF) to between 387 and 6,900 pixels and most seeds registered 2 or 3 photos;
+    pycolmap's own pipeline, on its own features, registered 29 with one seed of 8, 28 with
+    another, and 2 or 3 with the other six, and both of its fullest models hold wrong poses
+    (jumps of 30 and 105 degrees between neighbouring photos). A fixed focal length that is
+    a few per cent off breaks other scenes instead: 40 photos orbiting a room, mapped at 192
     pixels where the truth is 200, come out 16 cm and 1.6 degrees off at the median (7 mm
-    and 0.1 degrees with COLMAP's way).
+    and 0.1 degrees with COLMAP's way). And where no pair of forward-walking photos passes
+    the mapper's initialization constraints, it relaxes them and can start from a pair
+    whose relative pose is wrong: on the Lund photos every incremental run with a fixed
+    focal length started from photos 21 and 23 and turned 22 to 29 by 81 degrees against
+    the rest, a model whose runs all agree.
 
-    So SfM runs ``sfm_seeds`` times (seeded) COLMAP's way, and as many times with the focal
-    length fixed at the EXIF value and at each of ``sfm_focal_factors`` times the longer
-    side. A bundle adjustment then frees each model's focal length and distortion. The
-    model kept has the most photos whose pose another run confirms (within 5 degrees and
-    5 % of the scene, once the two are brought together by a similarity), less twice those
-    that another run has and none confirms; then the most photos registered; then the
-    lowest reprojection error. Those unconfirmed photos are then taken out of it. Wrong
-    poses (a stretch of photos, or one photo turned 51 degrees in a model otherwise
-    right, as in most runs on COLMAP's features) are rarely alike in two runs."""
+    So incremental SfM runs ``sfm_seeds`` times (seeded) COLMAP's way, and as many times
+    with the focal length fixed at the EXIF value and at each of ``sfm_focal_factors``
+    times the longer side; global SfM (GLOMAP, ``pycolmap.global_mapping``: rotation
+    averaging, then global positioning, no initial pair) runs once at each of those focal
+    lengths (``sfm_global``). A bundle adjustment then frees each model's focal length and
+    distortion. The model kept has the most photos whose pose another run confirms (within
+    5 degrees and 5 % of the scene, once the two are brought together by a similarity), less
+    twice those that another run has and none confirms, less twice the strong photo pairs
+    whose verified matches its poses do not explain (``_unexplained_pairs``); then the most
+    photos registered; then the lowest reprojection error. Its unconfirmed photos, and those
+    whose every strong pair it leaves unexplained, are then taken out of it. Wrong poses
+    (a stretch of photos, or one photo turned 51 degrees in a model otherwise right, as in
+    most runs on COLMAP's features) are rarely alike in two runs, and never explain the
+    matches that the two-view geometry verified."""
     import pycolmap  # pycolmap: heavy  # noqa: PLC0415
 
     database = str(work / "database.db")
@@ -363,6 +372,22 @@ def _incremental_sfm(work: Path, images_dir: Path, long_side: int, conf: MapSect
         if all(abs(factor * long_side - f) > 0.05 * f for f in focals):
             focals.append(factor * long_side)
     models, runs = [], []
+
+    def keep(found, label: str) -> None:
+        runs.append(label)
+        if not found:
+            runs[-1] += "0"
+            return
+        rec = max(found.values(), key=lambda r: r.num_reg_images())
+        ba = pycolmap.BundleAdjustmentOptions()
+        ba.print_summary = False
+        pycolmap.bundle_adjustment(rec, ba)  # focal length and distortion free
+        error = rec.compute_mean_reprojection_error()
+        runs[-1] += f"{rec.num_reg_images()}"
+        if np.isfinite(error) and error < 1e3:  # else the bundle adjustment diverged
+            models.append((rec, error, label.rstrip(": ")))
+            runs[-1] += f" at {error:.2f} px"
+
     for focal in [None, *focals]:  # None: COLMAP's way, the focal length refined from the start
         if focal is not None:
             camera.params = [focal, *camera.params[1:]]
@@ -383,50 +408,124 @@ def _incremental_sfm(work: Path, images_dir: Path, long_side: int, conf: MapSect
             sparse = work / f"sparse_{len(runs)}"
             sparse.mkdir()
             found = pycolmap.incremental_mapping(database, str(images_dir), str(sparse), options)
-            runs.append(f"{'free' if focal is None else f'{focal:.0f}'}, {seed}: ")
-            if not found:
-                runs[-1] += "0"
-                continue
-            rec = max(found.values(), key=lambda r: r.num_reg_images())
-            ba = pycolmap.BundleAdjustmentOptions()
-            ba.print_summary = False
-            pycolmap.bundle_adjustment(rec, ba)  # focal length and distortion free
-            error = rec.compute_mean_reprojection_error()
-            runs[-1] += f"{rec.num_reg_images()}"
-            if np.isfinite(error) and error < 1e3:  # else the bundle adjustment diverged
-                models.append((rec, error))
-                runs[-1] += f" at {error:.2f} px"
+            keep(found, f"{'free' if focal is None else f'{focal:.0f}'}, {seed}: ")
+        if focal is not None and conf.sfm_global:
+            options = pycolmap.GlobalPipelineOptions()
+            options.random_seed, options.num_threads = 0, conf.threads
+            sparse = work / f"sparse_{len(runs)}"
+            sparse.mkdir()
+            keep(pycolmap.global_mapping(database, str(images_dir), str(sparse), options), f"{focal:.0f}, global: ")
     if not models:
         log("SfM runs (focal, seed: registered): " + "; ".join(runs))
         return None
-    poses = [_model_poses(rec) for rec, _ in models]
+    pairs = _strong_pairs(database)
+    poses = [_model_poses(rec) for rec, *_ in models]
     confirmed = [{n for q in poses if q is not p for n in _agreeing(p, q)} for p in poses]
     contradicted = [(set(p) & {n for q in poses if q is not p for n in q}) - c for p, c in zip(poses, confirmed)]
+    unexplained = [_unexplained_pairs(rec, pairs, long_side) for rec, *_ in models]
     # A photo whose pose no other run confirms, where another run has the photo, is wrong here
     # or in every other run (one photo turned 51 degrees in a model otherwise right, say). It
     # counts twice against the model: a photo left out of the database only goes unused, a
-    # wrong one misplaces its points.
+    # wrong one misplaces its points. So does a strong pair left unexplained: one of its
+    # photos at least is posed wrong.
     scores = [
-        (len(c) - 2 * len(w), rec.num_reg_images(), -error)
-        for c, w, (rec, error) in zip(confirmed, contradicted, models)
+        (len(c) - 2 * len(w) - 2 * len(u), rec.num_reg_images(), -error)
+        for c, w, u, (rec, error, _) in zip(confirmed, contradicted, unexplained, models)
     ]
     best = max(range(len(models)), key=lambda i: scores[i])
-    rec = models[best][0]
+    rec, _, kept = models[best]
+    explained = {n for a, b in set(_registered_pairs(rec, pairs)) - set(unexplained[best]) for n in (a, b)}
+    isolated = {n for pair in unexplained[best] for n in pair} - explained
     for image in list(rec.images.values()):
-        if image.name in contradicted[best]:
+        if image.name in contradicted[best] | isolated:
             rec.deregister_frame(image.frame_id)
     log(
         "SfM runs (focal, seed: registered): "
         + "; ".join(runs)
-        + f"; kept the model of {rec.num_reg_images()} photos, {len(confirmed[best])} of them posed alike by "
+        + f"; kept the model of {rec.num_reg_images()} photos ({kept}), {len(confirmed[best])} of them posed alike by "
         + "another run"
         + (
             f", less {', '.join(sorted(contradicted[best]))}, posed unlike every other run"
             if contradicted[best]
             else ""
         )
+        + (
+            "; its poses do not explain the verified matches of "
+            + ", ".join(f"{a} and {b}" for a, b in unexplained[best])
+            + (
+                f" (left out: {', '.join(sorted(isolated))}, none of whose strong pairs they explain)"
+                if isolated
+                else ""
+            )
+            if unexplained[best]
+            else ""
+        )
     )
     return rec
+
+
+def _strong_pairs(database: str, min_inliers: int = 30) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """(name a, name b, (N, 2) keypoints in a, (N, 2) in b) of the photo pairs whose
+    two-view geometry verified at least ``min_inliers`` matches, from a COLMAP database."""
+    import pycolmap  # pycolmap: heavy  # noqa: PLC0415
+
+    with pycolmap.Database.open(database) as db:
+        names = {im.image_id: im.name for im in db.read_all_images()}
+        keypoints = {i: db.read_keypoints(i)[:, :2] for i in names}
+        pair_ids, geometries = db.read_two_view_geometries()
+    pairs = []
+    for pair_id, geometry in zip(pair_ids, geometries):
+        matches = geometry.inlier_matches
+        if len(matches) >= min_inliers:
+            a, b = pycolmap.pair_id_to_image_pair(pair_id)
+            pairs.append((names[a], names[b], keypoints[a][matches[:, 0]], keypoints[b][matches[:, 1]]))
+    return pairs
+
+
+def _registered_pairs(rec, pairs: list) -> list[tuple[str, str]]:
+    registered = {image.name for image in rec.images.values() if image.has_pose}
+    return [(a, b) for a, b, *_ in pairs if a in registered and b in registered]
+
+
+def _unexplained_pairs(rec, pairs: list, long_side: int, max_px: float = 2.0) -> list[tuple[str, str]]:
+    """``_unexplained_by`` the poses and the camera of the model ``rec``."""
+    (camera,) = rec.cameras.values()
+    return _unexplained_by(_model_poses(rec), camera, pairs, long_side, max_px)
+
+
+def _unexplained_by(poses: dict, camera, pairs: list, long_side: int, max_px: float = 2.0) -> list[tuple[str, str]]:
+    """The strong pairs (``_strong_pairs``) of photos in ``poses`` (name -> (4, 4)
+    camera-to-world) whose verified matches their relative pose does not explain, with the
+    pycolmap ``camera``: their median Sampson distance to its epipolar geometry exceeds
+    ``max_px`` pixels (of a 1024-pixel photo; scaled).
+
+    Every right relative pose satisfies the epipolar constraint of right matches, whatever
+    the scene (a plane, a pure rotation), so a verified pair is explained to a fraction of
+    a pixel at the median (0.3 px on the Lund photos). A pose turned against the pair's
+    (22 against 21 in a wrong Lund model: 81 degrees) leaves it at several pixels."""
+    focal = camera.mean_focal_length()
+    limit = _scaled_px(max_px, long_side)
+    found = []
+    for a, b, pa, pb in pairs:
+        if a not in poses or b not in poses:
+            continue
+        b_from_a = np.linalg.solve(poses[b], poses[a])
+        rotation, baseline = b_from_a[:3, :3], b_from_a[:3, 3]
+        xa = np.c_[camera.cam_from_img(pa), np.ones(len(pa))]
+        xb = np.c_[camera.cam_from_img(pb), np.ones(len(pb))]
+        if np.linalg.norm(baseline) < 1e-12:  # no baseline at all: the matches are the rotation's transfer
+            turned = xa @ rotation.T
+            sampson = np.linalg.norm(turned[:, :2] / turned[:, 2:] - xb[:, :2], axis=1)
+        else:
+            t = baseline / np.linalg.norm(baseline)
+            essential = np.cross(np.eye(3), t) @ rotation  # [t]x R (the rows of np.cross: e_i x t)
+            ea, eb = xa @ essential.T, xb @ essential
+            sampson = np.abs(np.sum(xb * ea, axis=1)) / np.sqrt(
+                ea[:, 0] ** 2 + ea[:, 1] ** 2 + eb[:, 0] ** 2 + eb[:, 1] ** 2
+            )
+        if float(np.median(sampson)) * focal > limit:
+            found.append((a, b))
+    return found
 
 
 def _cam_to_world(image) -> np.ndarray:
@@ -484,7 +583,7 @@ def map_sfm(images_dir: Path, out: Path, conf: MapSection, log=print) -> dict:
         verify = pycolmap.TwoViewGeometryOptions()
         verify.ransac.random_seed = 0  # RANSAC seeded here and in the mapper: the same photos, the same model
         pycolmap.verify_matches(str(tmp / "database.db"), str(tmp / "pairs.txt"), verify)
-        rec = _incremental_sfm(tmp, images_dir, long_side, conf, log)
+        rec = _sfm_model(tmp, images_dir, long_side, conf, log)
         if rec is None:
             raise InputError(images_dir, "SfM registered no images: do the photos overlap enough?")
         sfm_dir = Path(str(out) + ".sfm")

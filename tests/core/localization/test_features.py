@@ -158,3 +158,79 @@ def test_the_database_index_finds_the_right_matches_of_the_retrieved_images_only
     )
     assert right >= 0.999 * total and right >= 0.9 * exact, (right, total, exact)
     assert DatabaseIndex(db).match(query[:0], retrieved) == {}
+
+
+def test_the_localizer_searches_by_the_index_by_default_and_exactly_in_a_small_database():
+    """``localize.search`` is ivf by default. A database of fewer rows than the index
+    needs (``DatabaseIndex.MIN_ROWS``) is matched exactly; one of that many gets the index."""
+    from hps_core.config import LocalizeSection
+    from hps_core.geometry.camera import Camera
+    from hps_core.localization.database import DbImage, FeatureDatabase
+    from hps_core.localization.localizer import Localizer
+    from hps_core.localization.matching import DatabaseIndex
+
+    rng = np.random.default_rng(1)
+    camera = Camera("PINHOLE", 320, 240, [300.0, 300.0, 160.0, 120.0])
+
+    def database(rows_per_image: int) -> FeatureDatabase:
+        images = []
+        for i in range(4):
+            d = np.abs(rng.normal(size=(rows_per_image, 128)))
+            images.append(
+                DbImage(
+                    f"{i}.png",
+                    rng.uniform(0, 240, (rows_per_image, 2)).astype(np.float32),
+                    (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float16),
+                    rng.normal(size=(rows_per_image, 3)).astype(np.float32),
+                    {"model": "PINHOLE", "width": 320, "height": 240, "params": [300.0, 300.0, 160.0, 120.0]},
+                    np.eye(4),
+                )
+            )
+        db = FeatureDatabase("scan", "scene", {"name": "sift"}, images)
+        db.finalize(codebook_size=8)
+        return db
+
+    conf = LocalizeSection()
+    assert conf.search == "ivf"
+    small = Localizer(database(DatabaseIndex.MIN_ROWS // 4 - 1), camera, conf)
+    assert small.index is None and len(small.descriptors) == 4
+    large = Localizer(database(DatabaseIndex.MIN_ROWS // 4), camera, conf)
+    assert isinstance(large.index, DatabaseIndex)
+
+
+@pytest.mark.parametrize("scene", ["depth", "plane", "rotation"])
+def test_sfm_flags_the_photo_pairs_whose_verified_matches_a_model_does_not_explain(scene):
+    """Matches of 3D points seen by two cameras (0.3 px noise) are explained by their true
+    relative pose, whatever the scene: points at many depths, one wall (a homography), or a
+    camera that only turns (no baseline). A second camera turned 10 degrees more, or moved
+    sideways where it walked forward, leaves them unexplained."""
+    import pycolmap
+    from scipy.spatial.transform import Rotation
+
+    from hps_core.stages.mapping import _unexplained_by
+
+    rng = np.random.default_rng(3)
+    camera = pycolmap.Camera.create_from_model_name(1, "SIMPLE_RADIAL", 750.0, 1024, 768)
+    if scene == "plane":
+        world = np.c_[rng.uniform(-3, 3, (400, 2)), np.full(400, 8.0)]
+    else:
+        world = np.c_[rng.uniform(-4, 4, (400, 2)), rng.uniform(4, 30, 400)]
+    first = np.eye(4)
+    second = np.eye(4)
+    second[:3, :3] = Rotation.from_euler("y", 12, degrees=True).as_matrix()
+    second[:3, 3] = [0.0, 0.0, 0.0] if scene == "rotation" else [0.2, 0.0, 1.5]
+
+    def seen(cam_to_world):
+        local = (world - cam_to_world[:3, 3]) @ cam_to_world[:3, :3]
+        return camera.img_from_cam(local) + rng.normal(0, 0.3, (len(world), 2))
+
+    pairs = [("a.jpg", "b.jpg", seen(first), seen(second))]
+    assert _unexplained_by({"a.jpg": first, "b.jpg": second}, camera, pairs, 1024) == []
+    turned = second.copy()
+    turned[:3, :3] = Rotation.from_euler("y", 22, degrees=True).as_matrix()
+    assert _unexplained_by({"a.jpg": first, "b.jpg": turned}, camera, pairs, 1024) == [("a.jpg", "b.jpg")]
+    if scene != "rotation":  # a pure rotation's matches fit any baseline
+        sideways = second.copy()
+        sideways[:3, 3] = [1.5, 0.0, 0.2]
+        assert _unexplained_by({"a.jpg": first, "b.jpg": sideways}, camera, pairs, 1024) == [("a.jpg", "b.jpg")]
+    assert _unexplained_by({"a.jpg": first}, camera, pairs, 1024) == []  # b not in the model

@@ -99,11 +99,6 @@ def test_sfm_registers_the_street_as_colmap_does_at_best(lund_sfm, colmap_defaul
     assert camera.model == "OPENCV" and 600 < camera.params[0] < 900
 
 
-@pytest.mark.xfail(
-    reason="a known defect, open in issue 19: on a CPU without AVX-512 two SfM runs agree on a wrong pose "
-    "of photo 22 (turned 81 degrees), and the confirmed-poses vote keeps it; it passed in the last CI, on another machine",
-    strict=False,
-)
 def test_sfm_turns_no_photo_against_its_neighbours_more_than_the_street_does(lund_sfm):
     """No photo turns against its neighbours by more than the street does (17 degrees at its
     bend; COLMAP's wrong poses turn by 40 to 150)."""
