@@ -388,10 +388,14 @@ def _cmd_localize(args: argparse.Namespace) -> int:
 
     capture, config = _stage_config(args)
     if capture is not None:
-        localize.run_capture(capture)
+        try:
+            localize.run_capture(capture)
+        except localize.ChunksFailed as exc:  # what was done is kept; a rerun retries the rest
+            print(f"hps: {exc}", file=sys.stderr)
+            return 1
         return 0
     _require(args, "db", "camera", "out")
-    localize.run_localize(
+    summary = localize.run_localize(
         Path(args.db),
         Path(args.camera),
         Path(args.out),
@@ -399,7 +403,7 @@ def _cmd_localize(args: argparse.Namespace) -> int:
         video=Path(args.video) if args.video else None,
         images=Path(args.images) if args.images else None,
     )
-    return 0
+    return 1 if summary["failed_chunks"] else 0  # what was done is kept; a rerun retries the rest
 
 
 def add_localize(subparsers: Subparsers) -> None:
@@ -422,6 +426,16 @@ def add_localize(subparsers: Subparsers) -> None:
     _config_flag(p, "--first", field="localize.first", help="first frame")
     _config_flag(p, "--last", field="localize.last", help="last frame (inclusive)")
     _config_flag(p, "--workers", field="localize.workers", help="parallel processes (default {default})")
+    _config_flag(
+        p,
+        "--ray",
+        field="localize.ray",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="localize on Ray: alone, a Ray of this machine's CPUs; auto, HOST:PORT or ray://HOST:PORT, "
+        "a running cluster (every node must see the capture at the same path)",
+    )
     _config_flag(p, "--top-k", field="localize.top_k", help="database images retrieved per frame (default {default})")
     _config_flag(
         p, "--max-side", field="localize.max_side", help="longer side frames are shrunk to (default {default})"
@@ -711,6 +725,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         kinect_seconds=args.kinect_seconds,
         rerun=args.rerun,
         overrides=list(args.overrides),
+        ray=args.ray or "",
+        ray_cpus=args.ray_cpus,
     )
     run_bench(opts, log=lambda *a: print(*a, flush=True))
     return 0
@@ -772,6 +788,17 @@ def add_bench(subparsers: Subparsers) -> None:
     )
     p.add_argument("--no-rgbd", action="store_true", help="leave out the Kinects and the Chamfer metric")
     p.add_argument("--rerun", action="store_true", help="measure every seed again instead of reusing kept figures")
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        metavar="ADDRESS",
+        help="one Ray task per seed: alone, a Ray of this machine's CPUs; auto, HOST:PORT or ray://HOST:PORT, "
+        "a running cluster (every node must see --root at the same path)",
+    )
+    p.add_argument(
+        "--ray-cpus", type=int, default=default("ray_cpus"), help="with --ray: CPUs per seed (default %(default)s)"
+    )
     p.set_defaults(func=_cmd_bench)
 
 

@@ -1,8 +1,11 @@
-"""Headless batch: fit or render several captures, each in its own process, one log each.
+"""Headless batch: fit, render or run the whole pipeline on several captures, each in its
+own process, one log each; on one machine, or on a Ray cluster.
 
     blender -b --python scripts/hps_batch.py -- fit CAPTURE [CAPTURE ...] [--algorithm main|modified]
     blender -b --python scripts/hps_batch.py -- render CAPTURE [...] --out video.mp4 [render options]
     python scripts/hps_batch.py fit ...          (the same with the bpy module from PyPI)
+    python scripts/hps_batch.py run CAPTURE ...  (`hps run`: every stage, each skipped when up to date)
+    python scripts/hps_batch.py fit CAPTURE ... --ray [ADDRESS]   (one Ray task per capture)
 
 Arguments after ``--`` are the script's (Blender keeps the ones before). CAPTURE may be a
 glob (``'captures/*'``; quote it, Blender does not expand it). With several captures,
@@ -14,6 +17,14 @@ input, a crash or a leak in one leaves the others alone; everything the child pr
 to ``CAPTURE/work/logs/batch_<command>.log`` and, prefixed with the capture's name, to this
 console. At the end a summary names every capture that failed and its error line. Exit
 status: 0 all ok, 2 when a capture failed on bad input, 1 when one failed internally.
+
+With ``--ray`` each capture's child runs inside one Ray task (``--ray-cpus`` CPUs reserved,
+OMP_NUM_THREADS set to it) on whichever node has room: ``--ray`` alone starts a Ray of this machine's
+CPUs, ``--ray auto`` / ``HOST:PORT`` / ``ray://HOST:PORT`` joins a running cluster
+(``hps_core.cluster``). Every node must see the captures (and this repository) at the same
+paths. A task whose node or child dies (a crash, a signal) is retried twice; one that failed
+on bad input or internally is not (it would again). The summary and exit status are the
+same as without Ray, and each capture's log stays in its own folder.
 """
 
 from __future__ import annotations
@@ -73,21 +84,33 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
+    def common(p: argparse.ArgumentParser, example: str = "") -> None:
+        p.add_argument("captures", nargs="+", metavar="CAPTURE", help="capture folders or globs")
+        p.add_argument(
+            "--set",
+            dest="overrides",
+            action="append",
+            default=[],
+            metavar="SECTION.KEY=VALUE",
+            help="override a config value (after capture.toml)" + example,
+        )
+        p.add_argument(
+            "--ray",
+            nargs="?",
+            const="local",
+            metavar="ADDRESS",
+            help="one Ray task per capture: alone, a Ray of this machine's CPUs; auto, HOST:PORT or "
+            "ray://HOST:PORT, a running cluster",
+        )
+        p.add_argument("--ray-cpus", type=int, default=2, help="with --ray: CPUs (and threads) per capture (default 2)")
+
     p = sub.add_parser("fit", help="hps fit on each capture")
-    p.add_argument("captures", nargs="+", metavar="CAPTURE", help="capture folders or globs")
+    common(p)
     p.add_argument("--algorithm", choices=("main", "modified"), help="default: fit.algorithm (modified)")
     p.add_argument("--steps", type=int, help="Adam steps per window")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a config value (after capture.toml)",
-    )
 
     p = sub.add_parser("render", help="hps render on each capture")
-    p.add_argument("captures", nargs="+", metavar="CAPTURE", help="capture folders or globs")
+    common(p, ", e.g. body.model=smpl")
     p.add_argument("--out", help="one capture: the .mp4; several: a folder, or a path with {name}")
     p.add_argument("--source", choices=("fit", "imu_only", "camera_only", "gt"), default="fit")
     p.add_argument("--width", type=int, default=640)
@@ -97,14 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-audio", action="store_true")
     p.add_argument("--first", type=int, default=0)
     p.add_argument("--last", type=int, default=-1)
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override a config value (after capture.toml), e.g. body.model=smpl",
-    )
+
+    p = sub.add_parser("run", help="hps run on each capture: every stage, each skipped when up to date")
+    common(p)
     return parser
 
 
@@ -154,7 +172,7 @@ def child_command(args: argparse.Namespace, capture: Path, out: str | None) -> l
             own += ["--algorithm", args.algorithm]
         if args.steps is not None:
             own += ["--steps", str(args.steps)]
-    else:
+    elif args.command == "render":
         own += [
             "--source",
             args.source,
@@ -239,16 +257,30 @@ def run_batch(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"{ERROR_PREFIX}{exc}", file=sys.stderr)
             return 2
-    for i, capture in enumerate(captures, 1):
-        name = capture.name or str(capture)
-        print(f"hps_batch: [{i}/{len(captures)}] {args.command} {capture}", flush=True)
-        t0 = time.perf_counter()
+    jobs = []
+    for capture in captures:
         if not capture.is_dir():
             results.append((str(capture), "bad input", f"{capture}: capture folder does not exist"))
             continue
         log_path = capture / "work" / "logs" / f"batch_{args.command}.log"
-        rc, error = run_child(child_command(args, capture, outs.get(capture)), log_path, name)
-        seconds = time.perf_counter() - t0
+        jobs.append((capture, child_command(args, capture, outs.get(capture)), log_path))
+    if args.ray:
+        setup_path()
+        from hps_core.errors import InputError
+
+        try:
+            outcomes = run_on_ray(args, jobs)
+        except InputError as exc:  # no cluster there, or a node that does not see the captures
+            print(f"{ERROR_PREFIX}{exc}", file=sys.stderr)
+            return 2
+    else:
+        outcomes = []
+        for i, (capture, command, log_path) in enumerate(jobs, 1):
+            print(f"hps_batch: [{i}/{len(jobs)}] {args.command} {capture}", flush=True)
+            t0 = time.perf_counter()
+            rc, error = run_child(command, log_path, capture.name or str(capture))
+            outcomes.append((rc, error, time.perf_counter() - t0))
+    for (capture, _, log_path), (rc, error, seconds) in zip(jobs, outcomes):
         if rc == 0:
             results.append((str(capture), "ok", f"{seconds:.1f} s, log {log_path}"))
         else:
@@ -260,6 +292,49 @@ def run_batch(args: argparse.Namespace) -> int:
     if not failed:
         return 0
     return 1 if any(r[1] == "failed" for r in failed) else 2
+
+
+class ChildDied(RuntimeError):
+    """A capture's child ended by a signal (killed, out of memory): worth another try."""
+
+
+def run_capture_task(command: list[str], log_path: str, name: str) -> tuple[int, str, float]:
+    """One capture on a Ray worker: its child as without Ray, (exit status, error line,
+    seconds). A child killed by a signal raises ChildDied, which Ray retries."""
+    t0 = time.perf_counter()
+    rc, error = run_child(command, Path(log_path), name)
+    if rc < 0:
+        raise ChildDied(f"{name}: the child ended by signal {-rc}")
+    return rc, error, time.perf_counter() - t0
+
+
+def run_on_ray(args: argparse.Namespace, jobs: list) -> list[tuple[int, str, float]]:
+    """Each job as one Ray task (``--ray-cpus`` CPUs, retried twice when its worker, node or
+    child dies), their outcomes in the jobs' order. Ctrl-C cancels the tasks (their children
+    are terminated) and re-raises."""
+    import ray
+
+    from hps_core.cluster import ray_cluster, require_shared_paths
+
+    outcomes = []
+    with ray_cluster(args.ray, log=lambda line: print(f"hps_batch: {line}", flush=True)):
+        require_shared_paths([ROOT] + [capture for capture, _, _ in jobs])
+        task = ray.remote(num_cpus=max(1, args.ray_cpus), max_retries=2, retry_exceptions=[ChildDied])(run_capture_task)
+        refs = []
+        for i, (capture, command, log_path) in enumerate(jobs, 1):
+            print(f"hps_batch: [{i}/{len(jobs)}] {args.command} {capture} (a Ray task)", flush=True)
+            refs.append(task.remote(command, str(log_path), capture.name or str(capture)))
+        try:
+            for ref in refs:
+                try:
+                    outcomes.append(ray.get(ref))
+                except (ray.exceptions.RayTaskError, ray.exceptions.RayError) as exc:
+                    outcomes.append((1, f"its Ray task failed: {str(exc).strip().splitlines()[-1]}", 0.0))
+        except KeyboardInterrupt:
+            for ref in refs:
+                ray.cancel(ref)  # KeyboardInterrupt in the task: run_child terminates its child
+            raise
+    return outcomes
 
 
 # -- the child: one capture, in this process --------------------------------------------------------
@@ -278,6 +353,12 @@ def run_one(args: argparse.Namespace) -> int:
             out = fit.run_capture(
                 Capture.open(capture, overrides), algorithm=args.algorithm, log=lambda line: print(line, flush=True)
             )
+        elif args.command == "run":
+            from hps_core.capture import Capture
+            from hps_core.workflows.run import run_pipeline
+
+            run_pipeline(Capture.open(capture, args.overrides), log=lambda line: print(line, flush=True))
+            out = capture
         else:
             from hps_core.stages.render import render_video
 

@@ -102,3 +102,15 @@ def rgbd_capture(tiny_capture, anny_body, tmp_path_factory):
         (shutil.copytree if src.is_dir() else shutil.copyfile)(src, dst)
     write_kinects(root, seed=3, seconds=0.5, empty_frames=8, model=anny_body, log=lambda *_: None)
     return root
+
+
+@pytest.fixture(scope="session")
+def ray_address():
+    """One local Ray for the whole session (2 CPUs, no dashboard; starting one takes 4 to 5
+    s): its GCS address, which the CLI's child processes join with ``--ray ADDRESS``, and
+    this process's own Ray for in-process runs."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    yield ray.get_runtime_context().gcs_address
+    ray.shutdown()

@@ -7,8 +7,10 @@ The renderer draws the views; everything it writes goes through here.
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -41,6 +43,74 @@ def read_frames(video: Path, first: int, count: int):
         container.close()
     for _ in range(count):
         yield None
+
+
+def video_pts(video: Path) -> list[int] | None:
+    """The presentation timestamps of the video stream's frames, sorted (frame index ->
+    pts), from its packets without decoding; None when the packets carry none."""
+    import av  # PyAV: heavy, and only for reading  # noqa: PLC0415
+
+    with av.open(str(video)) as container:
+        stream = container.streams.video[0]
+        pts = [p.pts for p in container.demux(stream) if p.size > 0]
+    return None if any(p is None for p in pts) else sorted(pts)
+
+
+def frames_at(video: Path, indices, pts: list[int] | None = None, gap: int = 120) -> Iterator[tuple[int, np.ndarray]]:
+    """(frame index, (H, W, 3) RGB uint8) of the frames at ``indices``, in index order, as
+    the video decodes them from its start (``hps_core.stages.localize.video_frames``) but
+    without decoding from the start: each stretch of wanted frames (wanted frames more
+    than ``gap`` apart start a new one) is decoded from the keyframe at or before it, by a
+    seek. ``pts``: ``video_pts(video)``, when the caller has it. A file whose packets carry
+    no timestamps is decoded from its start. Indices past the end are not yielded."""
+    import av  # PyAV: heavy, and only for reading  # noqa: PLC0415
+
+    wanted = sorted({int(i) for i in indices})
+    if not wanted:
+        return
+    pts = video_pts(video) if pts is None else pts
+    with av.open(str(video)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        if pts is None:  # no timestamps to seek by: decode from the start
+            todo = set(wanted)
+            for i, frame in enumerate(container.decode(stream)):
+                if i in todo:
+                    yield i, frame.to_ndarray(format="rgb24")
+                if i >= wanted[-1]:
+                    return
+            return
+
+        def index_of(frame) -> int | None:
+            i = bisect.bisect_left(pts, frame.pts) if frame.pts is not None else len(pts)
+            return i if i < len(pts) and pts[i] == frame.pts else None
+
+        pos = 0
+        while pos < len(wanted) and wanted[pos] < len(pts):
+            target, back = wanted[pos], 0
+            while True:  # seek to the keyframe at or before the target (a container may land after it)
+                container.seek(int(pts[max(0, target - back)]), stream=stream, backward=True, any_frame=False)
+                frames = container.decode(stream)
+                first = next(frames, None)
+                landed = None if first is None else index_of(first)
+                if target - back <= 0 or (landed is not None and landed <= target):
+                    break
+                back = max(1, 2 * back)
+            if first is None:
+                return
+            for frame in itertools.chain([first], frames):
+                i = index_of(frame)
+                if i is None or i < wanted[pos]:
+                    continue
+                while pos < len(wanted) and wanted[pos] < i:  # not in the decoded stream
+                    pos += 1
+                if pos < len(wanted) and wanted[pos] == i:
+                    yield i, frame.to_ndarray(format="rgb24")
+                    pos += 1
+                if pos == len(wanted) or wanted[pos] - i > gap:
+                    break
+            else:
+                return  # the video ended
 
 
 def undistort_maps(camera: Camera, size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray] | None:

@@ -98,6 +98,8 @@ class BenchOptions:
     kinect_seconds: float = 1.0
     rerun: bool = False
     overrides: list[str] = field(default_factory=list)
+    ray: str = ""  # "": the seeds one after another here; else one Ray task per seed (hps_core.cluster)
+    ray_cpus: int = 2  # CPUs reserved for each seed's task
 
     def check(self) -> None:
 
@@ -690,9 +692,41 @@ def write_report(out: Path, opts: BenchOptions, runs: list[dict]) -> Path:
     return out / "index.md"
 
 
+def _bench_seed_task(opts: BenchOptions, seed: int) -> dict:
+    return bench_seed(opts, seed, log=lambda line: print(f"seed {seed}: {line}", flush=True))
+
+
+def bench_seeds_on_ray(opts: BenchOptions, log=print) -> list[dict]:
+    """Each seed as one Ray task (``ray_cpus`` CPUs; retried once when its worker or node
+    dies), their figures in the seeds' order. The seeds then share the nodes: their speed
+    figures are those of a node that runs other seeds beside them."""
+    import ray  # ray: heavy, only with --ray  # noqa: PLC0415
+
+    from hps_core.cluster import ray_cluster, require_shared_paths  # noqa: PLC0415
+
+    opts.root.mkdir(parents=True, exist_ok=True)
+    with ray_cluster(opts.ray, log):
+        require_shared_paths([opts.root])
+        task = ray.remote(num_cpus=max(1, opts.ray_cpus), max_retries=1)(_bench_seed_task)
+        refs = [task.remote(opts, seed) for seed in opts.seeds]
+        runs = []
+        try:
+            for ref in refs:
+                try:
+                    runs.append(ray.get(ref))
+                except ray.exceptions.RayTaskError as exc:
+                    if isinstance(exc.cause, InputError):
+                        raise exc.cause from None
+                    raise
+        finally:
+            for ref in refs:
+                ray.cancel(ref)  # nothing for the finished ones; stops the rest after an error or Ctrl-C
+    return runs
+
+
 def run_bench(opts: BenchOptions, log=print) -> Path:
     opts.check()
-    runs = [bench_seed(opts, seed, log) for seed in opts.seeds]
+    runs = bench_seeds_on_ray(opts, log) if opts.ray else [bench_seed(opts, seed, log) for seed in opts.seeds]
     index = write_report(Path(opts.out), opts, runs)
     log(f"wrote {index}")
     return index

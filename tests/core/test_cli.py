@@ -186,6 +186,8 @@ def test_no_help_hard_codes_a_config_default():
         (["calibrate", "--model", "PINHOLE"], "calibrate.model", "PINHOLE"),
         (["calibrate", "--zero-tangent"], "calibrate.zero_tangent", True),
         (["calibrate", "--subpix-window", "11"], "calibrate.subpix_window", 11),
+        (["localize", "--ray"], "localize.ray", "local"),
+        (["localize", "--ray", "auto"], "localize.ray", "auto"),
     ],
 )
 def test_a_config_flag_is_a_set_override_after_the_others(argv, field, value):
@@ -200,7 +202,11 @@ def test_a_config_flag_is_a_set_override_after_the_others(argv, field, value):
 
 def test_config_flags_reach_the_stage(monkeypatch, tmp_path):
     seen = {}
-    monkeypatch.setattr(cli.localize, "run_localize", lambda db, camera, out, conf, **kw: seen.update(conf=conf))
+    monkeypatch.setattr(
+        cli.localize,
+        "run_localize",
+        lambda db, camera, out, conf, **kw: seen.update(conf=conf) or {"failed_chunks": []},
+    )
     argv = ["--set", "localize.top_k=3", "localize", "--db", "d", "--camera", "c", "--out", "o"]
     assert cli.main([*argv, "--set", "localize.every=2", "--top-k", "9", "--workers", "2"]) == 0
     assert (seen["conf"].top_k, seen["conf"].every, seen["conf"].workers) == (9, 2, 2)

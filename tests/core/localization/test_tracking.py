@@ -16,7 +16,7 @@ from hps_core.synth.queries import frame_errors, write_queries
 
 def test_runs_are_consecutive_frames_of_at_most_the_given_length():
     frames = [(i, str(i), None) for i in (0, 2, 4, 6, 8, 12, 14, 16)]
-    runs = [[key for key, _ in run] for run in _runs_of(iter(frames), 3, 2)]
+    runs = [[key for _, key, _ in run] for run in _runs_of(iter(frames), 3, 2)]
     assert runs == [["0", "2", "4"], ["6", "8"], ["12", "14", "16"]]
     assert list(_runs_of(iter([]), 3, 1)) == []
 

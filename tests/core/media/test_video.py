@@ -93,3 +93,33 @@ def test_split_screen_frames_audio_and_joined_segments(tmp_path):
         assert container.streams.video[0].frames == 16 or sum(1 for _ in container.decode(video=0)) == 16
     with av.open(str(joined)) as container:
         assert container.streams.audio and container.streams.audio[0].codec_context.name == "aac"
+
+
+@pytest.mark.parametrize(("codec", "options"), [("libx264", {"bf": "2", "g": "10"}), ("mpeg4", {"g": "7"})])
+def test_frames_at_seeks_to_the_frames_that_decoding_from_the_start_gives(tmp_path, codec, options):
+    """Frames read by seeking (keyframes every 7 or 10 frames, B-frames with H.264) are the
+    frames at the same index when the video is decoded from its start: stretches, single
+    frames, a keyframe, the last frame, and indices past the end."""
+    from hps_core.media.video import frames_at, video_pts
+    from hps_core.stages.localize import video_frames
+
+    path = tmp_path / f"clip_{codec}.mp4"
+    rng = np.random.default_rng(0)
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream(codec, rate=30, options=options)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        for i in range(57):
+            image = np.full((48, 64, 3), (i * 4) % 256, np.uint8)
+            image[: 1 + i % 40, : 1 + i % 60] = rng.integers(0, 255, 3)
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    sequential = {i: rgb for i, _, rgb in video_frames(path, lambda i: True)}
+    assert len(sequential) == 57 and len(video_pts(path)) == 57
+    wanted = [3, 4, 5, 10, 11, 30, 31, 32, 33, 50, 56, 57, 80]
+    found = dict(frames_at(path, wanted, gap=5))
+    assert sorted(found) == [i for i in wanted if i < 57]
+    for i, rgb in found.items():
+        assert np.array_equal(rgb, sequential[i]), i
+    assert dict(frames_at(path, [])) == {}

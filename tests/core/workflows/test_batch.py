@@ -162,3 +162,26 @@ def test_batch_fit_glob_one_bad_capture(fit_inputs):
     summary = result.stdout[result.stdout.index("hps_batch fit:") :]
     assert "1 ok, 1 failed" in summary and f"FAILED  {bad}: " in summary and "imu.npz" in summary
     assert f"ok      {good}" in summary
+
+
+@pytest.mark.slow
+def test_batch_fit_on_ray_runs_a_task_per_capture_with_the_same_summary_and_result(fit_inputs, ray_address):
+    """Two captures as two Ray tasks on the session's Ray: the summary and exit status of a
+    batch without Ray, each log in its capture's folder, and the fitted poses of a run
+    without Ray; an address where nothing answers exits 2 before any work."""
+    good, bad = fit_inputs
+    args = ("fit", str(good), str(bad), "--steps", "5", "--algorithm", "main")
+    result = run_batch(*args, "--ray", ray_address, "--ray-cpus", "1")
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert result.stdout.count("(a Ray task)") == 2
+    summary = result.stdout[result.stdout.index("hps_batch fit:") :]
+    assert "1 ok, 1 failed" in summary and f"FAILED  {bad}: " in summary and "imu.npz" in summary
+    assert "imu.npz" in (bad / "work" / "logs" / "batch_fit.log").read_text()
+    on_ray = np.load(good / "work" / "result.npz")["pose"]
+    alone = run_batch("fit", str(good), "--steps", "5", "--algorithm", "main")
+    assert alone.returncode == 0, alone.stdout + alone.stderr
+    np.testing.assert_array_equal(np.load(good / "work" / "result.npz")["pose"], on_ray)
+
+    nowhere = run_batch("fit", str(good), "--ray", "127.0.0.1:1")
+    assert nowhere.returncode == 2
+    assert "hps_batch: error: --ray 127.0.0.1:1: no Ray cluster answers there" in nowhere.stderr

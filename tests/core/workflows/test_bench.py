@@ -146,9 +146,10 @@ def test_out_must_be_a_folder(tmp_path):
 
 
 @pytest.mark.slow
-def test_bench_on_a_tiny_capture_with_kinects(rgbd_capture, tmp_path):
-    """A real run: map, localization of rendered frames, both fits (5 steps a window), the
-    evaluation and the RGB-D chain, then a rerun that reuses the kept figures."""
+def test_bench_on_a_tiny_capture_with_kinects(rgbd_capture, ray_address, tmp_path):
+    """A real run, its seed a task on the session's Ray (``--ray``): map, localization of
+    rendered frames, both fits (5 steps a window), the evaluation and the RGB-D chain;
+    then a rerun without Ray that reuses the kept figures."""
     root = tmp_path / "root"
     cap = root / "tiny_1"
     for part in ("scene", "gt", "sensors", "capture.toml"):
@@ -172,7 +173,7 @@ def test_bench_on_a_tiny_capture_with_kinects(rgbd_capture, tmp_path):
         "--localize-every",
         "30",
     )
-    result = run_hps(*args)
+    result = run_hps(*args, "--ray", ray_address, timeout=900)
     assert result.returncode == 0, result.stderr + result.stdout
     summary = json.loads((out / "summary.json").read_text())
     run = summary["runs"][0]
@@ -196,3 +197,4 @@ def test_bench_on_a_tiny_capture_with_kinects(rgbd_capture, tmp_path):
 
     again = run_hps(*args)
     assert again.returncode == 0 and "kept figures" in again.stdout
+    assert json.loads((out / "summary.json").read_text())["runs"] == summary["runs"]
