@@ -36,6 +36,33 @@ def localize_images(db: Path, camera: Path, images: Path, out: Path, *extra: str
     )
 
 
+def walk_queries(capture: Path, out: Path, frames: int = 20) -> tuple[Path, Path]:
+    """``hps map`` of ``capture``, and ``frames`` query images in ``out`` walking 1.5 cm and
+    turning 0.4 degrees per frame from its first database station (GoPro-like, 480x360):
+    (the database, the queries' folder)."""
+    import json
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from hps_core.geometry.camera import gopro_like
+    from hps_core.outputs import pose_from_json
+    from hps_core.synth.queries import write_queries
+
+    result = run_hps("map", str(capture))
+    assert result.returncode == 0, result.stderr
+    db = json.loads((capture / "scene" / "database" / "poses.json").read_text())
+    start = pose_from_json(db[sorted(db)[0]])
+    poses = []
+    for t in range(frames):
+        m = start.copy()
+        m[:3, :3] = Rotation.from_rotvec(np.radians(0.4 * t) * np.array([0, 0, 1.0])).as_matrix() @ m[:3, :3]
+        m[:3, 3] += t * np.array([0.012, 0.009, 0.0])
+        poses.append(m)
+    write_queries(capture, out, [f"{t:06d}" for t in range(frames)], np.stack(poses), gopro_like(480, 360))
+    return capture / "work" / "database.h5", out
+
+
 FIT_STEPS = "fit.steps=40"
 
 

@@ -11,7 +11,7 @@ import threading
 import time
 
 import pytest
-from helpers import ROOT, localize_images, run_hps
+from helpers import ROOT, localize_images, run_hps, walk_queries
 
 from hps_core.config import LocalizeSection
 from hps_core.errors import InputError
@@ -24,33 +24,15 @@ pytestmark = pytest.mark.slow
 def walk(tiny_capture, tmp_path_factory):
     """20 consecutive frames near the tiny capture's database photos (test_tracking's walk),
     and their localization by one process, in full and with tracking."""
-    import numpy as np
-    from scipy.spatial.transform import Rotation
-
-    from hps_core.geometry.camera import gopro_like
-    from hps_core.outputs import pose_from_json
-    from hps_core.synth.queries import write_queries
-
-    result = run_hps("map", str(tiny_capture))
-    assert result.returncode == 0, result.stderr
-    out = tmp_path_factory.mktemp("ray_walk")
-    db = json.loads((tiny_capture / "scene" / "database" / "poses.json").read_text())
-    start = pose_from_json(db[sorted(db)[0]])
-    poses = []
-    for t in range(20):
-        m = start.copy()
-        m[:3, :3] = Rotation.from_rotvec(np.radians(0.4 * t) * np.array([0, 0, 1.0])).as_matrix() @ m[:3, :3]
-        m[:3, 3] += t * np.array([0.012, 0.009, 0.0])
-        poses.append(m)
-    write_queries(tiny_capture, out, [f"{t:06d}" for t in range(20)], np.stack(poses), gopro_like(480, 360))
+    db, out = walk_queries(tiny_capture, tmp_path_factory.mktemp("ray_walk"))
     single = {}
     for name, extra in (("full", ()), ("tracked", ("--set", "localize.track=4"))):
         path = out / name / "localization.json"
-        result = localize(tiny_capture / "work" / "database.h5", out, path, *extra)
+        result = localize(db, out, path, *extra)
         assert result.returncode == 0, result.stderr
         single[name] = json.loads(path.read_text())
     assert sum(v is not None for v in single["full"].values()) >= 15
-    return tiny_capture / "work" / "database.h5", out, single
+    return db, out, single
 
 
 def localize(db, queries, out, *extra):

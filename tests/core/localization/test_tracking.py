@@ -5,13 +5,10 @@ import json
 
 import numpy as np
 import pytest
-from helpers import localize_images, run_hps
-from scipy.spatial.transform import Rotation
+from helpers import localize_images, walk_queries
 
-from hps_core.geometry.camera import gopro_like
-from hps_core.outputs import pose_from_json
 from hps_core.stages.localize import _runs_of
-from hps_core.synth.queries import frame_errors, write_queries
+from hps_core.synth.queries import frame_errors
 
 
 def test_runs_are_consecutive_frames_of_at_most_the_given_length():
@@ -24,19 +21,7 @@ def test_runs_are_consecutive_frames_of_at_most_the_given_length():
 @pytest.fixture(scope="module")
 def walk(tiny_capture, tmp_path_factory):
     """20 frames walking 1.5 cm and turning 0.4 degrees per frame from a database station."""
-    result = run_hps("map", str(tiny_capture))
-    assert result.returncode == 0, result.stderr
-    out = tmp_path_factory.mktemp("walk")
-    db = json.loads((tiny_capture / "scene" / "database" / "poses.json").read_text())
-    start = pose_from_json(db[sorted(db)[0]])
-    poses = []
-    for t in range(20):
-        m = start.copy()
-        m[:3, :3] = Rotation.from_rotvec(np.radians(0.4 * t) * np.array([0, 0, 1.0])).as_matrix() @ m[:3, :3]
-        m[:3, 3] += t * np.array([0.012, 0.009, 0.0])
-        poses.append(m)
-    write_queries(tiny_capture, out, [f"{t:06d}" for t in range(20)], np.stack(poses), gopro_like(480, 360))
-    return tiny_capture / "work" / "database.h5", out
+    return walk_queries(tiny_capture, tmp_path_factory.mktemp("walk"))
 
 
 @pytest.mark.slow
