@@ -65,7 +65,9 @@ def ray_cluster(address: str = LOCAL, log=print) -> Iterator[None]:
         return
     try:
         if address in ("", LOCAL):
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
+            # address="local": a new Ray even where `ray start` runs one on this machine (which
+            # ray.init() would join otherwise)
+            ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, logging_level="ERROR")
         else:
             resolved = _bootstrap_address(address)
             _require_reachable(resolved)

@@ -91,7 +91,7 @@ def main(argv=None) -> int:
 
     # What Ray costs: its start, the actors' construction, one chunk's round trip without work.
     t = time.perf_counter()
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="ERROR")
     start_s = time.perf_counter() - t
     remote = ray.remote(num_cpus=1)(LocalizerActor)
     t = time.perf_counter()

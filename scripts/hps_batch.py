@@ -264,7 +264,7 @@ def run_batch(args: argparse.Namespace) -> int:
             continue
         log_path = capture / "work" / "logs" / f"batch_{args.command}.log"
         jobs.append((capture, child_command(args, capture, outs.get(capture)), log_path))
-    if args.ray:
+    if args.ray and jobs:
         setup_path()
         from hps_core.errors import InputError
 
