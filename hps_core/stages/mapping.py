@@ -414,7 +414,12 @@ def _sfm_model(work: Path, images_dir: Path, long_side: int, conf: MapSection, l
             options.random_seed, options.num_threads = 0, conf.threads
             sparse = work / f"sparse_{len(runs)}"
             sparse.mkdir()
-            keep(pycolmap.global_mapping(database, str(images_dir), str(sparse), options), f"{focal:.0f}, global: ")
+            try:
+                found = pycolmap.global_mapping(database, str(images_dir), str(sparse), options)
+            except (RuntimeError, ValueError) as exc:  # one run that cannot start leaves the others
+                log(f"SfM: the global run at {focal:.0f} px failed: {exc}")
+                found = {}
+            keep(found, f"{focal:.0f}, global: ")
     if not models:
         log("SfM runs (focal, seed: registered): " + "; ".join(runs))
         return None
