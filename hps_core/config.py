@@ -208,7 +208,7 @@ class LocalizeSection:
     # CPUs for the run; "auto", HOST:PORT or ray://HOST:PORT a running cluster
     ray: str = ""
     ray_chunk: int = 256  # consecutive frames per task of a Localizer actor
-    ray_actors: int = 0  # Localizer actors (0: one per ray_cpus_per_actor CPUs of the cluster)
+    ray_actors: int = 0  # Localizer actors (0, and at most: one per ray_cpus_per_actor CPUs of the cluster)
     ray_cpus_per_actor: int = 1  # CPUs (and threads) of each Localizer actor
 
 

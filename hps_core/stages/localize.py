@@ -256,11 +256,12 @@ def _ray_stream(runs, db_path, camera_path, conf: LocalizeSection, video, images
         return
     with ray_cluster(conf.ray, log):
         require_shared_paths([p for p in (db_path, camera_path, video, images) if p is not None])
-        cpus = ray.cluster_resources().get("CPU", 1)
-        count = min(len(chunks), conf.ray_actors or max(1, int(cpus // max(1, conf.ray_cpus_per_actor))))
-        remote = ray.remote(num_cpus=max(1, conf.ray_cpus_per_actor), max_restarts=2, max_task_retries=2)(
-            LocalizerActor
-        )
+        cpus, per_actor = ray.cluster_resources().get("CPU", 0), max(1, conf.ray_cpus_per_actor)
+        if per_actor > cpus:
+            raise InputError("localize.ray_cpus_per_actor", f"{per_actor} CPUs per actor, but the cluster has {cpus:g}")
+        # No more actors than the cluster holds at once: a chunk sent to an actor that cannot start would wait forever.
+        count = min(len(chunks), conf.ray_actors or int(cpus // per_actor), int(cpus // per_actor))
+        remote = ray.remote(num_cpus=per_actor, max_restarts=2, max_task_retries=2)(LocalizerActor)
         actors = [
             remote.options(name=f"hps-localize-{os.getpid()}-{i}").remote(db_path, camera_path, conf, video, images)
             for i in range(count)

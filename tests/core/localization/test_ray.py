@@ -46,7 +46,8 @@ def test_ray_gives_the_poses_of_one_process_and_resumes(walk, ray_address, tmp_p
     db, queries, single = walk
     for name, extra in (("full", ()), ("tracked", ("--set", "localize.track=4"))):
         out = tmp_path / name / "localization.json"
-        result = localize(db, queries, out, "--ray", ray_address, "--set", "localize.ray_chunk=6", *extra)
+        more = ("--set", "localize.ray_actors=5")  # no more actors than the 2 CPUs hold
+        result = localize(db, queries, out, "--ray", ray_address, "--set", "localize.ray_chunk=6", *more, *extra)
         assert result.returncode == 0, result.stderr
         assert "2 Localizer actor(s)" in result.stdout + result.stderr
         assert json.loads(out.read_text()) == single[name], name
@@ -178,6 +179,16 @@ def test_a_bad_address_or_a_path_the_cluster_does_not_see_is_an_input_error(walk
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and f"--ray {address}" in lines[0] and problem in lines[0], result.stderr
         assert not out.exists()
+    with pytest.raises(InputError, match="3 CPUs per actor, but the cluster has 2"):
+        run_localize(
+            db,
+            queries / "query_camera.json",
+            out,
+            LocalizeSection(ray=ray_address, ray_cpus_per_actor=3),
+            images=queries / "images",
+            log=lambda _: None,
+        )
+    assert not out.exists()
     with pytest.raises(InputError, match="not found on Ray node .*shared folder"):
         require_shared_paths([db, tmp_path / "not_on_any_node"])
     require_shared_paths([db, queries / "images"])
