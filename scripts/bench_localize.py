@@ -40,34 +40,20 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--realism", choices=("clean", "hard"), default="hard")
-    parser.add_argument("--out", type=Path)
-    parser.add_argument("--every", type=int, default=10)
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--speed-frames", type=int, default=30)
-    parser.add_argument("--video-frames", type=int, default=300, help="consecutive frames of the tracking runs")
-    parser.add_argument("--track", type=int, default=9, help="tracked frames per keyframe in the tracking run")
-    args = parser.parse_args(argv)
-
-    import torch
-
-    torch.set_num_threads(2)
-    from hps_core.config import LocalizeSection, MapSection, load_config
-    from hps_core.stages.localize import run_localize
+def bench_capture(out: Path, seed: int, realism: str) -> tuple[Path, Path]:
+    """The synthetic ``bench`` capture under ``out/capture`` (made when missing) and its
+    scan-mode database ``out/database.h5`` (photos unchanged since the last build are
+    reused): (the capture, the database)."""
+    from hps_core.config import MapSection
     from hps_core.stages.mapping import map_scan
     from hps_core.synth.generate import synthesize
-    from hps_core.synth.queries import headcam_queries, localization_errors
 
-    out = args.out or Path(tempfile.mkdtemp(prefix="hps_bench_localize_"))
     capture = out / "capture"
     quiet = lambda *_: None  # noqa: E731
     if not (capture / "gt" / "headcam_poses.json").exists():
         t = time.perf_counter()
-        synthesize(capture, "bench", args.seed, log=quiet, realism=args.realism)
-        print(f"synth bench (seed {args.seed}, {args.realism}): {time.perf_counter() - t:.0f} s")
+        synthesize(capture, "bench", seed, log=quiet, realism=realism)
+        print(f"synth bench (seed {seed}, {realism}): {time.perf_counter() - t:.0f} s")
     db_dir = capture / "scene" / "database"
     db = out / "database.h5"
     t = time.perf_counter()
@@ -84,6 +70,31 @@ def main(argv=None) -> int:
         f"map (scan): {summary['images']} photos, {summary['keypoints_3d']:,} 3D keypoints, "
         f"{time.perf_counter() - t:.1f} s"
     )
+    return capture, db
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--realism", choices=("clean", "hard"), default="hard")
+    parser.add_argument("--out", type=Path)
+    parser.add_argument("--every", type=int, default=10)
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--speed-frames", type=int, default=30)
+    parser.add_argument("--video-frames", type=int, default=300, help="consecutive frames of the tracking runs")
+    parser.add_argument("--track", type=int, default=9, help="tracked frames per keyframe in the tracking run")
+    args = parser.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(2)
+    from hps_core.config import LocalizeSection, load_config
+    from hps_core.stages.localize import run_localize
+    from hps_core.synth.queries import headcam_queries, localization_errors
+
+    out = args.out or Path(tempfile.mkdtemp(prefix="hps_bench_localize_"))
+    capture, db = bench_capture(out, args.seed, args.realism)
+    quiet = lambda *_: None  # noqa: E731
 
     rows = []
     fps = load_config(capture / "capture.toml").capture.fps

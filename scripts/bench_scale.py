@@ -28,6 +28,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_localize import bench_capture  # noqa: E402  (the bench capture and its database)
 
 
 def main(argv=None) -> int:
@@ -40,30 +43,13 @@ def main(argv=None) -> int:
 
     import ray
 
-    from hps_core.config import LocalizeSection, MapSection
+    from hps_core.config import LocalizeSection
     from hps_core.stages.localize import LocalizerActor, run_localize
-    from hps_core.stages.mapping import map_scan
-    from hps_core.synth.generate import synthesize
     from hps_core.synth.queries import headcam_queries
 
     out = args.out or Path(tempfile.mkdtemp(prefix="hps_bench_scale_"))
-    capture = out / "capture"
+    capture, db = bench_capture(out, args.seed, "clean")
     quiet = lambda *_: None  # noqa: E731
-    if not (capture / "gt" / "headcam_poses.json").exists():
-        t = time.perf_counter()
-        synthesize(capture, "bench", args.seed, log=quiet, realism="clean")
-        print(f"synth bench (seed {args.seed}, clean): {time.perf_counter() - t:.0f} s")
-    db_dir = capture / "scene" / "database"
-    db = out / "database.h5"
-    map_scan(
-        capture / "scene" / "scan.ply",
-        db_dir / "images",
-        db_dir / "cameras.json",
-        db_dir / "poses.json",
-        db,
-        MapSection(),
-        log=quiet,
-    )
     queries = out / f"queries_scale_{args.frames}"
     if not (queries / "query_poses.json").exists():
         n = len(json.loads((capture / "gt" / "headcam_poses.json").read_text()))

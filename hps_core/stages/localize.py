@@ -274,8 +274,11 @@ def _ray_stream(runs, db_path, camera_path, conf: LocalizeSection, video, images
                 chunk = chunks.popleft()
                 pending[actor.localize.remote(chunk)] = (actor, chunk)
 
+        def span(chunk) -> tuple[str, str]:  # the keys of a chunk's first and last frames
+            return chunk[0][0][1], chunk[-1][-1][1]
+
         def give_up(chunk, error: str) -> None:
-            first, last = chunk[0][0][1], chunk[-1][-1][1]
+            first, last = span(chunk)
             failed.append({"frames": [first, last], "error": error})
             log(f"ray: the chunk of frames {first} to {last} failed: {error}")
 
@@ -302,7 +305,8 @@ def _ray_stream(runs, db_path, camera_path, conf: LocalizeSection, video, images
                             give_up(chunks.popleft(), "no Localizer actor left")
                 if items:
                     finished += 1
-                    log(f"ray: frames {chunk[0][0][1]} to {chunk[-1][-1][1]} done ({finished}/{total} chunks)")
+                    first, last = span(chunk)
+                    log(f"ray: frames {first} to {last} done ({finished}/{total} chunks)")
                 if actor in actors:
                     submit(actor)
                 yield items
@@ -361,11 +365,12 @@ def run_localize(
         return i >= conf.first and (conf.last < 0 or i <= conf.last) and (i - conf.first) % conf.every == 0
 
     source = video_frames(video, wanted) if video is not None else image_frames(images, wanted)
+    names = list_images(images) if images is not None else None
     if video is not None:
         frame_times = video_frame_times(video)[0]
         count = len(frame_times)
     else:
-        count = len(list_images(images))
+        count = len(names)
     total = (
         sum(wanted(i) and str(i) not in results for i in range(count))
         if video is not None
@@ -393,7 +398,6 @@ def run_localize(
     stream = None
     try:
         if conf.ray:  # Localizer actors on a Ray cluster, each reading its own frames
-            names = list_images(images) if images is not None else None
 
             def key_of(i: int) -> str:
                 return str(i) if names is None else Path(names[i]).stem

@@ -356,7 +356,7 @@ def _sfm_model(work: Path, images_dir: Path, long_side: int, conf: MapSection, l
     distortion. The model kept has the most photos whose pose another run confirms (within
     5 degrees and 5 % of the scene, once the two are brought together by a similarity), less
     twice those that another run has and none confirms, less twice the strong photo pairs
-    whose verified matches its poses do not explain (``_unexplained_pairs``); then the most
+    whose verified matches its poses do not explain (``_unexplained_by``); then the most
     photos registered; then the lowest reprojection error. Its unconfirmed photos, and those
     whose every strong pair it leaves unexplained, are then taken out of it. Wrong poses
     (a stretch of photos, or one photo turned 51 degrees in a model otherwise right, as in
@@ -427,7 +427,9 @@ def _sfm_model(work: Path, images_dir: Path, long_side: int, conf: MapSection, l
     poses = [_model_poses(rec) for rec, *_ in models]
     confirmed = [{n for q in poses if q is not p for n in _agreeing(p, q)} for p in poses]
     contradicted = [(set(p) & {n for q in poses if q is not p for n in q}) - c for p, c in zip(poses, confirmed)]
-    unexplained = [_unexplained_pairs(rec, pairs, long_side) for rec, *_ in models]
+    unexplained = [
+        _unexplained_by(p, next(iter(rec.cameras.values())), pairs, long_side) for p, (rec, *_) in zip(poses, models)
+    ]
     # A photo whose pose no other run confirms, where another run has the photo, is wrong here
     # or in every other run (one photo turned 51 degrees in a model otherwise right, say). It
     # counts twice against the model: a photo left out of the database only goes unused, a
@@ -439,7 +441,8 @@ def _sfm_model(work: Path, images_dir: Path, long_side: int, conf: MapSection, l
     ]
     best = max(range(len(models)), key=lambda i: scores[i])
     rec, _, kept = models[best]
-    explained = {n for a, b in set(_registered_pairs(rec, pairs)) - set(unexplained[best]) for n in (a, b)}
+    both = [(a, b) for a, b, *_ in pairs if a in poses[best] and b in poses[best]]
+    explained = {n for a, b in set(both) - set(unexplained[best]) for n in (a, b)}
     isolated = {n for pair in unexplained[best] for n in pair} - explained
     for image in list(rec.images.values()):
         if image.name in contradicted[best] | isolated:
@@ -485,17 +488,6 @@ def _strong_pairs(database: str, min_inliers: int = 30) -> list[tuple[str, str, 
             a, b = pycolmap.pair_id_to_image_pair(pair_id)
             pairs.append((names[a], names[b], keypoints[a][matches[:, 0]], keypoints[b][matches[:, 1]]))
     return pairs
-
-
-def _registered_pairs(rec, pairs: list) -> list[tuple[str, str]]:
-    registered = {image.name for image in rec.images.values() if image.has_pose}
-    return [(a, b) for a, b, *_ in pairs if a in registered and b in registered]
-
-
-def _unexplained_pairs(rec, pairs: list, long_side: int, max_px: float = 2.0) -> list[tuple[str, str]]:
-    """``_unexplained_by`` the poses and the camera of the model ``rec``."""
-    (camera,) = rec.cameras.values()
-    return _unexplained_by(_model_poses(rec), camera, pairs, long_side, max_px)
 
 
 def _unexplained_by(poses: dict, camera, pairs: list, long_side: int, max_px: float = 2.0) -> list[tuple[str, str]]:
