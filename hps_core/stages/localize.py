@@ -148,7 +148,9 @@ def _require_size(rgb: np.ndarray, key: str, camera: Camera, camera_path: Path, 
 
 def _local_stream(db: FeatureDatabase, camera: Camera, conf: LocalizeSection, runs):
     """The results of ``_work`` on each run, in order: in this process, or on ``workers``
-    forked processes (closing the stream early terminates them)."""
+    forked processes (closing the stream early terminates them). The Localizer and the
+    pool are made here, before the first result is asked for (and before the run's clock
+    starts)."""
     global _WORKER
     import torch  # torch: heavy  # noqa: PLC0415
 
@@ -163,8 +165,7 @@ def _local_stream(db: FeatureDatabase, camera: Camera, conf: LocalizeSection, ru
         faiss.omp_set_num_threads(max(1, (os.cpu_count() or 2) // conf.workers))
     _WORKER = Localizer(db, camera, conf)
     if conf.workers <= 1:
-        yield from map(_work, runs)
-        return
+        return (result for result in map(_work, runs))
     import multiprocessing as mp  # an optional import  # noqa: PLC0415
 
     # fork shares the loaded database; each worker gets its share of the cores. The thread
@@ -176,6 +177,10 @@ def _local_stream(db: FeatureDatabase, camera: Camera, conf: LocalizeSection, ru
     torch.set_num_threads(threads)
     if faiss_threads is not None:
         faiss.omp_set_num_threads(faiss_threads)
+    return _pooled(pool, runs)
+
+
+def _pooled(pool, runs):
     finished = False
     try:
         yield from pool.imap(_work, runs, chunksize=1)
@@ -391,11 +396,12 @@ def run_localize(
         record = {"inputs": digest, "database": str(db_path), "frames": {k: frame_stats[k] for k in ordered}}
         write_atomic(stats_path(out), json.dumps({**record, **({"failed_chunks": failed} if failed else {})}) + "\n")
 
+    # In this process or forked workers: the Localizer is built before the clock starts.
+    stream = None if conf.ray else _local_stream(db, camera, conf, _runs_of(todo(), conf.track + 1, conf.every))
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     done = 0
     bar = Progress("localize", total=max(total, 0), unit="frame", log=log)
-    stream = None
     try:
         if conf.ray:  # Localizer actors on a Ray cluster, each reading its own frames
 
@@ -405,8 +411,6 @@ def run_localize(
             pending = ((i, key_of(i), None) for i in range(count) if wanted(i) and key_of(i) not in results)
             runs = [[(i, key) for i, key, _ in run] for run in _runs_of(pending, conf.track + 1, conf.every)]
             stream = _ray_stream(runs, db_path, camera_path, conf, video, images, failed, log)
-        else:
-            stream = _local_stream(db, camera, conf, _runs_of(todo(), conf.track + 1, conf.every))
         for key, pose, stats in (item for done_task in stream for item in done_task):
             results[key] = None if pose is None else pose_to_json(pose, digits=8)
             frame_stats[key] = stats
