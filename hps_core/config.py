@@ -192,6 +192,14 @@ class LocalizeSection:
     min_inliers: int = 30  # fewer PnP inliers: the frame is not localized (null)
     min_inlier_ratio: float = 0.0  # also reject below this share of inliers among the matches (0: off)
     min_inlier_cells: int = 3  # also reject when the inliers lie in fewer of a 4x4 grid's cells
+    # co-visibility: also reject unless this many database photos each hold 3 of the inliers (0: off)
+    min_support_views: int = 0
+    # agreement with retrieval: also reject unless this share of the 5 best-retrieved photos each
+    # hold 3 of the inliers (0: off)
+    min_retrieval_agreement: float = 0.0
+    # ambiguity: also reject when the matches outside the inliers give a second pose elsewhere (over
+    # 5 degrees or 2 % of the scene away) with at least this share of the inliers (0: off; +1 RANSAC)
+    max_ambiguity: float = 0.0
     # tracking between keyframes (hps_core.localization.tracking): after each fully localized
     # keyframe, this many frames follow its inliers by optical flow (0: off, every frame in full)
     track: int = 0

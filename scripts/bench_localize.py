@@ -12,7 +12,9 @@
    share localized but wrong (more than 0.5 m or 5 degrees off).
    The ivf accuracy run is repeated with the temporal check (the frames' times from their
    numbers, ``localize.frame_rate``), which rejects poses that jump against the frames
-   around them.
+   around them, and once more with every optional check measured (co-visibility, agreement
+   with retrieval, ambiguity): a table of what each threshold would leave localized and
+   wrong, alone and with the temporal check.
 3. **Speed**: ``--speed-frames`` frames rendered at 1024 x 576 (the default maximum side),
    localized with one and with two processes, and with 40 (the default), 20 and 10
    retrieved images; frames per second and the split per stage (per frame, in one
@@ -73,6 +75,51 @@ def bench_capture(out: Path, seed: int, realism: str) -> tuple[Path, Path]:
     return capture, db
 
 
+CHECKS_RUN = "accuracy, ivf, every optional check measured"
+CHECKS = [
+    ("none (the default)", lambda s: True),
+    *((f"`min_support_views = {v}`", lambda s, v=v: s["support_views"] >= v) for v in (3, 5, 8)),
+    *((f"`min_retrieval_agreement = {v}`", lambda s, v=v: s["retrieval_agreement"] >= v) for v in (0.2, 0.4)),
+    *((f"`max_ambiguity = {v}`", lambda s, v=v: s["ambiguity"] < v) for v in (0.6, 0.4)),
+    ("`min_inlier_ratio = 0.1`", lambda s: s["inliers"] >= 0.1 * s["unique_matches"]),
+]
+
+
+def check_tradeoffs(localization: dict, stats: dict, queries: Path, fps: float) -> str:
+    """The optional checks' trade-off, as a markdown table: each threshold applied to the
+    stats of a run that measured them all, alone and then with the temporal check (as the
+    stage runs it), as shares of the frames localized and localized wrong."""
+    from hps_core.config import LocalizeSection
+    from hps_core.localization.temporal import temporal_outliers
+    from hps_core.outputs import pose_from_json
+    from hps_core.synth.queries import frame_errors
+
+    found = {k: v for k, v in localization.items() if v is not None}
+    keys, dp, dr = frame_errors(found, json.loads((queries / "query_poses.json").read_text()))
+    keys = list(keys)
+    wrong = dict(zip(keys, (dp > 0.5) | (dr > 5.0)))
+    window = LocalizeSection().temporal_window_s
+    n = len(localization)
+    lines = [
+        "| check | localized | wrong | localized, + temporal check | wrong, + temporal check |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for label, passes in CHECKS:
+        kept = [k for k in keys if passes(stats[k])]
+        bad = np.array([wrong[k] for k in kept], bool)
+        if len(kept) >= 3:
+            out, _ = temporal_outliers(
+                np.array([int(k) / fps for k in kept]), np.stack([pose_from_json(found[k]) for k in kept]), window
+            )
+        else:
+            out = np.zeros(len(kept), bool)
+        lines.append(
+            f"| {label} | {100 * len(kept) / n:.1f} % | {100 * bad.sum() / n:.1f} % ({bad.sum()}) | "
+            f"{100 * (~out).sum() / n:.1f} % | {100 * (bad & ~out).sum() / n:.1f} % ({(bad & ~out).sum()}) |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seed", type=int, default=0)
@@ -103,6 +150,8 @@ def main(argv=None) -> int:
         ("accuracy", args.width, args.every, 2, 40, {"search": "exact"}),
         ("accuracy, ivf", args.width, args.every, 2, 40, {"search": "ivf"}),
         ("accuracy, ivf, temporal check", args.width, args.every, 2, 40, {"search": "ivf", **clock}),
+        # every optional check measured (an ambiguity that nothing reaches: none rejects)
+        (CHECKS_RUN, args.width, args.every, 2, 40, {"search": "ivf", "max_ambiguity": float("inf")}),
         ("speed, 1 process", 1024, None, 1, 40, {"search": "exact"}),
         *((f"speed, 2 processes, top {k}", 1024, None, 2, k, {"search": "exact"}) for k in (40, 20, 10)),
         ("speed, 2 processes, top 40, ivf", 1024, None, 2, 40, {"search": "ivf"}),
@@ -142,6 +191,8 @@ def main(argv=None) -> int:
             json.loads(loc.read_text()), json.loads((queries / "query_poses.json").read_text())
         )
         stats = json.loads((queries / "localization_stats.json").read_text())["frames"]
+        if name == CHECKS_RUN:
+            tradeoff = check_tradeoffs(json.loads(loc.read_text()), stats, queries, fps)
         full = [s for s in stats.values() if not s.get("tracked")]
         split = {k: float(np.mean([s["seconds"][k] for s in full])) for k in full[0]["seconds"]}
         rows.append((name, width, result, errors, split))
@@ -173,12 +224,14 @@ def main(argv=None) -> int:
             f"{100 * acc.get('position_median_m', np.nan):.2f} cm (<= 3 cm), "
             f"{acc.get('rotation_median_deg', np.nan):.3f} deg (<= 0.5 deg)"
         )
-    speed, ivf = rows[4][2], rows[7][2]
+    print()
+    print(tradeoff)
+    speed, ivf = rows[5][2], rows[8][2]
     print(
         f"speed: {speed['fps']:.2f} frames/s at 1024 px with the default top 40 and 2 processes, exact matching; "
-        f"{ivf['fps']:.2f} with localize.search = ivf (target >= 3); top 10, exact: {rows[6][2]['fps']:.2f} frames/s"
+        f"{ivf['fps']:.2f} with localize.search = ivf (target >= 3); top 10, exact: {rows[7][2]['fps']:.2f} frames/s"
     )
-    full, tracked = rows[8], rows[9]
+    full, tracked = rows[9], rows[10]
     print(
         f"tracking: {tracked[2]['fps']:.2f} frames/s on {tracked[3]['frames']} consecutive frames at 1024 px "
         f"(target >= 10), {100 * tracked[3]['localized_fraction']:.1f} % localized, "

@@ -147,6 +147,9 @@ class DatabaseIndex:
         rng = np.random.default_rng(seed)
         sample = rows[rng.choice(len(rows), min(len(rows), 32 * lists), replace=False)]
         self.index.cp.seed = seed
+        # 32 training points per list, not faiss's 39: without this, each build under 39 per
+        # list printed a warning on stderr (the k-means itself is the same).
+        self.index.cp.min_points_per_centroid = 32
         self.index.train(sample)
         self.index.add(rows)
         self.rows, self.dtype = torch.from_numpy(rows).to(dtype), dtype  # for the mutual check

@@ -133,15 +133,25 @@ def test_localize_every_and_range(mapped, queries, tmp_path):
     assert sorted(json.loads(out.read_text())) == ["q002", "q005", "q008", "q011"]
 
 
-def test_min_inlier_ratio_rejects_with_a_reason(mapped, queries, tmp_path):
+@pytest.mark.parametrize(
+    "setting, reason",
+    [
+        ("min_inlier_ratio=0.99", "inliers below 99% of the matches"),
+        ("min_support_views=1000", "database photos (fewer than 1000 with 3 each)"),
+    ],
+)
+def test_the_optional_checks_reject_with_a_reason(mapped, queries, tmp_path, setting, reason):
     out = tmp_path / "loc.json"
     result = _localize_images(
-        mapped / "work" / "database.h5", queries, out, "--last", "3", "--set", "localize.min_inlier_ratio=0.99"
+        mapped / "work" / "database.h5", queries, out, "--last", "3", "--set", f"localize.{setting}"
     )
     assert result.returncode == 0, result.stderr
     assert all(v is None for v in json.loads(out.read_text()).values())
     stats = json.loads((tmp_path / "loc_stats.json").read_text())["frames"]
-    assert {s["rejected"] for s in stats.values()} <= {"inliers below 99% of the matches", "too few matches"}
+    assert all(s["rejected"].endswith(reason) or s["rejected"] == "too few matches" for s in stats.values()), stats
+    if setting.startswith("min_support_views"):  # measured on every pose found, and written down
+        measured = [s for s in stats.values() if s["inliers"] >= 30]
+        assert measured and all(0 < s["support_views"] and 0 <= s["retrieval_agreement"] <= 1 for s in measured)
 
 
 def test_calibrate_then_localize_the_capture_video(mapped):
