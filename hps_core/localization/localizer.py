@@ -49,7 +49,7 @@ def _db_features(im) -> Features:
 
 SPREAD_GRID = 4  # the inliers' spread: how many cells of a 4x4 grid over the image hold one
 SUPPORT_INLIERS = 3  # co-visibility: a database photo supports a pose with this many of its inliers
-AGREEMENT_TOP = 5  # agreement with retrieval: of the this many best-retrieved photos
+AGREEMENT_TOP = 5  # agreement with retrieval: over this many of the best-retrieved photos
 AMBIGUOUS_TURN_DEG = 5.0  # ambiguity: a second pose turned more than this from the first is another
 AMBIGUOUS_SHIFT = 0.02  # or moved more than this share of the mapped scene's longest side
 
@@ -288,6 +288,6 @@ class Localizer:
         if stats["ambiguity"] < self.conf.max_ambiguity:
             return None
         return (
-            f"ambiguous: a second pose {shift:.2f} away and turned {turn:.0f} degrees holds "
+            f"ambiguous: a second pose {shift:.2f} scene units away and turned {turn:.0f} degrees holds "
             f"{stats['ambiguity']:.0%} as many inliers (max_ambiguity {self.conf.max_ambiguity:.0%})"
         )

@@ -17,9 +17,10 @@ Outputs: ``localization.json`` in the HPS format ``{"<frame>": {"position",
 ``localization_stats.json``: ``{"inputs": <digest>, "frames": {"<frame>": {matches,
 unique_matches, inliers, reprojection_error_px, inlier_cells, support_views,
 retrieval_agreement, ambiguity (when ``max_ambiguity`` is on), rejected (why, when
-null), retrieved, seconds: {undistort, features, retrieval, matching, pose}}}}``. Both are rewritten atomically every few frames, so an
-interrupted run resumes: frames already in the files are skipped when the inputs
-(database, camera, settings) are unchanged.
+null), retrieved, seconds: {undistort, features, retrieval, matching, pose}}}}``. Both
+are rewritten atomically every few frames, so an interrupted run resumes: frames
+already in the files are skipped when the inputs (database, camera, settings) are
+unchanged.
 """
 
 from __future__ import annotations

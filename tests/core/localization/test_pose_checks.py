@@ -95,7 +95,7 @@ def test_a_second_pose_elsewhere_with_half_the_inliers_makes_the_frame_ambiguous
     pose, stats = solve(max_ambiguity=0.4)
     assert pose is None
     assert 0.45 <= stats["ambiguity"] <= 0.52  # 150 of the copy's matches against 300
-    assert stats["rejected"].startswith("ambiguous: a second pose 3.00 away and turned 90 degrees holds")
+    assert stats["rejected"].startswith("ambiguous: a second pose 3.00 scene units away and turned 90 degrees holds")
     pose, stats = solve(max_ambiguity=0.6)
     assert pose is not None and 0.45 <= stats["ambiguity"] <= 0.52
     # Without the copy's matches, the rest is random: no second pose, nothing ambiguous.
