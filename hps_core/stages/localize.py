@@ -29,8 +29,6 @@ import collections
 import hashlib
 import json
 import os
-import signal
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -291,22 +289,11 @@ def _ray_stream(runs, db_path, camera_path, conf: LocalizeSection, video, images
             failed.append({"frames": [first, last], "error": error})
             log(f"ray: the chunk of frames {first} to {last} failed: {error}")
 
-        # Ctrl-C: noted by our own handler and raised here between waits. With Python's
-        # default handler, a SIGINT that came while the driver was inside Ray was lost once
-        # in the suite (the run went on to the end and exited 0).
-        interrupted: list[int] = []
-        main = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(1)) if main else None
         try:
             for actor in actors * 2:  # two chunks in flight per actor: no wait between them
                 submit(actor)
             while pending:
-                ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.2)
-                if interrupted:
-                    raise KeyboardInterrupt
-                if not ready:
-                    continue
-                ref = ready[0]
+                (ref,), _ = ray.wait(list(pending), num_returns=1)
                 actor, chunk = pending.pop(ref)
                 try:
                     items = ray.get(ref)
@@ -331,8 +318,6 @@ def _ray_stream(runs, db_path, camera_path, conf: LocalizeSection, video, images
                     submit(actor)
                 yield items
         finally:
-            if main:  # (None: a handler set outside Python; Python's own is the nearest)
-                signal.signal(signal.SIGINT, signal.default_int_handler if previous is None else previous)
             for actor in actors:
                 ray.kill(actor, no_restart=True)
 

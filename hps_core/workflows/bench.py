@@ -718,9 +718,12 @@ def bench_seeds_on_ray(opts: BenchOptions, log=print) -> list[dict]:
                     if isinstance(exc.cause, InputError):
                         raise exc.cause from None
                     raise
-        finally:
-            for ref in refs:
-                ray.cancel(ref)  # nothing for the finished ones; stops the rest after an error or Ctrl-C
+        except BaseException:  # an error or Ctrl-C: stop the seeds not finished
+            # Only those: cancelling a finished task raced with its reply inside Ray 2.61 and
+            # crashed the driver ("Tried to complete task that was not pending").
+            for ref in refs[len(runs) :]:
+                ray.cancel(ref)
+            raise
     return runs
 
 

@@ -126,9 +126,7 @@ def test_a_short_fit_reports_progress_from_its_log(start_job, fit_inputs, tmp_pa
 
 def test_cancel_a_running_fit_keeps_its_checkpoints(start_job, fit_inputs, tmp_path):
     cap = clone(fit_inputs, tmp_path / "capture")
-    # A grace of 30 s before the kill, not the UI's 5: on a loaded 2-core machine the fit took
-    # more than 5 s to end its pool once (killed: -9), and this asserts the clean exit.
-    job = start_job(cap, "modified", extra_args=["--set", "fit.steps=200"], grace_s=30.0)
+    job = start_job(cap, "modified", extra_args=["--set", "fit.steps=200"])
     deadline = time.monotonic() + 180
     while job.poll() == "running" and job.windows_done < 1 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -136,7 +134,7 @@ def test_cancel_a_running_fit_keeps_its_checkpoints(start_job, fit_inputs, tmp_p
     assert job.describe() == "running: window 2/4" and job.progress == 0.25
     job.cancel()
     assert job.describe() == "running: cancelling"
-    assert job.wait(60) == "cancelled"
+    assert job.wait(30) == "cancelled"
     assert gone(job.pid)
     assert job.returncode == 130  # interrupted like Ctrl-C, not killed
     assert job.describe().startswith("cancelled: ")
