@@ -1,7 +1,14 @@
+import signal
 from pathlib import Path
 
 import pytest
 from helpers import FIT_STEPS, ROOT, copy_inputs, run_hps
+
+# A suite started as a background job of a shell without job control inherits SIGINT
+# ignored, and passes that on to every child: the Ctrl-C tests' children would ignore the
+# interrupt they send. A handled signal is reset to the default in a child, so handle it here.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")
