@@ -96,7 +96,6 @@ def check_tradeoffs(localization: dict, stats: dict, queries: Path, fps: float) 
 
     found = {k: v for k, v in localization.items() if v is not None}
     keys, dp, dr = frame_errors(found, json.loads((queries / "query_poses.json").read_text()))
-    keys = list(keys)
     wrong = dict(zip(keys, (dp > 0.5) | (dr > 5.0)))
     window = LocalizeSection().temporal_window_s
     n = len(localization)
